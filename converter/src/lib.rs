@@ -1,0 +1,14 @@
+//! `ctadepth-converter`: the offline, `std` side of ctadepth.
+//!
+//! - [`checkpoint`]: reads a safetensors checkpoint and its configuration, checks every key,
+//!   folds BatchNorms (the contract of `docs/checkpoint.md`);
+//! - [`graph`]: the network as a graph of ops over named tensors, built once from the config;
+//! - [`float`]: the float executor that interprets the graph (accuracy reference, calibration).
+#![deny(missing_docs)]
+
+pub mod checkpoint;
+pub mod float;
+pub mod graph;
+
+pub use checkpoint::Checkpoint;
+pub use float::{FloatInputs, FloatModel};

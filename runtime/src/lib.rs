@@ -1,0 +1,20 @@
+//! `ctadepth-runtime`: the `#![no_std]` half of ctadepth.
+//!
+//! Everything that the float executor (in `ctadepth-converter`) and the integer engine must share
+//! bit for bit lives here, so both paths use one definition:
+//! - [`config`]: the model configuration carried by every checkpoint and blob;
+//! - [`geometry`]: the camera geometry of spec 5.5 (pose to rotation, back-projection,
+//!   projection, sampling coordinates).
+//!
+//! The crate needs neither `std` nor `alloc` (features `alloc` and `std` are off by default).
+#![no_std]
+#![deny(missing_docs)]
+
+#[cfg(feature = "std")]
+extern crate std;
+
+pub mod config;
+pub mod geometry;
+
+pub use config::{ConfigError, ModelConfig, Offsets, MAX_OFFSETS};
+pub use geometry::{Intrinsics, RigidTransform};
