@@ -116,29 +116,38 @@ impl ModelConfig {
     /// Checks every consistency rule of `docs/checkpoint.md`.
     pub fn validate(&self) -> Result<(), ConfigError> {
         check(
-            self.height > 0 && self.height % INPUT_MULTIPLE == 0,
+            self.height > 0 && self.height.is_multiple_of(INPUT_MULTIPLE),
             "height",
             "must be a positive multiple of 32",
         )?;
         check(
-            self.width > 0 && self.width % INPUT_MULTIPLE == 0,
+            self.width > 0 && self.width.is_multiple_of(INPUT_MULTIPLE),
             "width",
             "must be a positive multiple of 32",
         )?;
         check(self.resnet_widths.iter().all(|&w| w > 0), "resnet_widths", "every width must be > 0")?;
         check(
-            self.ppm_channels > 0 && self.ppm_channels % 2 == 0,
+            self.ppm_channels > 0 && self.ppm_channels.is_multiple_of(2),
             "ppm_channels",
             "must be positive and even (GroupNorm uses ppm_channels / 2 groups)",
         )?;
         check(self.mae_dims.iter().all(|&w| w > 0), "mae_dims", "every width must be > 0")?;
         check(self.mae_heads.iter().all(|&h| h > 0), "mae_heads", "every head count must be > 0")?;
         check(
-            self.mae_dims.iter().zip(self.mae_heads.iter()).all(|(d, h)| d % h == 0),
+            self.mae_dims.iter().zip(self.mae_heads.iter()).all(|(d, h)| d.is_multiple_of(*h)),
             "mae_heads",
             "each attention width must be divisible by its head count",
         )?;
-        check(self.window_size > 0, "window_size", "must be > 0")?;
+        check(
+            self.mae_dims[1..].iter().all(|d| d.is_multiple_of(4)),
+            "mae_dims",
+            "the widths at 1/8, 1/16 and 1/32 must be divisible by 4 (PixelShuffle(2) feeds the next level)",
+        )?;
+        check(
+            self.window_size >= 2,
+            "window_size",
+            "must be at least 2 (the second block shifts by window_size / 2)",
+        )?;
         check(self.mlp_ratio > 0, "mlp_ratio", "must be > 0")?;
         let widths: [(u32, &'static str); 11] = [
             (self.feature_dim, "feature_dim"),

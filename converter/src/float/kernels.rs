@@ -8,6 +8,19 @@ use crate::graph::Act;
 use ctadepth_runtime::geometry::{self, Intrinsics, RigidTransform};
 use ndarray::{s, Array3, ArrayView3, Axis};
 
+/// Softmax of one row in place: subtract the row maximum, exponentiate, divide by the sum
+/// (accumulated in f64).
+pub fn softmax_in_place(row: &mut [f32]) {
+    let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+    let mut sum = 0.0f64;
+    row.iter_mut().for_each(|v| {
+        *v = (*v - max).exp();
+        sum += *v as f64;
+    });
+    let inv = (1.0 / sum) as f32;
+    row.iter_mut().for_each(|v| *v *= inv);
+}
+
 /// Geometry of one convolution.
 #[derive(Clone, Copy, Debug)]
 pub struct ConvGeom {
@@ -291,7 +304,6 @@ pub fn window_attention(qk: &ArrayView3<f32>, v: &ArrayView3<f32>, table: &[f32]
                 for i in 0..n {
                     let (yi, xi) = (i / win, i % win);
                     let qi = &q[i * hd..(i + 1) * hd];
-                    let mut max = f32::NEG_INFINITY;
                     for (j, l) in logits.iter_mut().enumerate() {
                         let (yj, xj) = (j / win, j % win);
                         let kj = &k[j * hd..(j + 1) * hd];
@@ -302,17 +314,12 @@ pub fn window_attention(qk: &ArrayView3<f32>, v: &ArrayView3<f32>, table: &[f32]
                             val += -100.0;
                         }
                         *l = val;
-                        max = max.max(val);
                     }
-                    let mut sum = 0.0f32;
-                    logits.iter_mut().for_each(|l| {
-                        *l = (*l - max).exp();
-                        sum += *l;
-                    });
+                    softmax_in_place(&mut logits);
                     let (y, x) = pos[i];
                     for d in 0..hd {
                         let acc: f32 = logits.iter().enumerate().map(|(j, p)| p * vv[j * hd + d]).sum();
-                        out[[h * hd + d, y, x]] = acc / sum;
+                        out[[h * hd + d, y, x]] = acc;
                     }
                 }
             }
@@ -331,6 +338,34 @@ pub fn pose_mean(x: &ArrayView3<f32>) -> Array3<f32> {
     out
 }
 
+/// Bilinear sample of every channel at pixel coordinates `(px, py)` with `grid_sample`'s zero
+/// padding: each of the four taps that falls outside the map contributes 0 on its own.
+pub fn sample_bilinear_zeros(feat: &ArrayView3<f32>, px: f32, py: f32) -> Vec<f32> {
+    let (c, h, w) = feat.dim();
+    let mut out = vec![0.0f32; c];
+    if !(px.is_finite() && py.is_finite()) {
+        return out;
+    }
+    let (x0, y0) = (px.floor(), py.floor());
+    let (fx, fy) = (px - x0, py - y0);
+    let taps = [
+        (x0, y0, (1.0 - fx) * (1.0 - fy)),
+        (x0 + 1.0, y0, fx * (1.0 - fy)),
+        (x0, y0 + 1.0, (1.0 - fx) * fy),
+        (x0 + 1.0, y0 + 1.0, fx * fy),
+    ];
+    for (tx, ty, wt) in taps {
+        if tx < 0.0 || ty < 0.0 || tx > (w - 1) as f32 || ty > (h - 1) as f32 {
+            continue;
+        }
+        let (tx, ty) = (tx as usize, ty as usize);
+        for (ci, o) in out.iter_mut().enumerate() {
+            *o += wt * feat[[ci, ty, tx]];
+        }
+    }
+    out
+}
+
 /// Warps `feat` (neighbour) into the reference grid with inverse depth `inv`, the pose and the
 /// network-input intrinsics (spec 5.5; `grid_sample` bilinear, zeros, align_corners True).
 pub fn warp(feat: &ArrayView3<f32>, inv: &ArrayView3<f32>, pose: [f32; 6], intrinsics: Intrinsics, stride: usize) -> Array3<f32> {
@@ -343,25 +378,9 @@ pub fn warp(feat: &ArrayView3<f32>, inv: &ArrayView3<f32>, pose: [f32; 6], intri
             let g = geometry::warp_to_grid(&k, &t, u as u32, v as u32, inv[[0, v, u]], w as u32, h as u32);
             let px = geometry::grid_to_pixel(g[0], w as u32);
             let py = geometry::grid_to_pixel(g[1], h as u32);
-            if !(px.is_finite() && py.is_finite()) {
-                continue;
-            }
-            let (x0, y0) = (px.floor(), py.floor());
-            let (fx, fy) = (px - x0, py - y0);
-            let taps = [
-                (x0, y0, (1.0 - fx) * (1.0 - fy)),
-                (x0 + 1.0, y0, fx * (1.0 - fy)),
-                (x0, y0 + 1.0, (1.0 - fx) * fy),
-                (x0 + 1.0, y0 + 1.0, fx * fy),
-            ];
-            for (tx, ty, wt) in taps {
-                if tx < 0.0 || ty < 0.0 || tx > (w - 1) as f32 || ty > (h - 1) as f32 {
-                    continue;
-                }
-                let (tx, ty) = (tx as usize, ty as usize);
-                for ci in 0..c {
-                    out[[ci, v, u]] += wt * feat[[ci, ty, tx]];
-                }
+            let sample = sample_bilinear_zeros(feat, px, py);
+            for (ci, value) in sample.into_iter().enumerate() {
+                out[[ci, v, u]] = value;
             }
         }
     }
@@ -377,16 +396,7 @@ pub fn attention_matrix(q: &ArrayView3<f32>, k: &ArrayView3<f32>, scale: f32) ->
     let mut a = vec![0.0f32; n * n];
     // logits[i, j] = Σ_c Q[c, i] K[c, j]: A = Qᵀ (n x d, strides (1, n)) · K (d x n).
     sgemm(n, d, n, &qs, (1, n as isize), ks, (n as isize, 1), &mut a);
-    for row in a.chunks_mut(n) {
-        let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-        let mut sum = 0.0f64;
-        row.iter_mut().for_each(|v| {
-            *v = (*v - max).exp();
-            sum += *v as f64;
-        });
-        let inv = (1.0 / sum) as f32;
-        row.iter_mut().for_each(|v| *v *= inv);
-    }
+    a.chunks_mut(n).for_each(softmax_in_place);
     Array3::from_shape_vec((1, n, n), a).expect("attention shape")
 }
 
@@ -418,11 +428,9 @@ pub fn convex_upsample(inv: &ArrayView3<f32>, mask: &ArrayView3<f32>, f: usize) 
             let nb: Vec<f32> = (0..9).map(|k| tap(y as isize + k / 3 - 1, x as isize + k % 3 - 1)).collect();
             for a in 0..f {
                 for b in 0..f {
-                    let logits: Vec<f32> = (0..9).map(|k| mask[[k * f * f + a * f + b, y, x]]).collect();
-                    let max = logits.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-                    let e: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
-                    let sum: f32 = e.iter().sum();
-                    let val: f32 = e.iter().zip(&nb).map(|(p, d)| p / sum * d).sum();
+                    let mut w: [f32; 9] = std::array::from_fn(|k| mask[[k * f * f + a * f + b, y, x]]);
+                    softmax_in_place(&mut w);
+                    let val: f32 = w.iter().zip(&nb).map(|(p, d)| p * d).sum();
                     out[[0, y * f + a, x * f + b]] = val;
                 }
             }
