@@ -209,9 +209,7 @@ impl Checkpoint {
 
         let version = entry(VERSION_KEY)?;
         if *version != FORMAT_VERSION.to_string() {
-            return Err(CheckpointError::UnsupportedVersion {
-                found: version.clone(),
-            });
+            return Err(CheckpointError::UnsupportedVersion { found: version.clone() });
         }
         let config = parse_config(entry(CONFIG_KEY)?)?;
         config.validate().map_err(CheckpointError::Config)?;
@@ -340,12 +338,10 @@ impl Checkpoint {
 
     /// The tensor under `key`, or [`CheckpointError::MissingKey`].
     pub fn get(&self, key: &str) -> Result<&Tensor, CheckpointError> {
-        self.tensors
-            .get(key)
-            .ok_or_else(|| CheckpointError::MissingKey {
-                key: key.to_string(),
-                missing: 1,
-            })
+        self.tensors.get(key).ok_or_else(|| CheckpointError::MissingKey {
+            key: key.to_string(),
+            missing: 1,
+        })
     }
 
     /// Every key, sorted (`num_batches_tracked` entries were dropped on load).
@@ -365,13 +361,8 @@ impl Checkpoint {
     /// that), and so are the values: NaN stays NaN, and an f32 beyond the f16 range becomes an
     /// infinity in F16 storage, which [`Checkpoint::from_bytes`] rejects. Errors when a tensor's
     /// data length differs from its shape's element count or a key appears twice.
-    pub fn write(
-        config: &ModelConfig,
-        tensors: &[(String, Tensor)],
-        dtype: DType,
-    ) -> Result<Vec<u8>, CheckpointError> {
-        let config_json = serde_json::to_string(config)
-            .map_err(|e| CheckpointError::ConfigJson(e.to_string()))?;
+    pub fn write(config: &ModelConfig, tensors: &[(String, Tensor)], dtype: DType) -> Result<Vec<u8>, CheckpointError> {
+        let config_json = serde_json::to_string(config).map_err(|e| CheckpointError::ConfigJson(e.to_string()))?;
         let mut seen = BTreeSet::new();
         let mut raw: Vec<(String, Vec<u8>, &[usize])> = Vec::with_capacity(tensors.len());
         for (key, tensor) in tensors {
@@ -403,18 +394,16 @@ impl Checkpoint {
         };
         let mut views = Vec::with_capacity(raw.len());
         for (key, bytes, shape) in &raw {
-            let view = TensorView::new(st_dtype, shape.to_vec(), bytes).map_err(|e| {
-                CheckpointError::Safetensors(format!("cannot write tensor `{key}`: {e}"))
-            })?;
+            let view = TensorView::new(st_dtype, shape.to_vec(), bytes)
+                .map_err(|e| CheckpointError::Safetensors(format!("cannot write tensor `{key}`: {e}")))?;
             views.push((key.as_str(), view));
         }
         let metadata = HashMap::from([
             (VERSION_KEY.to_string(), FORMAT_VERSION.to_string()),
             (CONFIG_KEY.to_string(), config_json),
         ]);
-        safetensors::serialize(views, &Some(metadata)).map_err(|e| {
-            CheckpointError::Safetensors(format!("cannot serialize the checkpoint: {e}"))
-        })
+        safetensors::serialize(views, &Some(metadata))
+            .map_err(|e| CheckpointError::Safetensors(format!("cannot serialize the checkpoint: {e}")))
     }
 }
 
@@ -513,11 +502,7 @@ pub fn fold_batchnorm(
     let non_finite = || CheckpointError::NonFinite {
         key: bn_prefix.to_string(),
     };
-    let scale: Vec<f64> = gamma
-        .iter()
-        .zip(&var)
-        .map(|(&g, &v)| g / (v + BN_EPS).sqrt())
-        .collect();
+    let scale: Vec<f64> = gamma.iter().zip(&var).map(|(&g, &v)| g / (v + BN_EPS).sqrt()).collect();
     // Values per output channel (0 for an empty weight).
     let per_channel = weight.data.len().checked_div(out_channels).unwrap_or(0);
     let mut folded_w = Vec::with_capacity(weight.data.len());

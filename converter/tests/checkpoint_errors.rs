@@ -28,10 +28,7 @@ fn params() -> Vec<(String, Tensor)> {
 fn decls() -> Vec<ParamDecl> {
     params()
         .into_iter()
-        .map(|(key, t)| ParamDecl {
-            key,
-            shape: t.shape,
-        })
+        .map(|(key, t)| ParamDecl { key, shape: t.shape })
         .collect()
 }
 
@@ -69,25 +66,14 @@ fn meta(version: Option<&str>, config: Option<String>) -> HashMap<String, String
 }
 
 fn good_meta() -> HashMap<String, String> {
-    meta(
-        Some("1"),
-        Some(serde_json::to_string(&tiny_json()).unwrap()),
-    )
+    meta(Some("1"), Some(serde_json::to_string(&tiny_json()).unwrap()))
 }
 
 /// A safetensors file written directly with the library (any dtype, any metadata).
-fn raw_file(
-    metadata: Option<HashMap<String, String>>,
-    tensors: &[(&str, Dtype, &[usize], Vec<u8>)],
-) -> Vec<u8> {
+fn raw_file(metadata: Option<HashMap<String, String>>, tensors: &[(&str, Dtype, &[usize], Vec<u8>)]) -> Vec<u8> {
     let views: Vec<(String, TensorView<'_>)> = tensors
         .iter()
-        .map(|(k, dt, shape, bytes)| {
-            (
-                k.to_string(),
-                TensorView::new(*dt, shape.to_vec(), bytes).unwrap(),
-            )
-        })
+        .map(|(k, dt, shape, bytes)| (k.to_string(), TensorView::new(*dt, shape.to_vec(), bytes).unwrap()))
         .collect();
     safetensors::serialize(views, &metadata).unwrap()
 }
@@ -97,9 +83,7 @@ fn f32_bytes(v: &[f32]) -> Vec<u8> {
 }
 
 fn f16_bytes(v: &[f32]) -> Vec<u8> {
-    v.iter()
-        .flat_map(|&x| half::f16::from_f32(x).to_le_bytes())
-        .collect()
+    v.iter().flat_map(|&x| half::f16::from_f32(x).to_le_bytes()).collect()
 }
 
 /// A file with good tensors and the given metadata.
@@ -131,10 +115,7 @@ fn random_bytes_are_not_safetensors() {
     for bytes in [&random[..], b"definitely not a checkpoint", &[], &[0xff; 8]] {
         let err = err_of(bytes);
         assert!(matches!(err, CheckpointError::Safetensors(_)), "{err:?}");
-        assert!(
-            err.to_string().contains("not a valid safetensors file"),
-            "{err}"
-        );
+        assert!(err.to_string().contains("not a valid safetensors file"), "{err}");
     }
 }
 
@@ -175,10 +156,7 @@ fn missing_metadata_is_named() {
         matches!(err, CheckpointError::MissingMetadata { key } if key == VERSION_KEY),
         "{err:?}"
     );
-    assert!(
-        err.to_string().contains("`ctadepth.format_version`"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("`ctadepth.format_version`"), "{err}");
 
     let err = err_of(&with_meta(Some(meta(Some("1"), None))));
     assert!(
@@ -310,10 +288,7 @@ fn get_of_absent_key_is_missing_key() {
 #[test]
 fn unexpected_key_names_the_first_sorted_and_counts() {
     let ckpt = load(DType::F32);
-    let expected: Vec<ParamDecl> = decls()
-        .into_iter()
-        .filter(|d| !d.key.starts_with("head."))
-        .collect();
+    let expected: Vec<ParamDecl> = decls().into_iter().filter(|d| !d.key.starts_with("head.")).collect();
     let err = ckpt.check_params(&expected).unwrap_err();
     assert!(
         matches!(&err, CheckpointError::UnexpectedKey { key, unexpected: 2 } if key == "head.fc.bias"),
@@ -333,11 +308,7 @@ fn shape_mismatch_names_key_and_both_shapes() {
     expected[0].shape = vec![4, 1, 2, 2];
     let err = ckpt.check_params(&expected).unwrap_err();
     match &err {
-        CheckpointError::ShapeMismatch {
-            key,
-            expected,
-            found,
-        } => {
+        CheckpointError::ShapeMismatch { key, expected, found } => {
             assert_eq!(key, "enc.conv.weight");
             assert_eq!(expected, &[4, 1, 2, 2]);
             assert_eq!(found, &[2, 1, 2, 2]);
@@ -455,10 +426,7 @@ fn num_batches_tracked_is_ignored() {
 
 #[test]
 fn missing_file_names_the_path() {
-    let path = std::env::temp_dir().join(format!(
-        "ctadepth-no-such-{}.safetensors",
-        std::process::id()
-    ));
+    let path = std::env::temp_dir().join(format!("ctadepth-no-such-{}.safetensors", std::process::id()));
     let err = Checkpoint::from_path(&path).expect_err("no such file");
     match &err {
         CheckpointError::Io { path: p, source } => {
@@ -467,16 +435,12 @@ fn missing_file_names_the_path() {
         }
         other => panic!("{other:?}"),
     }
-    assert!(
-        err.to_string().contains(&path.display().to_string()),
-        "{err}"
-    );
+    assert!(err.to_string().contains(&path.display().to_string()), "{err}");
 }
 
 #[test]
 fn from_path_reads_a_written_file() {
-    let path =
-        std::env::temp_dir().join(format!("ctadepth-ckpt-{}.safetensors", std::process::id()));
+    let path = std::env::temp_dir().join(format!("ctadepth-ckpt-{}.safetensors", std::process::id()));
     std::fs::write(&path, good_bytes(DType::F32)).unwrap();
     let result = Checkpoint::from_path(&path);
     std::fs::remove_file(&path).unwrap();
@@ -500,12 +464,7 @@ fn f32_round_trip_is_exact() {
     }
     assert_eq!(
         ckpt.keys().collect::<Vec<_>>(),
-        [
-            "enc.conv.bias",
-            "enc.conv.weight",
-            "head.fc.bias",
-            "head.fc.weight"
-        ]
+        ["enc.conv.bias", "enc.conv.weight", "head.fc.bias", "head.fc.weight"]
     );
     assert_eq!(ckpt.parameter_count(), 8 + 2 + 6 + 3);
 }
@@ -546,14 +505,10 @@ fn bn_checkpoint(var: &[f32]) -> Checkpoint {
     let tensors = vec![
         ("enc.bn.weight".to_string(), tensor(&[2], &[2.0, 0.5])),
         ("enc.bn.bias".to_string(), tensor(&[2], &[0.25, -0.75])),
-        (
-            "enc.bn.running_mean".to_string(),
-            tensor(&[2], &[1.5, -0.5]),
-        ),
+        ("enc.bn.running_mean".to_string(), tensor(&[2], &[1.5, -0.5])),
         ("enc.bn.running_var".to_string(), tensor(&[var.len()], var)),
     ];
-    Checkpoint::from_bytes(&Checkpoint::write(&ModelConfig::tiny(), &tensors, DType::F32).unwrap())
-        .unwrap()
+    Checkpoint::from_bytes(&Checkpoint::write(&ModelConfig::tiny(), &tensors, DType::F32).unwrap()).unwrap()
 }
 
 #[test]

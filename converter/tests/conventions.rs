@@ -11,7 +11,10 @@ use ndarray_npy::ReadNpyExt;
 use std::path::Path;
 
 fn npy(case: &str, name: &str) -> ArrayD<f32> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/conventions").join(case).join(format!("{name}.npy"));
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/fixtures/conventions")
+        .join(case)
+        .join(format!("{name}.npy"));
     let f = std::fs::File::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     ArrayD::<f32>::read_npy(f).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
@@ -29,7 +32,10 @@ fn vec(a: ArrayD<f32>) -> Vec<f32> {
 fn assert_close(got: &[f32], want: &[f32], tol: f32, what: &str) {
     assert_eq!(got.len(), want.len(), "{what}: length");
     for (i, (g, w)) in got.iter().zip(want).enumerate() {
-        assert!((g - w).abs() <= tol * (1.0 + w.abs()), "{what}[{i}]: got {g}, PyTorch {w}");
+        assert!(
+            (g - w).abs() <= tol * (1.0 + w.abs()),
+            "{what}[{i}]: got {g}, PyTorch {w}"
+        );
     }
 }
 
@@ -37,11 +43,23 @@ fn conv_case(prefix: &str, stride: usize, pad: (usize, usize), bias: bool) {
     let x = chw(npy("conv2d", &format!("{prefix}_x")));
     let w = npy("conv2d", &format!("{prefix}_weight"));
     let (cout, kh, kw) = (w.shape()[0], w.shape()[2], w.shape()[3]);
-    let b = if bias { vec(npy("conv2d", &format!("{prefix}_bias"))) } else { vec![0.0; cout] };
-    let g = ConvGeom { kernel: (kh, kw), stride: (stride, stride), pad };
+    let b = if bias {
+        vec(npy("conv2d", &format!("{prefix}_bias")))
+    } else {
+        vec![0.0; cout]
+    };
+    let g = ConvGeom {
+        kernel: (kh, kw),
+        stride: (stride, stride),
+        pad,
+    };
     let out = kernels::conv2d(&x.view(), &vec(w), &b, cout, g, Act::None);
     let want = npy("conv2d", &format!("{prefix}_out"));
-    assert_eq!(&out.shape()[..], &want.shape()[1..], "{prefix}: output size floor((H + 2p - k)/s) + 1");
+    assert_eq!(
+        out.shape(),
+        &want.shape()[1..],
+        "{prefix}: output size floor((H + 2p - k)/s) + 1"
+    );
     assert_close(out.as_slice().unwrap(), &vec(want), 1e-5, prefix);
 }
 
@@ -57,7 +75,10 @@ fn conv2d_is_cross_correlation_with_zero_padding() {
 fn batchnorm_folds_into_the_conv() {
     let t = |name: &str| {
         let a = npy("bn_fold", name);
-        Tensor { shape: a.shape().to_vec(), data: vec(a) }
+        Tensor {
+            shape: a.shape().to_vec(),
+            data: vec(a),
+        }
     };
     let tensors: Vec<(String, Tensor)> = ["weight", "bias", "running_mean", "running_var"]
         .iter()
@@ -69,9 +90,18 @@ fn batchnorm_folds_into_the_conv() {
     assert_close(&w.data, &vec(npy("bn_fold", "folded_weight")), 1e-6, "folded weight");
     assert_close(&b.data, &vec(npy("bn_fold", "folded_bias")), 1e-6, "folded bias");
     let x = chw(npy("bn_fold", "x"));
-    let g = ConvGeom { kernel: (3, 3), stride: (1, 1), pad: (1, 1) };
+    let g = ConvGeom {
+        kernel: (3, 3),
+        stride: (1, 1),
+        pad: (1, 1),
+    };
     let out = kernels::conv2d(&x.view(), &w.data, &b.data, w.shape[0], g, Act::None);
-    assert_close(out.as_slice().unwrap(), &vec(npy("bn_fold", "out")), 1e-5, "BN(conv(x))");
+    assert_close(
+        out.as_slice().unwrap(),
+        &vec(npy("bn_fold", "out")),
+        1e-5,
+        "BN(conv(x))",
+    );
 }
 
 #[test]
@@ -85,17 +115,36 @@ fn adaptive_avg_pool_uses_overlapping_bins() {
     let x = chw(npy("adaptive_avg_pool", "x"));
     for s in [1, 2, 3, 6] {
         let out = kernels::adaptive_avg_pool(&x.view(), s);
-        assert_close(out.as_slice().unwrap(), &vec(npy("adaptive_avg_pool", &format!("out_s{s}"))), 1e-6, "pool");
+        assert_close(
+            out.as_slice().unwrap(),
+            &vec(npy("adaptive_avg_pool", &format!("out_s{s}"))),
+            1e-6,
+            "pool",
+        );
     }
     // The spec's worked bins on 10 rows.
-    assert_eq!((0..3).map(|i| kernels::adaptive_bin(i, 10, 3)).collect::<Vec<_>>(), [(0, 4), (3, 7), (6, 10)]);
+    assert_eq!(
+        (0..3).map(|i| kernels::adaptive_bin(i, 10, 3)).collect::<Vec<_>>(),
+        [(0, 4), (3, 7), (6, 10)]
+    );
 }
 
 #[test]
 fn group_norm_biased_variance() {
     let x = chw(npy("group_norm", "x"));
-    let out = kernels::group_norm(&x.view(), 2, &vec(npy("group_norm", "weight")), &vec(npy("group_norm", "bias")), Act::None);
-    assert_close(out.as_slice().unwrap(), &vec(npy("group_norm", "out")), 1e-5, "group norm");
+    let out = kernels::group_norm(
+        &x.view(),
+        2,
+        &vec(npy("group_norm", "weight")),
+        &vec(npy("group_norm", "bias")),
+        Act::None,
+    );
+    assert_close(
+        out.as_slice().unwrap(),
+        &vec(npy("group_norm", "out")),
+        1e-5,
+        "group norm",
+    );
 }
 
 #[test]
@@ -103,7 +152,11 @@ fn layer_norm_over_channels_per_token() {
     // Tokens (1, 5, 8) -> our layout: 8 channels at 5 positions.
     let x = npy("layer_norm", "x").index_axis_move(Axis(0), 0);
     let x = Array3::from_shape_vec((8, 1, 5), x.t().iter().copied().collect()).unwrap();
-    let out = kernels::layer_norm(&x.view(), &vec(npy("layer_norm", "weight")), &vec(npy("layer_norm", "bias")));
+    let out = kernels::layer_norm(
+        &x.view(),
+        &vec(npy("layer_norm", "weight")),
+        &vec(npy("layer_norm", "bias")),
+    );
     let got: Vec<f32> = out.into_shape_with_order((8, 5)).unwrap().t().iter().copied().collect();
     assert_close(&got, &vec(npy("layer_norm", "out")), 1e-5, "layer norm");
 }
@@ -127,7 +180,12 @@ fn bilinear_resize_align_corners_false() {
 #[test]
 fn pixel_shuffle_channel_order() {
     let out = kernels::pixel_shuffle(&chw(npy("pixel_shuffle", "x")).view(), 2);
-    assert_close(out.as_slice().unwrap(), &vec(npy("pixel_shuffle", "out")), 0.0, "pixel shuffle");
+    assert_close(
+        out.as_slice().unwrap(),
+        &vec(npy("pixel_shuffle", "out")),
+        0.0,
+        "pixel shuffle",
+    );
 }
 
 #[test]
@@ -187,7 +245,11 @@ fn warp_back_projects_transforms_and_samples() {
             let g = geometry::warp_to_grid(&kf, &tr, u as u32, v as u32, inv[[0, v, u]], w as u32, h as u32);
             for a in 0..2 {
                 let want = grid[[0, v, u, a]];
-                assert!((g[a] - want).abs() <= 1e-4 * (1.0 + want.abs()), "grid ({v},{u})[{a}]: {} vs {want}", g[a]);
+                assert!(
+                    (g[a] - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                    "grid ({v},{u})[{a}]: {} vs {want}",
+                    g[a]
+                );
             }
         }
     }
@@ -210,28 +272,50 @@ fn crf_layer(x: Array3<f32>, v: Array3<f32>) -> (Array3<f32>, Array3<f32>) {
         out
     };
     let linear = |a: &ArrayView3<f32>, key: &str, cout: usize, act| {
-        let g = ConvGeom { kernel: (1, 1), stride: (1, 1), pad: (0, 0) };
-        kernels::conv2d(a, &p(&format!("{key}.weight")), &p(&format!("{key}.bias")), cout, g, act)
+        let g = ConvGeom {
+            kernel: (1, 1),
+            stride: (1, 1),
+            pad: (0, 0),
+        };
+        kernels::conv2d(
+            a,
+            &p(&format!("{key}.weight")),
+            &p(&format!("{key}.bias")),
+            cout,
+            g,
+            act,
+        )
     };
     let vp = pad(&v.view());
     let mut x = x;
     let mut after_block0 = None;
     for blk in 0..2 {
         let b = format!("blocks.{blk}");
-        let xn = kernels::layer_norm(&x.view(), &p(&format!("{b}.norm1.weight")), &p(&format!("{b}.norm1.bias")));
+        let xn = kernels::layer_norm(
+            &x.view(),
+            &p(&format!("{b}.norm1.weight")),
+            &p(&format!("{b}.norm1.bias")),
+        );
         let qk = linear(&pad(&xn.view()).view(), &format!("{b}.attn.qk"), 2 * e, Act::None);
         let table = p(&format!("{b}.attn.relative_position_bias_table"));
         let a = kernels::window_attention(&qk.view(), &vp.view(), &table, 2, 7, if blk == 1 { 3 } else { 0 });
         let a = a.slice(ndarray::s![.., ..h, ..w]).to_owned();
         x = &x + &linear(&a.view(), &format!("{b}.attn.proj"), e, Act::None);
-        let y = kernels::layer_norm(&x.view(), &p(&format!("{b}.norm2.weight")), &p(&format!("{b}.norm2.bias")));
+        let y = kernels::layer_norm(
+            &x.view(),
+            &p(&format!("{b}.norm2.weight")),
+            &p(&format!("{b}.norm2.bias")),
+        );
         let y = linear(&y.view(), &format!("{b}.mlp.fc1"), 4 * e, Act::None).mapv(kernels::gelu);
         x = &x + &linear(&y.view(), &format!("{b}.mlp.fc2"), e, Act::None);
         if blk == 0 {
             after_block0 = Some(x.clone());
         }
     }
-    (kernels::layer_norm(&x.view(), &p("norm.weight"), &p("norm.bias")), after_block0.unwrap())
+    (
+        kernels::layer_norm(&x.view(), &p("norm.weight"), &p("norm.bias")),
+        after_block0.unwrap(),
+    )
 }
 
 #[test]
@@ -243,9 +327,20 @@ fn window_attention_partition_bias_and_shift_mask() {
         let (out, block0) = crf_layer(x, v);
         // block0_out is tokens (1, H·W, E).
         let b0 = npy("window_attention", &format!("{prefix}block0_out"));
-        let got: Vec<f32> = block0.into_shape_with_order((e, h * w)).unwrap().t().iter().copied().collect();
+        let got: Vec<f32> = block0
+            .into_shape_with_order((e, h * w))
+            .unwrap()
+            .t()
+            .iter()
+            .copied()
+            .collect();
         assert_close(&got, &vec(b0), 1e-4, &format!("{prefix}W-MSA block"));
-        assert_close(out.as_slice().unwrap(), &vec(npy("window_attention", &format!("{prefix}out"))), 1e-4, &format!("{prefix}layer"));
+        assert_close(
+            out.as_slice().unwrap(),
+            &vec(npy("window_attention", &format!("{prefix}out"))),
+            1e-4,
+            &format!("{prefix}layer"),
+        );
     }
 }
 
@@ -256,9 +351,20 @@ fn sepconvgru_gate_order_and_passes() {
     let x = chw(npy("sepconvgru", "x"));
     let mut h = h0;
     for (pass, k, pad) in [(1, (1, 5), (0, 2)), (2, (5, 1), (2, 0))] {
-        let g = ConvGeom { kernel: k, stride: (1, 1), pad };
+        let g = ConvGeom {
+            kernel: k,
+            stride: (1, 1),
+            pad,
+        };
         let conv = |inp: &Array3<f32>, name: &str, act| {
-            kernels::conv2d(&inp.view(), &p(&format!("{name}{pass}.weight")), &p(&format!("{name}{pass}.bias")), 4, g, act)
+            kernels::conv2d(
+                &inp.view(),
+                &p(&format!("{name}{pass}.weight")),
+                &p(&format!("{name}{pass}.bias")),
+                4,
+                g,
+                act,
+            )
         };
         let hx = ndarray::concatenate(Axis(0), &[h.view(), x.view()]).unwrap();
         let z = conv(&hx, "convz", Act::Sigmoid);
@@ -267,7 +373,12 @@ fn sepconvgru_gate_order_and_passes() {
         let q = conv(&rhx, "convq", Act::Tanh);
         h = (1.0 - &z) * &h + &z * &q;
         if pass == 1 {
-            assert_close(h.as_slice().unwrap(), &vec(npy("sepconvgru", "h_after_horizontal")), 1e-5, "horizontal pass");
+            assert_close(
+                h.as_slice().unwrap(),
+                &vec(npy("sepconvgru", "h_after_horizontal")),
+                1e-5,
+                "horizontal pass",
+            );
         }
     }
     assert_close(h.as_slice().unwrap(), &vec(npy("sepconvgru", "out")), 1e-5, "h'");
@@ -278,7 +389,12 @@ fn convex_upsample_tap_and_mask_order() {
     let inv = chw(npy("convex_upsample", "invdepth"));
     let mask = chw(npy("convex_upsample", "mask"));
     let out = kernels::convex_upsample(&inv.view(), &mask.view(), 8);
-    assert_close(out.as_slice().unwrap(), &vec(npy("convex_upsample", "out")), 1e-5, "convex upsample");
+    assert_close(
+        out.as_slice().unwrap(),
+        &vec(npy("convex_upsample", "out")),
+        1e-5,
+        "convex upsample",
+    );
 }
 
 #[test]
@@ -296,7 +412,11 @@ fn softmax_subtracts_the_row_max() {
 #[test]
 fn cta_attention_is_scaled_single_head_with_residual() {
     let p = |n: &str| vec(npy("cta", n));
-    let one = ConvGeom { kernel: (1, 1), stride: (1, 1), pad: (0, 0) };
+    let one = ConvGeom {
+        kernel: (1, 1),
+        stride: (1, 1),
+        pad: (0, 0),
+    };
     let ctx = chw(npy("cta", "context"));
     let g = chw(npy("cta", "g"));
     let ft = chw(npy("cta", "temporal"));

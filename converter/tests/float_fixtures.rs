@@ -33,7 +33,12 @@ fn run_fixture() -> BTreeMap<String, Array3<f32>> {
         let a = read(&dir.join(format!("frame{o}.npy")));
         frames.insert(*o, a.into_dimensionality().unwrap());
     }
-    model.run(&FloatInputs { frames, intrinsics: intrinsics(&dir) }).unwrap()
+    model
+        .run(&FloatInputs {
+            frames,
+            intrinsics: intrinsics(&dir),
+        })
+        .unwrap()
 }
 
 fn rel_l2(a: &[f32], b: &[f32]) -> f64 {

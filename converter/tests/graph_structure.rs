@@ -22,10 +22,22 @@ fn paper_macs_match_the_spec_budget() {
     assert!(close(gmac(&rows, "mae"), 87.19, 0.01), "mae {}", gmac(&rows, "mae"));
     assert!(close(gmac(&rows, "depth_head"), 0.71, 0.01));
     assert!(close(gmac(&rows, "pose_head"), 4.35, 0.01));
-    assert!(close(gmac(&rows, "context"), 12.30 + 26.05, 0.01), "context {}", gmac(&rows, "context"));
+    assert!(
+        close(gmac(&rows, "context"), 12.30 + 26.05, 0.01),
+        "context {}",
+        gmac(&rows, "context")
+    );
     assert!(close(gmac(&rows, "lge"), 4.73, 0.01));
-    assert!(close(gmac(&rows, "refine_depth"), 135.38, 0.01), "depth {}", gmac(&rows, "refine_depth"));
-    assert!(close(gmac(&rows, "refine_pose"), 273.94, 0.01), "pose {}", gmac(&rows, "refine_pose"));
+    assert!(
+        close(gmac(&rows, "refine_depth"), 135.38, 0.01),
+        "depth {}",
+        gmac(&rows, "refine_depth")
+    );
+    assert!(
+        close(gmac(&rows, "refine_pose"), 273.94, 0.01),
+        "pose {}",
+        gmac(&rows, "refine_pose")
+    );
     assert!(close(total, 555.8, 0.01), "total {total}");
 }
 
@@ -50,9 +62,20 @@ fn schedule_is_unrolled_stage_by_stage() {
     let gru_updates = g.nodes.iter().filter(|n| n.op == Op::GruUpdate).count();
     // 2 passes per GRU step; 12 depth steps + 2 frames x 12 pose steps.
     assert_eq!(gru_updates, 2 * (12 + 24));
-    let attn = g.nodes.iter().filter(|n| matches!(n.op, Op::AttentionMatrix { .. })).count();
+    let attn = g
+        .nodes
+        .iter()
+        .filter(|n| matches!(n.op, Op::AttentionMatrix { .. }))
+        .count();
     assert_eq!(attn, 3, "A_d and one A_p per refined frame, computed once");
-    for name in ["init/invdepth", "init/pose-2", "stage3/pose1", "final/depth", "frame-2/e4", "frame1/feat"] {
+    for name in [
+        "init/invdepth",
+        "init/pose-2",
+        "stage3/pose1",
+        "final/depth",
+        "frame-2/e4",
+        "frame1/feat",
+    ] {
         assert!(g.output(name).is_some(), "{name}");
     }
     assert!(g.output("stage4/invdepth").is_none());
@@ -66,6 +89,9 @@ fn other_offset_lists_build() {
     cfg.validate().unwrap();
     let g = build(&cfg);
     assert!(g.output("frame-3/feat").is_some());
-    assert!(g.output("context/pose-3_h0").is_none(), "LGE-only frames get no pose context");
+    assert!(
+        g.output("context/pose-3_h0").is_none(),
+        "LGE-only frames get no pose context"
+    );
     assert!(g.output("stage1/pose-1").is_some());
 }

@@ -125,16 +125,31 @@ impl ModelConfig {
             "width",
             "must be a positive multiple of 32",
         )?;
-        check(self.resnet_widths.iter().all(|&w| w > 0), "resnet_widths", "every width must be > 0")?;
+        check(
+            self.resnet_widths.iter().all(|&w| w > 0),
+            "resnet_widths",
+            "every width must be > 0",
+        )?;
         check(
             self.ppm_channels > 0 && self.ppm_channels.is_multiple_of(2),
             "ppm_channels",
             "must be positive and even (GroupNorm uses ppm_channels / 2 groups)",
         )?;
-        check(self.mae_dims.iter().all(|&w| w > 0), "mae_dims", "every width must be > 0")?;
-        check(self.mae_heads.iter().all(|&h| h > 0), "mae_heads", "every head count must be > 0")?;
         check(
-            self.mae_dims.iter().zip(self.mae_heads.iter()).all(|(d, h)| d.is_multiple_of(*h)),
+            self.mae_dims.iter().all(|&w| w > 0),
+            "mae_dims",
+            "every width must be > 0",
+        )?;
+        check(
+            self.mae_heads.iter().all(|&h| h > 0),
+            "mae_heads",
+            "every head count must be > 0",
+        )?;
+        check(
+            self.mae_dims
+                .iter()
+                .zip(self.mae_heads.iter())
+                .all(|(d, h)| d.is_multiple_of(*h)),
             "mae_heads",
             "each attention width must be divisible by its head count",
         )?;
@@ -173,8 +188,16 @@ impl ModelConfig {
         )?;
         check_offsets(&self.refine_offsets, "refine_offsets")?;
         check_offsets(&self.lge_offsets, "lge_offsets")?;
-        check(!self.refine_offsets.is_empty(), "refine_offsets", "must list at least one frame")?;
-        let extra = self.lge_offsets.iter().filter(|o| !self.refine_offsets.contains(o)).count();
+        check(
+            !self.refine_offsets.is_empty(),
+            "refine_offsets",
+            "must list at least one frame",
+        )?;
+        let extra = self
+            .lge_offsets
+            .iter()
+            .filter(|o| !self.refine_offsets.contains(o))
+            .count();
         check(
             self.refine_offsets.len() + extra <= MAX_OFFSETS,
             "lge_offsets",

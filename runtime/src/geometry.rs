@@ -24,7 +24,12 @@ pub struct Intrinsics {
 impl Intrinsics {
     /// Intrinsics from `[fx, fy, cx, cy]`.
     pub fn from_array(k: [f32; 4]) -> Self {
-        Self { fx: k[0], fy: k[1], cx: k[2], cy: k[3] }
+        Self {
+            fx: k[0],
+            fy: k[1],
+            cx: k[2],
+            cy: k[3],
+        }
     }
 
     /// `[fx, fy, cx, cy]`.
@@ -43,7 +48,12 @@ impl Intrinsics {
     pub fn resized(self, from: (u32, u32), to: (u32, u32)) -> Self {
         let sx = to.0 as f32 / from.0 as f32;
         let sy = to.1 as f32 / from.1 as f32;
-        Self { fx: self.fx * sx, fy: self.fy * sy, cx: self.cx * sx, cy: self.cy * sy }
+        Self {
+            fx: self.fx * sx,
+            fy: self.fy * sy,
+            cx: self.cx * sx,
+            cy: self.cy * sy,
+        }
     }
 
     /// Intrinsics of the feature grid `stride` times coarser than the network input, with the
@@ -91,7 +101,11 @@ pub const MIN_INVERSE_DEPTH: f32 = 1e-6;
 /// `1 / max(inv, 1e-6)`, and 0 where `inv <= 0` (or is NaN).
 pub fn depth_from_inverse(inv: f32) -> f32 {
     if inv > 0.0 {
-        1.0 / if inv < MIN_INVERSE_DEPTH { MIN_INVERSE_DEPTH } else { inv }
+        1.0 / if inv < MIN_INVERSE_DEPTH {
+            MIN_INVERSE_DEPTH
+        } else {
+            inv
+        }
     } else {
         0.0
     }
@@ -137,7 +151,10 @@ pub fn euler_to_rotation(rx: f32, ry: f32, rz: f32) -> [[f32; 3]; 3] {
 impl RigidTransform {
     /// The transform of a pose 6-vector `[t_x, t_y, t_z, r_x, r_y, r_z]`.
     pub fn from_pose(pose: &[f32; 6]) -> Self {
-        Self { r: euler_to_rotation(pose[3], pose[4], pose[5]), t: [pose[0], pose[1], pose[2]] }
+        Self {
+            r: euler_to_rotation(pose[3], pose[4], pose[5]),
+            t: [pose[0], pose[1], pose[2]],
+        }
     }
 
     /// `R p + t`.

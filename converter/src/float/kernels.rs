@@ -44,7 +44,16 @@ pub fn activate(x: &mut [f32], act: Act) {
 
 /// `c (m x n) = a (m x k) · b (k x n)` with explicit strides (row stride, column stride).
 #[allow(clippy::too_many_arguments)]
-fn sgemm(m: usize, k: usize, n: usize, a: &[f32], a_strides: (isize, isize), b: &[f32], b_strides: (isize, isize), c: &mut [f32]) {
+fn sgemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    a_strides: (isize, isize),
+    b: &[f32],
+    b_strides: (isize, isize),
+    c: &mut [f32],
+) {
     assert!(c.len() >= m * n);
     // SAFETY: the callers size `a`, `b` and `c` for the given dimensions and strides (checked by
     // the asserts at each call site); matrixmultiply reads a and b and writes c only inside them.
@@ -193,7 +202,8 @@ pub fn group_norm(x: &ArrayView3<f32>, groups: usize, gamma: &[f32], beta: &[f32
         let inv = 1.0 / (var + NORM_EPS).sqrt();
         for ci in g * per..(g + 1) * per {
             let (ga, be) = (gamma[ci] as f64, beta[ci] as f64);
-            out.slice_mut(s![ci, .., ..]).mapv_inplace(|v| (((v as f64 - mean) * inv) * ga + be) as f32);
+            out.slice_mut(s![ci, .., ..])
+                .mapv_inplace(|v| (((v as f64 - mean) * inv) * ga + be) as f32);
         }
     }
     activate(out.as_slice_mut().expect("owned"), act);
@@ -263,7 +273,14 @@ pub fn pixel_shuffle(x: &ArrayView3<f32>, f: usize) -> Array3<f32> {
 
 /// Swin / NeWCRFs window attention over padded maps (see `Op::WindowAttention`).
 /// `table` is the relative-position bias `[(2w−1)², heads]` row-major.
-pub fn window_attention(qk: &ArrayView3<f32>, v: &ArrayView3<f32>, table: &[f32], heads: usize, win: usize, shift: usize) -> Array3<f32> {
+pub fn window_attention(
+    qk: &ArrayView3<f32>,
+    v: &ArrayView3<f32>,
+    table: &[f32],
+    heads: usize,
+    win: usize,
+    shift: usize,
+) -> Array3<f32> {
     let (e, hp, wp) = v.dim();
     let hd = e / heads;
     let scale = (hd as f32).powf(-0.5);
@@ -291,8 +308,9 @@ pub fn window_attention(qk: &ArrayView3<f32>, v: &ArrayView3<f32>, table: &[f32]
             let pos: Vec<(usize, usize)> = (0..n)
                 .map(|t| ((wy * win + t / win + shift) % hp, (wx * win + t % win + shift) % wp))
                 .collect();
-            let reg: Vec<usize> =
-                (0..n).map(|t| region(wy * win + t / win, hp) * 3 + region(wx * win + t % win, wp)).collect();
+            let reg: Vec<usize> = (0..n)
+                .map(|t| region(wy * win + t / win, hp) * 3 + region(wx * win + t % win, wp))
+                .collect();
             for h in 0..heads {
                 for (t, &(y, x)) in pos.iter().enumerate() {
                     for d in 0..hd {
@@ -368,7 +386,13 @@ pub fn sample_bilinear_zeros(feat: &ArrayView3<f32>, px: f32, py: f32) -> Vec<f3
 
 /// Warps `feat` (neighbour) into the reference grid with inverse depth `inv`, the pose and the
 /// network-input intrinsics (spec 5.5; `grid_sample` bilinear, zeros, align_corners True).
-pub fn warp(feat: &ArrayView3<f32>, inv: &ArrayView3<f32>, pose: [f32; 6], intrinsics: Intrinsics, stride: usize) -> Array3<f32> {
+pub fn warp(
+    feat: &ArrayView3<f32>,
+    inv: &ArrayView3<f32>,
+    pose: [f32; 6],
+    intrinsics: Intrinsics,
+    stride: usize,
+) -> Array3<f32> {
     let (c, h, w) = feat.dim();
     let k = intrinsics.feature_grid(stride as u32);
     let t = RigidTransform::from_pose(&pose);
@@ -425,7 +449,9 @@ pub fn convex_upsample(inv: &ArrayView3<f32>, mask: &ArrayView3<f32>, f: usize) 
     };
     for y in 0..h {
         for x in 0..w {
-            let nb: Vec<f32> = (0..9).map(|k| tap(y as isize + k / 3 - 1, x as isize + k % 3 - 1)).collect();
+            let nb: Vec<f32> = (0..9)
+                .map(|k| tap(y as isize + k / 3 - 1, x as isize + k % 3 - 1))
+                .collect();
             for a in 0..f {
                 for b in 0..f {
                     let mut w: [f32; 9] = std::array::from_fn(|k| mask[[k * f * f + a * f + b, y, x]]);

@@ -79,7 +79,11 @@ impl FloatModel {
             match &node.op {
                 Op::Conv(c) if !convs.contains_key(&c.key) => {
                     let w = ckpt.get(&format!("{}.weight", c.key))?;
-                    let b = if c.bias { Some(ckpt.get(&format!("{}.bias", c.key))?) } else { None };
+                    let b = if c.bias {
+                        Some(ckpt.get(&format!("{}.bias", c.key))?)
+                    } else {
+                        None
+                    };
                     let (weight, bias) = match &c.bn {
                         Some(bn) => {
                             let (w, b) = fold_batchnorm(w, b, bn, ckpt)?;
@@ -125,7 +129,11 @@ impl FloatModel {
                 let (c, h, w) = frame.dim();
                 let shape = self.graph.tensors[t.0].shape;
                 if [c, h, w] != shape {
-                    return Err(RunError::FrameShape { offset: *o, expected: shape, found: [c, h, w] });
+                    return Err(RunError::FrameShape {
+                        offset: *o,
+                        expected: shape,
+                        found: [c, h, w],
+                    });
                 }
             }
         }
@@ -157,7 +165,12 @@ impl FloatModel {
         let mut values: Vec<Option<Array3<f32>>> = vec![None; g.tensors.len()];
         for (i, node) in g.nodes.iter().enumerate() {
             let out = if let Op::Input = node.op {
-                let gi = g.inputs.iter().find(|(_, t)| *t == node.output).expect("input registered").0;
+                let gi = g
+                    .inputs
+                    .iter()
+                    .find(|(_, t)| *t == node.output)
+                    .expect("input registered")
+                    .0;
                 match gi {
                     GraphInput::Frame(o) => inputs.frames[&o].clone(),
                     GraphInput::Intrinsics => Array3::from_shape_vec((4, 1, 1), inputs.intrinsics.to_vec()).expect("4"),
@@ -166,7 +179,12 @@ impl FloatModel {
                 let ins: Vec<ArrayView3<f32>> = node
                     .inputs
                     .iter()
-                    .map(|t| values[t.0].as_ref().expect("graph order: input computed before use").view())
+                    .map(|t| {
+                        values[t.0]
+                            .as_ref()
+                            .expect("graph order: input computed before use")
+                            .view()
+                    })
                     .collect();
                 self.eval(node, &ins)
             };
@@ -184,7 +202,10 @@ impl FloatModel {
                 }
             }
         }
-        Ok(g.outputs.iter().map(|(name, t)| (name.clone(), values[t.0].clone().expect("output computed"))).collect())
+        Ok(g.outputs
+            .iter()
+            .map(|(name, t)| (name.clone(), values[t.0].clone().expect("output computed")))
+            .collect())
     }
 
     fn eval(&self, node: &Node, ins: &[ArrayView3<f32>]) -> Array3<f32> {
@@ -196,7 +217,11 @@ impl FloatModel {
             Op::Zeros => Array3::zeros((c, h, w)),
             Op::Conv(spec) => {
                 let wts = &self.convs[&spec.key];
-                let geom = ConvGeom { kernel: spec.kernel, stride: spec.stride, pad: spec.pad };
+                let geom = ConvGeom {
+                    kernel: spec.kernel,
+                    stride: spec.stride,
+                    pad: spec.pad,
+                };
                 kernels::conv2d(&ins[0], &wts.weight, &wts.bias, spec.cout, geom, spec.act)
             }
             Op::MaxPool { kernel, stride, pad } => kernels::max_pool(&ins[0], *kernel, *stride, *pad),
@@ -238,12 +263,19 @@ impl FloatModel {
             Op::GruUpdate => {
                 let (hh, z, q) = (&ins[0], &ins[1], &ins[2]);
                 let mut out = Array3::zeros((c, h, w));
-                ndarray::Zip::from(&mut out).and(hh).and(z).and(q).for_each(|o, &h, &z, &q| *o = (1.0 - z) * h + z * q);
+                ndarray::Zip::from(&mut out)
+                    .and(hh)
+                    .and(z)
+                    .and(q)
+                    .for_each(|o, &h, &z, &q| *o = (1.0 - z) * h + z * q);
                 out
             }
-            Op::WindowAttention { bias_key, heads, window, shift } => {
-                kernels::window_attention(&ins[0], &ins[1], vec(bias_key), *heads, *window, *shift)
-            }
+            Op::WindowAttention {
+                bias_key,
+                heads,
+                window,
+                shift,
+            } => kernels::window_attention(&ins[0], &ins[1], vec(bias_key), *heads, *window, *shift),
             Op::PoseMean => kernels::pose_mean(&ins[0]),
             Op::Broadcast => {
                 let src = &ins[0];
@@ -258,7 +290,10 @@ impl FloatModel {
                 let n = (ins.len() - 1) as f32;
                 let mut out = Array3::zeros((c, h, w));
                 for warped in &ins[1..] {
-                    ndarray::Zip::from(&mut out).and(&ins[0]).and(warped).for_each(|o, &r, &x| *o += (r - x) * (r - x));
+                    ndarray::Zip::from(&mut out)
+                        .and(&ins[0])
+                        .and(warped)
+                        .for_each(|o, &r, &x| *o += (r - x) * (r - x));
                 }
                 out.mapv_inplace(|v| v / n);
                 out

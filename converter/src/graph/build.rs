@@ -38,7 +38,14 @@ struct Conv {
 impl Conv {
     /// `k`x`k`, stride 1, "same" padding, with bias.
     fn same(cout: usize, k: usize, act: Act) -> Self {
-        Self { cout, k: (k, k), stride: 1, pad: (k / 2, k / 2), bias: true, act }
+        Self {
+            cout,
+            k: (k, k),
+            stride: 1,
+            pad: (k / 2, k / 2),
+            bias: true,
+            act,
+        }
     }
 }
 
@@ -78,9 +85,17 @@ impl<'c> Builder<'c> {
 
     fn node(&mut self, name: String, op: Op, inputs: &[TensorId], shape: Shape) -> TensorId {
         let output = TensorId(self.g.tensors.len());
-        debug_assert!(!self.g.tensors.iter().any(|t| t.name == name), "duplicate tensor {name}");
+        debug_assert!(
+            !self.g.tensors.iter().any(|t| t.name == name),
+            "duplicate tensor {name}"
+        );
         self.g.tensors.push(TensorInfo { name, shape });
-        self.g.nodes.push(Node { op, inputs: inputs.to_vec(), output, module: self.module });
+        self.g.nodes.push(Node {
+            op,
+            inputs: inputs.to_vec(),
+            output,
+            module: self.module,
+        });
         output
     }
 
@@ -142,7 +157,14 @@ impl<'c> Builder<'c> {
 
     /// A per-token `nn.Linear` (weight `[out, in]`), run as a 1x1 conv.
     fn linear(&mut self, name: String, x: TensorId, key: &str, cout: usize, act: Act) -> TensorId {
-        let c = Conv { cout, k: (1, 1), stride: 1, pad: (0, 0), bias: true, act };
+        let c = Conv {
+            cout,
+            k: (1, 1),
+            stride: 1,
+            pad: (0, 0),
+            bias: true,
+            act,
+        };
         self.conv_impl(name, x, key, c, None, true)
     }
 
@@ -206,8 +228,10 @@ impl<'c> Builder<'c> {
         self.g.inputs.push((GraphInput::Intrinsics, intrinsics));
 
         self.module = "mae";
-        let feats: HashMap<i32, TensorId> =
-            offsets.iter().map(|&o| (o, self.mae(&format!("frame{}", off(o)), frames[&o]))).collect();
+        let feats: HashMap<i32, TensorId> = offsets
+            .iter()
+            .map(|&o| (o, self.mae(&format!("frame{}", off(o)), frames[&o])))
+            .collect();
         let f_ref = feats[&0];
 
         self.module = "depth_head";
@@ -270,7 +294,15 @@ impl<'c> Builder<'c> {
             poses: pose0,
             h_p,
         };
-        let ctx = RefineContext { f_ref, feats: &feats, intrinsics, c_d, c_p: &c_p, a_d, a_p: &a_p };
+        let ctx = RefineContext {
+            f_ref,
+            feats: &feats,
+            intrinsics,
+            c_d,
+            c_p: &c_p,
+            a_d,
+            a_p: &a_p,
+        };
         for s in 1..=cfg.stages as usize {
             let stage_start_inv = state.inv;
             self.module = "refine_depth";
@@ -310,12 +342,45 @@ impl<'c> Builder<'c> {
     /// ResNet18 BasicBlock (torchvision): conv-bn-relu, conv-bn, + identity/downsample, relu.
     fn basic_block(&mut self, name: &str, x: TensorId, key: &str, cout: usize, stride: usize) -> TensorId {
         let cin = self.shape(x)[0];
-        let c1 = Conv { cout, k: (3, 3), stride, pad: (1, 1), bias: false, act: Act::Relu };
-        let y = self.conv_bn(format!("{name}.conv1"), x, &format!("{key}.conv1"), &format!("{key}.bn1"), c1);
-        let c2 = Conv { cout, k: (3, 3), stride: 1, pad: (1, 1), bias: false, act: Act::None };
-        let y = self.conv_bn(format!("{name}.conv2"), y, &format!("{key}.conv2"), &format!("{key}.bn2"), c2);
+        let c1 = Conv {
+            cout,
+            k: (3, 3),
+            stride,
+            pad: (1, 1),
+            bias: false,
+            act: Act::Relu,
+        };
+        let y = self.conv_bn(
+            format!("{name}.conv1"),
+            x,
+            &format!("{key}.conv1"),
+            &format!("{key}.bn1"),
+            c1,
+        );
+        let c2 = Conv {
+            cout,
+            k: (3, 3),
+            stride: 1,
+            pad: (1, 1),
+            bias: false,
+            act: Act::None,
+        };
+        let y = self.conv_bn(
+            format!("{name}.conv2"),
+            y,
+            &format!("{key}.conv2"),
+            &format!("{key}.bn2"),
+            c2,
+        );
         let identity = if stride != 1 || cin != cout {
-            let cd = Conv { cout, k: (1, 1), stride, pad: (0, 0), bias: false, act: Act::None };
+            let cd = Conv {
+                cout,
+                k: (1, 1),
+                stride,
+                pad: (0, 0),
+                bias: false,
+                act: Act::None,
+            };
             let (k, bn) = (format!("{key}.downsample.0"), format!("{key}.downsample.1"));
             self.conv_bn(format!("{name}.downsample"), x, &k, &bn, cd)
         } else {
@@ -327,18 +392,40 @@ impl<'c> Builder<'c> {
     /// ResNet18 stem and layers 1..=`layers`; returns every layer's output.
     fn resnet(&mut self, name: &str, x: TensorId, key: &str, layers: usize) -> Vec<TensorId> {
         let widths = self.cfg.resnet_widths;
-        let stem = Conv { cout: widths[0] as usize, k: (7, 7), stride: 2, pad: (3, 3), bias: false, act: Act::Relu };
-        let x = self.conv_bn(format!("{name}/conv1"), x, &format!("{key}conv1"), &format!("{key}bn1"), stem);
+        let stem = Conv {
+            cout: widths[0] as usize,
+            k: (7, 7),
+            stride: 2,
+            pad: (3, 3),
+            bias: false,
+            act: Act::Relu,
+        };
+        let x = self.conv_bn(
+            format!("{name}/conv1"),
+            x,
+            &format!("{key}conv1"),
+            &format!("{key}bn1"),
+            stem,
+        );
         let [c, h, w] = self.shape(x);
-        let pool = Op::MaxPool { kernel: 3, stride: 2, pad: 1 };
-        let mut x = self.node(format!("{name}/maxpool"), pool, &[x], [c, (h - 1) / 2 + 1, (w - 1) / 2 + 1]);
+        let pool = Op::MaxPool {
+            kernel: 3,
+            stride: 2,
+            pad: 1,
+        };
+        let mut x = self.node(
+            format!("{name}/maxpool"),
+            pool,
+            &[x],
+            [c, (h - 1) / 2 + 1, (w - 1) / 2 + 1],
+        );
         let mut levels = Vec::new();
-        for l in 0..layers {
+        for (l, &width) in widths.iter().take(layers).enumerate() {
             let stride = if l == 0 { 1 } else { 2 };
             for blk in 0..2 {
                 let k = format!("{key}layer{}.{blk}", l + 1);
                 let s = if blk == 0 { stride } else { 1 };
-                x = self.basic_block(&format!("{name}/layer{}.{blk}", l + 1), x, &k, widths[l] as usize, s);
+                x = self.basic_block(&format!("{name}/layer{}.{blk}", l + 1), x, &k, width as usize, s);
             }
             levels.push(x);
         }
@@ -359,12 +446,24 @@ impl<'c> Builder<'c> {
             self.dump(format!("{frame}/crf{l}"), out);
             v = if l > 0 {
                 let [c, h, w] = self.shape(out);
-                self.node(format!("{frame}/crf{l}.shuffle"), Op::PixelShuffle { factor: 2 }, &[out], [c / 4, 2 * h, 2 * w])
+                self.node(
+                    format!("{frame}/crf{l}.shuffle"),
+                    Op::PixelShuffle { factor: 2 },
+                    &[out],
+                    [c / 4, 2 * h, 2 * w],
+                )
             } else {
                 out
             };
         }
-        let c = Conv { cout: self.cfg.feature_dim as usize, k: (3, 3), stride: 2, pad: (1, 1), bias: true, act: Act::None };
+        let c = Conv {
+            cout: self.cfg.feature_dim as usize,
+            k: (3, 3),
+            stride: 2,
+            pad: (1, 1),
+            bias: true,
+            act: Act::None,
+        };
         let f = self.conv(format!("{frame}/feat"), v, "mae.out_conv", c);
         self.dump(format!("{frame}/feat"), f);
         f
@@ -378,9 +477,21 @@ impl<'c> Builder<'c> {
         for (i, &s) in PPM_POOL_SIZES.iter().enumerate() {
             let s = s as usize;
             let name = format!("{frame}/ppm.b{i}");
-            let pooled = self.node(format!("{name}.pool"), Op::AdaptiveAvgPool { size: s }, &[e4], [cin, s, s]);
+            let pooled = self.node(
+                format!("{name}.pool"),
+                Op::AdaptiveAvgPool { size: s },
+                &[e4],
+                [cin, s, s],
+            );
             let key = format!("mae.ppm.branches.{i}");
-            let c = Conv { cout: cp, k: (1, 1), stride: 1, pad: (0, 0), bias: false, act: Act::Relu };
+            let c = Conv {
+                cout: cp,
+                k: (1, 1),
+                stride: 1,
+                pad: (0, 0),
+                bias: false,
+                act: Act::Relu,
+            };
             let y = if i == 0 {
                 // GroupNorm cannot be folded: plain conv, then GN + ReLU.
                 let c = Conv { act: Act::None, ..c };
@@ -388,16 +499,39 @@ impl<'c> Builder<'c> {
                 let nk = format!("{key}.norm");
                 self.param(format!("{nk}.weight"), vec![cp]);
                 self.param(format!("{nk}.bias"), vec![cp]);
-                let gn = Op::GroupNorm { key: nk, groups: cp / 2, act: Act::Relu };
+                let gn = Op::GroupNorm {
+                    key: nk,
+                    groups: cp / 2,
+                    act: Act::Relu,
+                };
                 self.unary(format!("{name}.norm"), gn, y)
             } else {
-                self.conv_bn(format!("{name}.conv"), pooled, &format!("{key}.conv"), &format!("{key}.norm"), c)
+                self.conv_bn(
+                    format!("{name}.conv"),
+                    pooled,
+                    &format!("{key}.conv"),
+                    &format!("{key}.norm"),
+                    c,
+                )
             };
             cat.push(self.node(format!("{name}.up"), Op::ResizeBilinear, &[y], [cp, h, w]));
         }
         let cat = self.concat(format!("{frame}/ppm.cat"), &cat);
-        let c = Conv { cout: cp, k: (3, 3), stride: 1, pad: (1, 1), bias: false, act: Act::Relu };
-        self.conv_bn(format!("{frame}/ppm"), cat, "mae.ppm.bottleneck.conv", "mae.ppm.bottleneck.norm", c)
+        let c = Conv {
+            cout: cp,
+            k: (3, 3),
+            stride: 1,
+            pad: (1, 1),
+            bias: false,
+            act: Act::Relu,
+        };
+        self.conv_bn(
+            format!("{frame}/ppm"),
+            cat,
+            "mae.ppm.bottleneck.conv",
+            "mae.ppm.bottleneck.norm",
+            c,
+        )
     }
 
     /// One NeWCRFs attention layer: optional projections, W-MSA + SW-MSA blocks, final LayerNorm.
@@ -409,11 +543,21 @@ impl<'c> Builder<'c> {
         let key = format!("mae.crf{level}");
         let mut x = x;
         if self.shape(x)[0] != e {
-            x = self.conv(format!("{name}.proj_x"), x, &format!("{key}.proj_x"), Conv::same(e, 3, Act::None));
+            x = self.conv(
+                format!("{name}.proj_x"),
+                x,
+                &format!("{key}.proj_x"),
+                Conv::same(e, 3, Act::None),
+            );
         }
         let mut v = v;
         if self.shape(v)[0] != e {
-            v = self.conv(format!("{name}.proj_v"), v, &format!("{key}.proj_v"), Conv::same(e, 3, Act::None));
+            v = self.conv(
+                format!("{name}.proj_v"),
+                v,
+                &format!("{key}.proj_v"),
+                Conv::same(e, 3, Act::None),
+            );
         }
         let [_, h, w] = self.shape(x);
         let (hp, wp) = (h.div_ceil(win) * win, w.div_ceil(win) * win);
@@ -427,7 +571,12 @@ impl<'c> Builder<'c> {
             let table = format!("{bk}.attn.relative_position_bias_table");
             self.param(table.clone(), vec![(2 * win - 1) * (2 * win - 1), heads]);
             let shift = if blk == 1 { win / 2 } else { 0 };
-            let op = Op::WindowAttention { bias_key: table, heads, window: win, shift };
+            let op = Op::WindowAttention {
+                bias_key: table,
+                heads,
+                window: win,
+                shift,
+            };
             let a = self.node(format!("{bn}.attn"), op, &[qk, vp], [e, hp, wp]);
             let a = self.node(format!("{bn}.crop"), Op::Crop, &[a], [e, h, w]);
             let a = self.linear(format!("{bn}.proj"), a, &format!("{bk}.attn.proj"), e, Act::None);
@@ -444,8 +593,18 @@ impl<'c> Builder<'c> {
 
     /// DRO PoseHead: conv-relu-conv, mean over H, W, rotation × 0.01.
     fn pose_head(&mut self, name: &str, x: TensorId, key: &str, hidden: usize) -> TensorId {
-        let y = self.conv(format!("{name}.conv1"), x, &format!("{key}.conv1_pose"), Conv::same(hidden, 3, Act::Relu));
-        let y = self.conv(format!("{name}.conv2"), y, &format!("{key}.conv2_pose"), Conv::same(6, 3, Act::None));
+        let y = self.conv(
+            format!("{name}.conv1"),
+            x,
+            &format!("{key}.conv1_pose"),
+            Conv::same(hidden, 3, Act::Relu),
+        );
+        let y = self.conv(
+            format!("{name}.conv2"),
+            y,
+            &format!("{key}.conv2_pose"),
+            Conv::same(6, 3, Act::None),
+        );
         self.node(format!("{name}.mean"), Op::PoseMean, &[y], [6, 1, 1])
     }
 
@@ -457,12 +616,22 @@ impl<'c> Builder<'c> {
         let c3 = self.shape(l[2])[0];
         let up = self.node(format!("{name}/up"), Op::ResizeBilinear, &[l[2]], [c3, h2, w2]);
         let u = cfg.cnet_up_dim as usize;
-        let y = self.conv(format!("{name}/upconv1"), up, &format!("{key}.upconv1.0"), Conv::same(u, 3, Act::Relu));
+        let y = self.conv(
+            format!("{name}/upconv1"),
+            up,
+            &format!("{key}.upconv1.0"),
+            Conv::same(u, 3, Act::Relu),
+        );
         let cat = self.concat(format!("{name}/fusion_in"), &[y, l[1]]);
         let fk = format!("{key}.upconv1_fusion.0");
         let y = self.conv(format!("{name}/fusion"), cat, &fk, Conv::same(u, 3, Act::Relu));
         let (hd, cd) = (cfg.hidden_dim as usize, cfg.context_dim as usize);
-        let out = self.conv(format!("{name}/out"), y, &format!("{key}.out_conv"), Conv::same(hd + cd, 3, Act::None));
+        let out = self.conv(
+            format!("{name}/out"),
+            y,
+            &format!("{key}.out_conv"),
+            Conv::same(hd + cd, 3, Act::None),
+        );
         let hs = self.slice(format!("{name}/h0.pre"), out, 0, hd);
         let h0 = self.unary(format!("{name}_h0"), Op::Activation(Act::Tanh), hs);
         let cs = self.slice(format!("{name}/inp.pre"), out, hd, cd);
@@ -473,11 +642,19 @@ impl<'c> Builder<'c> {
     }
 
     /// `(F_r − warp(F_i))²` averaged over the given neighbour frames.
-    fn cost(&mut self, name: &str, f_ref: TensorId, warps: &[(TensorId, TensorId, TensorId)], intr: TensorId) -> TensorId {
+    fn cost(
+        &mut self,
+        name: &str,
+        f_ref: TensorId,
+        warps: &[(TensorId, TensorId, TensorId)],
+        intr: TensorId,
+    ) -> TensorId {
         let mut ins = vec![f_ref];
         for (i, &(feat, inv, pose)) in warps.iter().enumerate() {
             let s = self.shape(feat);
-            let op = Op::Warp { stride: FEATURE_STRIDE as usize };
+            let op = Op::Warp {
+                stride: FEATURE_STRIDE as usize,
+            };
             ins.push(self.node(format!("{name}.warp{i}"), op, &[feat, inv, pose, intr], s));
         }
         let s = self.shape(f_ref);
@@ -487,12 +664,30 @@ impl<'c> Builder<'c> {
     /// DRO temporal extractor: 1x1 conv + ReLU, 3x3 conv + ReLU.
     fn temporal(&mut self, name: &str, x: TensorId, key: &str) -> TensorId {
         let m = self.cfg.motion_dim as usize;
-        let y = self.conv(format!("{name}.c1"), x, &format!("{key}.convc1"), Conv::same(m, 1, Act::Relu));
-        self.conv(format!("{name}.c2"), y, &format!("{key}.convc2"), Conv::same(m, 3, Act::Relu))
+        let y = self.conv(
+            format!("{name}.c1"),
+            x,
+            &format!("{key}.convc1"),
+            Conv::same(m, 1, Act::Relu),
+        );
+        self.conv(
+            format!("{name}.c2"),
+            y,
+            &format!("{key}.convc2"),
+            Conv::same(m, 3, Act::Relu),
+        )
     }
 
     /// LGE φ_j from the initial depth and pose of frame `o`.
-    fn lge(&mut self, o: i32, f_ref: TensorId, feat: TensorId, inv0: TensorId, pose0: TensorId, intr: TensorId) -> TensorId {
+    fn lge(
+        &mut self,
+        o: i32,
+        f_ref: TensorId,
+        feat: TensorId,
+        inv0: TensorId,
+        pose0: TensorId,
+        intr: TensorId,
+    ) -> TensorId {
         let name = format!("lge/phi{}", off(o));
         let c = self.cost(&format!("{name}.cost"), f_ref, &[(feat, inv0, pose0)], intr);
         let t = self.temporal(&format!("{name}.te"), c, "lge");
@@ -506,19 +701,39 @@ impl<'c> Builder<'c> {
     /// CTA's fixed attention `softmax((θ(F^c)+G)·(φ(F^c)+G)ᵀ / sqrt(dqk))`.
     fn attention_matrix(&mut self, name: &str, ctx: TensorId, g: TensorId, key: &str) -> TensorId {
         let d = self.cfg.dqk as usize;
-        let q = self.conv(format!("{name}/theta"), ctx, &format!("{key}.theta"), Conv::same(d, 1, Act::None));
+        let q = self.conv(
+            format!("{name}/theta"),
+            ctx,
+            &format!("{key}.theta"),
+            Conv::same(d, 1, Act::None),
+        );
         let q = self.add(format!("{name}/q"), q, g, Act::None);
-        let k = self.conv(format!("{name}/phi"), ctx, &format!("{key}.phi"), Conv::same(d, 1, Act::None));
+        let k = self.conv(
+            format!("{name}/phi"),
+            ctx,
+            &format!("{key}.phi"),
+            Conv::same(d, 1, Act::None),
+        );
         let k = self.add(format!("{name}/k"), k, g, Act::None);
         let [_, h, w] = self.shape(q);
         let scale = 1.0 / (d as f32).sqrt();
-        self.node(format!("{name}/attn"), Op::AttentionMatrix { scale }, &[q, k], [1, h * w, h * w])
+        self.node(
+            format!("{name}/attn"),
+            Op::AttentionMatrix { scale },
+            &[q, k],
+            [1, h * w, h * w],
+        )
     }
 
     /// CTA applied to a temporal feature: `A·σ(F^t) + F^t`.
     fn cta_apply(&mut self, name: &str, a: TensorId, ft: TensorId, key: &str) -> TensorId {
         let m = self.shape(ft)[0];
-        let v = self.conv(format!("{name}.sigma"), ft, &format!("{key}.sigma"), Conv::same(m, 1, Act::None));
+        let v = self.conv(
+            format!("{name}.sigma"),
+            ft,
+            &format!("{key}.sigma"),
+            Conv::same(m, 1, Act::None),
+        );
         let s = self.shape(v);
         let av = self.node(format!("{name}.av"), Op::AttentionApply, &[a, v], s);
         self.add(format!("{name}.out"), av, ft, Act::None)
@@ -530,7 +745,14 @@ impl<'c> Builder<'c> {
         let mut h = h;
         for (pass, k, pad) in [(1, (1, 5), (0, 2)), (2, (5, 1), (2, 0))] {
             let n = format!("{name}.gru{pass}");
-            let gate = |act| Conv { cout: hd, k, stride: 1, pad, bias: true, act };
+            let gate = |act| Conv {
+                cout: hd,
+                k,
+                stride: 1,
+                pad,
+                bias: true,
+                act,
+            };
             let hx = self.concat(format!("{n}.hx"), &[h, x]);
             let z = self.conv(format!("{n}.z"), hx, &format!("{key}.convz{pass}"), gate(Act::Sigmoid));
             let r = self.conv(format!("{n}.r"), hx, &format!("{key}.convr{pass}"), gate(Act::Sigmoid));
@@ -546,8 +768,11 @@ impl<'c> Builder<'c> {
     fn depth_iteration(&mut self, name: &str, ctx: &RefineContext, st: &mut RefineState) {
         let cfg = self.cfg;
         let key = "update_block_depth";
-        let warps: Vec<_> =
-            cfg.refine_offsets.iter().map(|o| (ctx.feats[o], st.inv, st.poses[o])).collect();
+        let warps: Vec<_> = cfg
+            .refine_offsets
+            .iter()
+            .map(|o| (ctx.feats[o], st.inv, st.poses[o]))
+            .collect();
         let cost = self.cost(&format!("{name}/cost"), ctx.f_ref, &warps, ctx.intrinsics);
         let ft = self.temporal(&format!("{name}/te"), cost, &format!("{key}.encoder"));
         let fd = self.cta_apply(&format!("{name}/cta"), ctx.a_d, ft, &format!("{key}.cta"));
@@ -564,8 +789,18 @@ impl<'c> Builder<'c> {
         st.h_d = self.sep_conv_gru(&format!("{name}/gru"), st.h_d, gin, &format!("{key}.depth_gru"));
         let hk = format!("{key}.depth_head");
         let hd = cfg.hidden_dim as usize;
-        let y = self.conv(format!("{name}/head1"), st.h_d, &format!("{hk}.conv1"), Conv::same(hd, 3, Act::Relu));
-        let delta = self.conv(format!("{name}/delta"), y, &format!("{hk}.conv2"), Conv::same(1, 3, Act::Tanh));
+        let y = self.conv(
+            format!("{name}/head1"),
+            st.h_d,
+            &format!("{hk}.conv1"),
+            Conv::same(hd, 3, Act::Relu),
+        );
+        let delta = self.conv(
+            format!("{name}/delta"),
+            y,
+            &format!("{hk}.conv2"),
+            Conv::same(1, 3, Act::Tanh),
+        );
         st.inv = self.add(format!("{name}/invdepth"), st.inv, delta, Act::None);
     }
 
@@ -575,7 +810,12 @@ impl<'c> Builder<'c> {
         let cfg = self.cfg;
         let key = "update_block_pose";
         let pose = st.poses[&i];
-        let cost = self.cost(&format!("{name}/cost"), ctx.f_ref, &[(ctx.feats[&i], stage_inv, pose)], ctx.intrinsics);
+        let cost = self.cost(
+            &format!("{name}/cost"),
+            ctx.f_ref,
+            &[(ctx.feats[&i], stage_inv, pose)],
+            ctx.intrinsics,
+        );
         let ft = self.temporal(&format!("{name}/te"), cost, &format!("{key}.encoder"));
         let fp = self.cta_apply(&format!("{name}/cta"), ctx.a_p[&i], ft, &format!("{key}.cta"));
         let [_, h, w] = self.shape(ft);
@@ -592,7 +832,12 @@ impl<'c> Builder<'c> {
         let gin = self.concat(format!("{name}/gru_in"), &[ctx.c_p[&i], enc]);
         let hp = self.sep_conv_gru(&format!("{name}/gru"), st.h_p[&i], gin, &format!("{key}.pose_gru"));
         st.h_p.insert(i, hp);
-        let delta = self.pose_head(&format!("{name}/delta"), hp, &format!("{key}.pose_head"), cfg.hidden_dim as usize);
+        let delta = self.pose_head(
+            &format!("{name}/delta"),
+            hp,
+            &format!("{key}.pose_head"),
+            cfg.hidden_dim as usize,
+        );
         let p = self.add(format!("{name}/pose"), pose, delta, Act::None);
         st.poses.insert(i, p);
     }

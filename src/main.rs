@@ -1,0 +1,215 @@
+//! `ctadepth`: the host command line of the ctadepth runtime.
+//!
+//! It wires the crates together and holds no maths of its own: `inspect` describes a checkpoint,
+//! `run` runs the float executor of `ctadepth-converter` on frames.
+
+mod io;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use ctadepth_converter::graph::{self, Graph};
+use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
+use ctadepth_runtime::Intrinsics;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(
+    name = "ctadepth",
+    version,
+    about = "CTA-Depth multi-frame monocular depth: inspect and run models"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print a checkpoint's configuration, parameter count and MACs per module.
+    Inspect {
+        /// Checkpoint (safetensors with the ctadepth config in its metadata).
+        weights: PathBuf,
+    },
+    /// Run the network in float on a reference frame and its neighbours.
+    Run(RunArgs),
+}
+
+#[derive(Parser)]
+struct RunArgs {
+    /// Checkpoint (safetensors) to run.
+    #[arg(long)]
+    weights: PathBuf,
+    /// A frame as OFFSET=PATH (repeat: 0 is the reference, -1 the previous frame, ...). Exactly
+    /// the offsets of the checkpoint's refine_offsets and lge_offsets plus 0 are required. PATH is
+    /// a float32 .npy of shape (3, H, W) in [0, 1] at the network size, or an image (PNG/JPEG),
+    /// resized to the network size with a Lanczos3 filter.
+    #[arg(
+        long = "frame",
+        value_name = "OFFSET=PATH",
+        required = true,
+        allow_hyphen_values = true
+    )]
+    frames: Vec<String>,
+    /// Camera intrinsics fx,fy,cx,cy in pixels of the frames as given; they are scaled by plain
+    /// ratios to the network size.
+    #[arg(long, value_name = "FX,FY,CX,CY", allow_hyphen_values = true)]
+    intrinsics: String,
+    /// Write the full-resolution depth (metres, 0 = invalid) as a float32 .npy of shape (H, W).
+    #[arg(long, value_name = "PATH")]
+    out: Option<PathBuf>,
+    /// Write a colour-mapped depth image (PNG) to look at.
+    #[arg(long, value_name = "PATH")]
+    png: Option<PathBuf>,
+    /// Write every named intermediate tensor as DIR/<name>.npy (float32, NCHW with batch 1;
+    /// poses (1, 6)), e.g. frame-1/e1.npy, init/invdepth.npy, stage2/pose1.npy, final/depth.npy.
+    #[arg(long, value_name = "DIR")]
+    dump: Option<PathBuf>,
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Command::Inspect { weights } => inspect(&weights),
+        Command::Run(args) => run(&args),
+    }
+}
+
+fn load(weights: &Path) -> Result<(Checkpoint, Graph)> {
+    let ckpt = Checkpoint::from_path(weights)?;
+    let graph = graph::build(&ckpt.config);
+    Ok((ckpt, graph))
+}
+
+fn inspect(weights: &Path) -> Result<()> {
+    let (ckpt, graph) = load(weights)?;
+    ckpt.check_params(&graph.params)?;
+    let c = &ckpt.config;
+    println!("checkpoint   {}", weights.display());
+    println!("preset       {}  (stored as {:?})", c.preset, ckpt.dtype);
+    println!(
+        "input        {} x {} (feature grid {} x {})",
+        c.height,
+        c.width,
+        c.feat_height(),
+        c.feat_width()
+    );
+    println!(
+        "frames       refine {:?}, lge {:?}",
+        c.refine_offsets.as_slice(),
+        c.lge_offsets.as_slice()
+    );
+    println!("schedule     {} stages x {} iterations", c.stages, c.iters);
+    println!(
+        "widths       resnet {:?}, ppm {}, mae {:?} (heads {:?}), feature {}, hidden {}, context {}, motion {}, dqk {}",
+        c.resnet_widths,
+        c.ppm_channels,
+        c.mae_dims,
+        c.mae_heads,
+        c.feature_dim,
+        c.hidden_dim,
+        c.context_dim,
+        c.motion_dim,
+        c.dqk
+    );
+    println!(
+        "parameters   {} ({} tensors)",
+        ckpt.parameter_count(),
+        ckpt.keys().count()
+    );
+    println!(
+        "graph        {} ops, {} tensors",
+        graph.nodes.len(),
+        graph.tensors.len()
+    );
+    println!("MACs per inference at {} x {}:", c.height, c.width);
+    let rows = graph.macs_by_module();
+    let total: u64 = rows.iter().map(|r| r.1).sum();
+    for (module, macs) in rows.iter().filter(|r| r.1 > 0) {
+        println!(
+            "  {module:<16} {:>10.3} GMAC  {:5.1} %",
+            *macs as f64 / 1e9,
+            100.0 * *macs as f64 / total as f64
+        );
+    }
+    println!("  {:<16} {:>10.3} GMAC", "total", total as f64 / 1e9);
+    Ok(())
+}
+
+fn run(args: &RunArgs) -> Result<()> {
+    let (ckpt, graph) = load(&args.weights)?;
+    let cfg = ckpt.config.clone();
+    let model = FloatModel::new(graph, &ckpt)?;
+    let (net_w, net_h) = (cfg.width as usize, cfg.height as usize);
+    let mut frames = BTreeMap::new();
+    let mut original = None;
+    for arg in &args.frames {
+        let (offset, path) = io::parse_frame_arg(arg)?;
+        let frame = io::load_frame(&path, net_w, net_h)?;
+        if frames.insert(offset, frame.chw).is_some() {
+            bail!("frame {offset} is given twice");
+        }
+        match original {
+            None => original = Some(frame.original_size),
+            Some(size) if size != frame.original_size => bail!(
+                "frame {offset} ({}) is {}x{}, the other frames are {}x{}: all frames must come from one camera at one size",
+                path.display(),
+                frame.original_size.0,
+                frame.original_size.1,
+                size.0,
+                size.1
+            ),
+            Some(_) => {}
+        }
+    }
+    let given = Intrinsics::from_array(io::parse_intrinsics(&args.intrinsics)?);
+    let size = original.context("no frame given")?;
+    let intrinsics = given.resized(size, (cfg.width, cfg.height)).to_array();
+    let start = Instant::now();
+    let outputs = model.run(&FloatInputs { frames, intrinsics })?;
+    let elapsed = start.elapsed();
+    let depth = outputs["final/depth"].index_axis(ndarray::Axis(0), 0).to_owned();
+    let valid: Vec<f32> = depth.iter().copied().filter(|d| *d > 0.0).collect();
+    let (lo, hi) = valid
+        .iter()
+        .fold((f32::INFINITY, 0.0f32), |(lo, hi), &d| (lo.min(d), hi.max(d)));
+    println!(
+        "float inference: {:.3} s ({} x {}, preset {})",
+        elapsed.as_secs_f64(),
+        net_h,
+        net_w,
+        cfg.preset
+    );
+    println!(
+        "depth: {} of {} pixels valid, range {lo:.3} .. {hi:.3}",
+        valid.len(),
+        depth.len()
+    );
+    for o in cfg.refine_offsets.iter() {
+        let p = &outputs[&format!("stage{}/pose{o}", cfg.stages)];
+        let v: Vec<String> = p.iter().map(|x| format!("{x:+.5}")).collect();
+        println!("pose {o:+}: [{}]", v.join(", "));
+    }
+    if let Some(path) = &args.out {
+        io::write_npy(path, &depth.view()).with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.png {
+        io::write_depth_png(path, &depth.view())?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(dir) = &args.dump {
+        for (name, t) in &outputs {
+            let path = dir.join(format!("{name}.npy"));
+            if name.contains("/pose") && t.dim() == (6, 1, 1) {
+                let v = t.view().into_shape_with_order((1, 6))?;
+                io::write_npy(&path, &v)?;
+            } else {
+                let v = t.view().insert_axis(ndarray::Axis(0));
+                io::write_npy(&path, &v)?;
+            }
+        }
+        println!("dumped {} tensors into {}", outputs.len(), dir.display());
+    }
+    Ok(())
+}

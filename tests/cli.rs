@@ -1,0 +1,205 @@
+//! The `ctadepth` command line end to end on the bundled `tiny` fixture.
+
+use ndarray::ArrayD;
+use ndarray_npy::ReadNpyExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny")
+}
+
+fn intrinsics() -> String {
+    std::fs::read_to_string(fixture().join("intrinsics.txt"))
+        .unwrap()
+        .trim()
+        .to_string()
+}
+
+fn ctadepth(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ctadepth"))
+        .args(args)
+        .output()
+        .expect("run ctadepth")
+}
+
+fn frame_args(offsets: &[i32]) -> Vec<String> {
+    offsets
+        .iter()
+        .flat_map(|o| {
+            [
+                "--frame".to_string(),
+                format!("{o}={}", fixture().join(format!("frame{o}.npy")).display()),
+            ]
+        })
+        .collect()
+}
+
+fn run_with(extra: &[&str], offsets: &[i32]) -> Output {
+    let weights = fixture().join("weights.safetensors");
+    let k = intrinsics();
+    let mut args: Vec<String> = vec![
+        "run".into(),
+        "--weights".into(),
+        weights.display().to_string(),
+        "--intrinsics".into(),
+        k,
+    ];
+    args.extend(frame_args(offsets));
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let refs: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+    ctadepth(&refs)
+}
+
+fn read(path: &Path) -> ArrayD<f32> {
+    ArrayD::<f32>::read_npy(std::fs::File::open(path).unwrap()).unwrap()
+}
+
+fn rel_l2(a: &ArrayD<f32>, b: &ArrayD<f32>) -> f64 {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).powi(2)).sum();
+    let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
+    (num / den.max(1e-30)).sqrt()
+}
+
+#[test]
+fn run_writes_depth_png_and_a_dump_matching_the_reference() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("depth.npy");
+    let png = tmp.path().join("depth.png");
+    let dump = tmp.path().join("dump");
+    let o = run_with(
+        &[
+            "--out",
+            out.to_str().unwrap(),
+            "--png",
+            png.to_str().unwrap(),
+            "--dump",
+            dump.to_str().unwrap(),
+        ],
+        &[0, -1, 1, -2],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let depth = read(&out);
+    assert_eq!(depth.shape(), &[96, 288]);
+    let img = image::open(&png).unwrap();
+    assert_eq!((img.width(), img.height()), (288, 96));
+    // Every file the reference wrote is in the dump, with the same shape and values.
+    let expected = fixture().join("expected");
+    let mut n = 0;
+    for group in std::fs::read_dir(&expected).unwrap() {
+        let group = group.unwrap().path();
+        for file in std::fs::read_dir(&group).unwrap() {
+            let file = file.unwrap().path();
+            let rel = file.strip_prefix(&expected).unwrap();
+            let got_path = dump.join(rel);
+            assert!(got_path.exists(), "--dump wrote no {}", rel.display());
+            let (got, want) = (read(&got_path), read(&file));
+            assert_eq!(got.shape(), want.shape(), "{}", rel.display());
+            let e = rel_l2(&got, &want);
+            assert!(e <= 1e-4, "{}: rel L2 {e:.2e}", rel.display());
+            n += 1;
+        }
+    }
+    assert!(n >= 60, "compared {n} files");
+    let want_depth = read(&expected.join("final/depth.npy"));
+    assert!(rel_l2(&depth.into_shape_with_order(want_depth.shape()).unwrap(), &want_depth) < 1e-6);
+}
+
+#[test]
+fn missing_and_extra_frames_are_errors() {
+    let o = run_with(&[], &[0, -1, 1]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("frame -2"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let extra = tmp.path().join("frame2.npy");
+    std::fs::copy(fixture().join("frame1.npy"), &extra).unwrap();
+    let mut args = frame_args(&[0, -1, 1, -2]);
+    args.extend(["--frame".to_string(), format!("2={}", extra.display())]);
+    let weights = fixture().join("weights.safetensors").display().to_string();
+    let k = intrinsics();
+    let mut all = vec!["run", "--weights", &weights, "--intrinsics", &k];
+    all.extend(args.iter().map(|s| s.as_str()));
+    let o = ctadepth(&all);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("frame 2"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+#[test]
+fn bad_intrinsics_and_weights_are_errors() {
+    let weights = fixture().join("weights.safetensors").display().to_string();
+    let frames = frame_args(&[0, -1, 1, -2]);
+    for (k, needle) in [("1,2,3", "intrinsics"), ("0,184,144,48", "focal")] {
+        let mut all = vec!["run", "--weights", &weights, "--intrinsics", k];
+        all.extend(frames.iter().map(|s| s.as_str()));
+        let o = ctadepth(&all);
+        assert!(!o.status.success(), "{k} accepted");
+        let err = String::from_utf8_lossy(&o.stderr).to_lowercase();
+        assert!(err.contains(needle), "{k}: {err}");
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let bogus = tmp.path().join("bogus.safetensors");
+    std::fs::write(&bogus, b"not a checkpoint").unwrap();
+    let o = ctadepth(&["inspect", bogus.to_str().unwrap()]);
+    assert!(!o.status.success());
+}
+
+#[test]
+fn png_frames_of_another_size_are_resized() {
+    // The fixture frames as 8-bit PNGs at twice the network size; intrinsics scale with them.
+    let tmp = tempfile::tempdir().unwrap();
+    let mut args = vec![
+        "run".to_string(),
+        "--weights".into(),
+        fixture().join("weights.safetensors").display().to_string(),
+    ];
+    for o in [0, -1, 1, -2] {
+        let a = read(&fixture().join(format!("frame{o}.npy")));
+        let (h, w) = (a.shape()[1], a.shape()[2]);
+        let img = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+            image::Rgb(std::array::from_fn(|c| {
+                (a[[c, y as usize, x as usize]] * 255.0).round() as u8
+            }))
+        });
+        let big = image::imageops::resize(&img, 2 * w as u32, 2 * h as u32, image::imageops::FilterType::Triangle);
+        let path = tmp.path().join(format!("f{o}.png"));
+        big.save(&path).unwrap();
+        args.extend(["--frame".to_string(), format!("{o}={}", path.display())]);
+    }
+    let k: Vec<f32> = intrinsics()
+        .split(',')
+        .map(|v| v.parse::<f32>().unwrap() * 2.0)
+        .collect();
+    args.extend([
+        "--intrinsics".to_string(),
+        format!("{},{},{},{}", k[0], k[1], k[2], k[3]),
+    ]);
+    let out = tmp.path().join("d.npy");
+    args.extend(["--out".to_string(), out.display().to_string()]);
+    let refs: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+    let o = ctadepth(&refs);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let got = read(&out);
+    assert_eq!(got.shape(), &[96, 288]);
+    // Quantised and resampled input: close to, not equal to, the float fixture's depth.
+    let want = read(&fixture().join("expected/final/depth.npy"));
+    let e = rel_l2(&got.into_shape_with_order(want.shape()).unwrap(), &want);
+    assert!(e < 0.05, "rel L2 {e}");
+}
+
+#[test]
+fn inspect_prints_config_parameters_and_macs() {
+    let o = ctadepth(&["inspect", fixture().join("weights.safetensors").to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    for needle in ["tiny", "96 x 288", "parameters", "mae", "refine_pose", "GMAC", "total"] {
+        assert!(text.contains(needle), "missing {needle}:\n{text}");
+    }
+}
