@@ -87,3 +87,32 @@ fn final_depth_matches_pytorch_at_every_pixel() {
     eprintln!("final depth worst relative error {worst:.2e}");
     assert!(worst <= 1e-3, "final depth relative error {worst:.3e} > 1e-3");
 }
+
+#[test]
+fn the_fixture_exercises_the_refiner() {
+    // A fixture whose refiner changes nothing would test nothing after the first warp.
+    let outputs = run_fixture();
+    let change = |a: &str, b: &str| {
+        let (a, b) = (&outputs[a], &outputs[b]);
+        let num: f32 = a.iter().zip(b.iter()).map(|(x, y)| (x - y).abs()).sum();
+        num / b.iter().map(|y| y.abs()).sum::<f32>()
+    };
+    for s in 1..=3 {
+        let prev = if s == 1 {
+            "init".to_string()
+        } else {
+            format!("stage{}", s - 1)
+        };
+        let d = change(&format!("stage{s}/invdepth"), &format!("{prev}/invdepth"));
+        assert!(d > 1e-2, "stage {s} moved inverse depth by only {d:.2e} (relative L1)");
+        for o in [-1, 1] {
+            let p = change(&format!("stage{s}/pose{o}"), &format!("{prev}/pose{o}"));
+            assert!(p > 1e-3, "stage {s} moved pose {o} by only {p:.2e}");
+        }
+    }
+    let inv = &outputs["stage3/invdepth"];
+    assert!(
+        inv.iter().all(|v| *v > 0.0),
+        "inverse depth must stay positive for the warps to mean something"
+    );
+}

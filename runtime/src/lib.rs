@@ -4,7 +4,9 @@
 //! bit for bit lives here, so both paths use one definition:
 //! - [`config`]: the model configuration carried by every checkpoint and blob;
 //! - [`geometry`]: the camera geometry of spec 5.5 (pose to rotation, back-projection,
-//!   projection, sampling coordinates).
+//!   projection, sampling coordinates);
+//! - [`quant`]: the fixed-point requantization of quantization spec 2 (the integer path's one
+//!   rounding mode).
 //!
 //! The crate needs neither `std` nor `alloc` (features `alloc` and `std` are off by default).
 #![no_std]
@@ -15,6 +17,7 @@ extern crate std;
 
 pub mod config;
 pub mod geometry;
+pub mod quant;
 
 pub use config::{ConfigError, ModelConfig, Offsets, MAX_OFFSETS};
 pub use geometry::{Intrinsics, RigidTransform};
