@@ -2,6 +2,7 @@
 //! (`reference/fixtures.py`, seed 0): every named tensor within 1e-4 relative L2, the final depth
 //! within 1e-3 relative at every pixel.
 
+use ctadepth_converter::checkpoint::DType;
 use ctadepth_converter::graph;
 use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
 use ndarray::{Array3, ArrayD};
@@ -25,9 +26,13 @@ fn intrinsics(dir: &Path) -> [f32; 4] {
 }
 
 fn run_fixture() -> BTreeMap<String, Array3<f32>> {
+    let ckpt = Checkpoint::from_path(&fixture_dir().join("weights.safetensors")).unwrap();
+    run_checkpoint(&ckpt)
+}
+
+fn run_checkpoint(ckpt: &Checkpoint) -> BTreeMap<String, Array3<f32>> {
     let dir = fixture_dir();
-    let ckpt = Checkpoint::from_path(&dir.join("weights.safetensors")).unwrap();
-    let model = FloatModel::new(graph::build(&ckpt.config), &ckpt).unwrap();
+    let model = FloatModel::new(graph::build(&ckpt.config), ckpt).unwrap();
     let mut frames = BTreeMap::new();
     for o in ckpt.config.frame_offsets().iter() {
         let a = read(&dir.join(format!("frame{o}.npy")));
@@ -115,4 +120,29 @@ fn the_fixture_exercises_the_refiner() {
         inv.iter().all(|v| *v > 0.0),
         "inverse depth must stay positive for the warps to mean something"
     );
+}
+
+#[test]
+fn an_f16_checkpoint_runs_the_same_network() {
+    let ckpt = Checkpoint::from_path(&fixture_dir().join("weights.safetensors")).unwrap();
+    let tensors: Vec<_> = ckpt
+        .keys()
+        .map(|k| (k.to_string(), ckpt.get(k).unwrap().clone()))
+        .collect();
+    let half = Checkpoint::from_bytes(&Checkpoint::write(&ckpt.config, &tensors, DType::F16).unwrap()).unwrap();
+    assert_eq!(half.dtype, DType::F16);
+    let (a, b) = (run_checkpoint(&ckpt), run_checkpoint(&half));
+    // Weights rounded to 11 significant bits: the depth moves by about 2e-4 relative.
+    let (x, y) = (&a["final/depth"], &b["final/depth"]);
+    let worst = x
+        .iter()
+        .zip(y.iter())
+        .map(|(p, q)| ((p - q) / p).abs())
+        .fold(0.0f32, f32::max);
+    eprintln!("f16 vs f32 final depth: worst relative difference {worst:.2e}");
+    assert!(
+        worst > 0.0,
+        "f16 rounding must be visible (otherwise the test proves nothing)"
+    );
+    assert!(worst < 2e-3, "{worst}");
 }
