@@ -3,9 +3,10 @@
 //! - [`checkpoint`]: reads a safetensors checkpoint and its configuration, checks every key,
 //!   folds BatchNorms (the contract of `docs/checkpoint.md`);
 //! - [`graph`]: the network as a graph of ops over named tensors, built once from the config;
-//! - [`float`]: the float executor that interprets the graph (accuracy reference, calibration).
+//! - [`float`]: the float executor that interprets the graph (accuracy reference, calibration);
 #![deny(missing_docs)]
 
+pub mod calibrate;
 pub mod checkpoint;
 pub mod float;
 pub mod graph;

@@ -148,15 +148,16 @@ impl FloatModel {
 
     /// Runs the network; returns every named output of the graph (the `--dump` set).
     pub fn run(&self, inputs: &FloatInputs) -> Result<BTreeMap<String, Array3<f32>>, RunError> {
-        self.run_observed(inputs, |_, _| {})
+        self.run_hooked(inputs, |_, _| {})
     }
 
-    /// Runs the network, calling `observe` with every node and the tensor it produced (the hook
-    /// calibration uses to collect ranges).
-    pub fn run_observed(
+    /// Runs the network, calling `hook` with every node and the tensor it has just produced,
+    /// before any later node reads it: calibration reads the ranges there, simulated quantization
+    /// rounds the values in place.
+    pub fn run_hooked(
         &self,
         inputs: &FloatInputs,
-        mut observe: impl FnMut(&Node, &ArrayView3<f32>),
+        mut hook: impl FnMut(&Node, &mut Array3<f32>),
     ) -> Result<BTreeMap<String, Array3<f32>>, RunError> {
         self.check_inputs(inputs)?;
         let g = &self.graph;
@@ -164,7 +165,7 @@ impl FloatModel {
         let keep: std::collections::HashSet<TensorId> = g.outputs.iter().map(|(_, t)| *t).collect();
         let mut values: Vec<Option<Array3<f32>>> = vec![None; g.tensors.len()];
         for (i, node) in g.nodes.iter().enumerate() {
-            let out = if let Op::Input = node.op {
+            let mut out = if let Op::Input = node.op {
                 let gi = g
                     .inputs
                     .iter()
@@ -194,7 +195,7 @@ impl FloatModel {
                 "shape of {}",
                 g.tensors[node.output.0].name
             );
-            observe(node, &out.view());
+            hook(node, &mut out);
             values[node.output.0] = Some(out);
             for t in &node.inputs {
                 if last[t.0] == Some(i) && !keep.contains(t) {
@@ -213,7 +214,7 @@ impl FloatModel {
         let (c, h, w) = (shape[0], shape[1], shape[2]);
         let vec = |k: &str| self.vectors[k].as_slice();
         match &node.op {
-            Op::Input => unreachable!("inputs are fed by run_observed"),
+            Op::Input => unreachable!("inputs are fed by run_hooked"),
             Op::Zeros => Array3::zeros((c, h, w)),
             Op::Conv(spec) => {
                 let wts = &self.convs[&spec.key];
