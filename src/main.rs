@@ -3,6 +3,7 @@
 //! It wires the crates together and holds no maths of its own: `inspect` describes a checkpoint,
 //! `run` runs the float executor of `ctadepth-converter` on frames.
 
+mod eval;
 mod io;
 
 use anyhow::{bail, Context, Result};
@@ -34,6 +35,8 @@ enum Command {
     },
     /// Run the network in float on a reference frame and its neighbours.
     Run(RunArgs),
+    /// Evaluate the float network on a dataset split (KITTI Eigen protocol, spec section 6).
+    Eval(eval::EvalArgs),
 }
 
 #[derive(Parser)]
@@ -72,6 +75,7 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Inspect { weights } => inspect(&weights),
         Command::Run(args) => run(&args),
+        Command::Eval(args) => eval::run(&args),
     }
 }
 
@@ -133,6 +137,15 @@ fn inspect(weights: &Path) -> Result<()> {
         );
     }
     println!("  {:<16} {:>10.3} GMAC", "total", total as f64 / 1e9);
+    let (_, arena) = ctadepth_converter::plan::estimate_int8_arena(&graph);
+    let mib = |b: usize| b as f64 / (1u64 << 20) as f64;
+    println!(
+        "int8 arena (estimate)  {:.1} MiB (largest live set {:.1} MiB at op {} {})",
+        mib(arena.arena_bytes),
+        mib(arena.peak_live_bytes),
+        arena.peak_op,
+        graph.tensors[graph.nodes[arena.peak_op].output.0].name
+    );
     Ok(())
 }
 

@@ -4,12 +4,14 @@
 //!   folds BatchNorms (the contract of `docs/checkpoint.md`);
 //! - [`graph`]: the network as a graph of ops over named tensors, built once from the config;
 //! - [`float`]: the float executor that interprets the graph (accuracy reference, calibration);
+//! - [`plan`]: the static memory planner (an offset per tensor in one arena, from live intervals).
 #![deny(missing_docs)]
 
 pub mod calibrate;
 pub mod checkpoint;
 pub mod float;
 pub mod graph;
+pub mod plan;
 
 pub use checkpoint::Checkpoint;
 pub use float::{FloatInputs, FloatModel};

@@ -6,7 +6,9 @@
 //! - [`geometry`]: the camera geometry of spec 5.5 (pose to rotation, back-projection,
 //!   projection, sampling coordinates);
 //! - [`quant`]: the fixed-point requantization of quantization spec 2 (the integer path's one
-//!   rounding mode).
+//!   rounding mode);
+//! - [`kernels`]: the integer kernels, starting with the scalar reference kernels that define
+//!   every output bit (conv2d, add, lookup tables, max pool).
 //!
 //! The crate needs neither `std` nor `alloc` (features `alloc` and `std` are off by default).
 #![no_std]
@@ -17,6 +19,7 @@ extern crate std;
 
 pub mod config;
 pub mod geometry;
+pub mod kernels;
 pub mod quant;
 
 pub use config::{ConfigError, ModelConfig, Offsets, MAX_OFFSETS};

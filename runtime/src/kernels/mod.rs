@@ -1,0 +1,414 @@
+//! Integer kernels of the engine (quantization spec 1–3, 6).
+//!
+//! [`reference`](mod@reference) holds the scalar reference kernels: they define every output bit
+//! (spec 6), and every optimized kernel of a later issue must give identical bytes for every input
+//! accepted here. The shape and parameter types (defined there and re-exported here) are the
+//! kernels' common API, shared by the optimized variants.
+//!
+//! Common rules of every kernel:
+//! - shapes come in a small `Copy` struct; parameters (weights, zero points, multipliers, clamp)
+//!   in a params struct; activations are NHWC at batch 1, i.e. `[H][W][C]` row-major;
+//! - every slice length, dimension and parameter range is checked up front, before any output is
+//!   written, and a violation is a [`KernelError`], never a panic;
+//! - nothing allocates: outputs and scratch are caller-provided, and each kernel module has a
+//!   `scratch_bytes(&shape)` function giving the scratch it needs (0 for every reference kernel,
+//!   optimized variants may need more);
+//! - integer arithmetic only on target. The offline helpers that build parameters from real
+//!   scales ([`AddParams::from_scales`], [`build_lut_s8`], [`build_lut_s16_interp`]) use `f64`
+//!   and belong to the converter side; no kernel calls them.
+
+use core::fmt;
+
+pub mod reference;
+
+pub use reference::{
+    add_s8, build_lut_s16_interp, build_lut_s8, conv2d_s8, lut_s16_interp, lut_s8, max_pool_s8, AddParams,
+    Conv2dParams, Conv2dShape, MaxPoolShape, LUT_S16_LEN, LUT_S8_LEN,
+};
+
+/// The smallest int8 code.
+pub const I8_MIN: i32 = i8::MIN as i32;
+/// The largest int8 code.
+pub const I8_MAX: i32 = i8::MAX as i32;
+
+/// A buffer passed to a kernel, named in [`KernelError`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Buffer {
+    /// The (first) input activation.
+    Input,
+    /// The second input of a binary kernel.
+    InputB,
+    /// Weights (OHWI for convolutions).
+    Weights,
+    /// Per-output-channel int32 bias.
+    Bias,
+    /// Per-output-channel requantization multipliers.
+    Multipliers,
+    /// The output activation.
+    Output,
+    /// Caller-provided scratch memory.
+    Scratch,
+}
+
+impl Buffer {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Input => "input",
+            Self::InputB => "second input",
+            Self::Weights => "weights",
+            Self::Bias => "bias",
+            Self::Multipliers => "multipliers",
+            Self::Output => "output",
+            Self::Scratch => "scratch",
+        }
+    }
+}
+
+/// A shape dimension, named in [`KernelError`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Dim {
+    /// Input height.
+    InputHeight,
+    /// Input width.
+    InputWidth,
+    /// Channels (input channels of a convolution, the channels of a pool).
+    InputChannels,
+    /// Output channels of a convolution.
+    OutputChannels,
+    /// Kernel (window) height.
+    KernelHeight,
+    /// Kernel (window) width.
+    KernelWidth,
+    /// Vertical stride.
+    StrideHeight,
+    /// Horizontal stride.
+    StrideWidth,
+    /// Vertical dilation.
+    DilationHeight,
+    /// Horizontal dilation.
+    DilationWidth,
+    /// Element count of an elementwise kernel.
+    Length,
+}
+
+impl Dim {
+    fn name(self) -> &'static str {
+        match self {
+            Self::InputHeight => "input height",
+            Self::InputWidth => "input width",
+            Self::InputChannels => "input channels",
+            Self::OutputChannels => "output channels",
+            Self::KernelHeight => "kernel height",
+            Self::KernelWidth => "kernel width",
+            Self::StrideHeight => "stride height",
+            Self::StrideWidth => "stride width",
+            Self::DilationHeight => "dilation height",
+            Self::DilationWidth => "dilation width",
+            Self::Length => "length",
+        }
+    }
+}
+
+/// The tensor a quantization parameter belongs to, named in [`KernelError`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Operand {
+    /// The (first) input.
+    Input,
+    /// The second input of a binary kernel.
+    InputB,
+    /// The output.
+    Output,
+}
+
+impl Operand {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Input => "input",
+            Self::InputB => "second input",
+            Self::Output => "output",
+        }
+    }
+}
+
+/// Why a kernel refused its arguments. Kernels check everything before writing any output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelError {
+    /// A slice does not have the length the shape implies.
+    BufferLength {
+        /// Which slice.
+        buffer: Buffer,
+        /// The length the shape implies.
+        expected: usize,
+        /// The length passed.
+        actual: usize,
+    },
+    /// The scratch slice is shorter than `scratch_bytes(&shape)`.
+    ScratchTooSmall {
+        /// `scratch_bytes(&shape)`.
+        required: usize,
+        /// The length passed.
+        actual: usize,
+    },
+    /// A dimension, stride or dilation is zero.
+    ZeroDimension(Dim),
+    /// The length a buffer would need does not fit a `usize`.
+    LengthOverflow(Buffer),
+    /// A padded extent (`input + padding`, or the dilated window) does not fit a `usize`.
+    DimensionOverflow(Dim),
+    /// The (dilated) window is larger than the padded input along this input dimension, so the
+    /// output would be empty.
+    WindowLargerThanInput(Dim),
+    /// A pool's padding on one side is not smaller than the window along this kernel dimension,
+    /// so some window would hold no input tap.
+    PaddingNotSmallerThanWindow(Dim),
+    /// A zero point outside the int8 range `[-128, 127]`.
+    ZeroPointOutOfRange {
+        /// Whose zero point.
+        operand: Operand,
+        /// The value passed.
+        value: i32,
+    },
+    /// An output clamp `[lo, hi]` that is empty or not inside `[-128, 127]`.
+    InvalidOutputRange {
+        /// Lower bound passed.
+        lo: i32,
+        /// Upper bound passed.
+        hi: i32,
+    },
+    /// A multiplier that fails [`crate::quant::Multiplier::is_valid`] (or, for an add input, is not
+    /// below 1).
+    InvalidMultiplier {
+        /// The tensor the multiplier rescales (`Output` for per-channel conv multipliers).
+        operand: Operand,
+        /// The channel (0 for per-tensor multipliers).
+        index: usize,
+    },
+    /// The add's left shift is outside `[0, 22]`.
+    InvalidLeftShift(i32),
+    /// A weight equal to -128 (weights are in `[-127, 127]`, spec 1).
+    WeightOutOfRange {
+        /// Flat index into the weights slice.
+        index: usize,
+    },
+    /// `bias ± max|x − z_in| · Σ|w|` leaves the i32 range for this output channel, so the int32
+    /// accumulator could overflow.
+    AccumulatorOverflow {
+        /// The output channel.
+        channel: usize,
+    },
+}
+
+impl fmt::Display for KernelError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::BufferLength {
+                buffer,
+                expected,
+                actual,
+            } => write!(f, "{} has length {actual}, the shape needs {expected}", buffer.name()),
+            Self::ScratchTooSmall { required, actual } => {
+                write!(f, "scratch has {actual} bytes, the kernel needs {required}")
+            }
+            Self::ZeroDimension(d) => write!(f, "{} is zero", d.name()),
+            Self::LengthOverflow(b) => write!(f, "the length of {} overflows usize", b.name()),
+            Self::DimensionOverflow(d) => write!(f, "the padded {} overflows usize", d.name()),
+            Self::WindowLargerThanInput(d) => {
+                write!(f, "the window is larger than the padded {}: empty output", d.name())
+            }
+            Self::PaddingNotSmallerThanWindow(d) => {
+                write!(f, "pool padding is not smaller than the {}", d.name())
+            }
+            Self::ZeroPointOutOfRange { operand, value } => {
+                write!(f, "{} zero point {value} is outside [-128, 127]", operand.name())
+            }
+            Self::InvalidOutputRange { lo, hi } => {
+                write!(f, "output clamp [{lo}, {hi}] is empty or outside [-128, 127]")
+            }
+            Self::InvalidMultiplier { operand, index } => {
+                write!(f, "{} multiplier {index} is invalid", operand.name())
+            }
+            Self::InvalidLeftShift(s) => write!(f, "add left shift {s} is outside [0, 22]"),
+            Self::WeightOutOfRange { index } => write!(f, "weight {index} is -128 (weights are in [-127, 127])"),
+            Self::AccumulatorOverflow { channel } => {
+                write!(f, "the int32 accumulator of output channel {channel} could overflow")
+            }
+        }
+    }
+}
+
+/// Zero padding of a 2-D window, in pixels on each side.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Padding {
+    /// Rows above the input.
+    pub top: usize,
+    /// Rows below the input.
+    pub bottom: usize,
+    /// Columns left of the input.
+    pub left: usize,
+    /// Columns right of the input.
+    pub right: usize,
+}
+
+impl Padding {
+    /// No padding.
+    pub const NONE: Self = Self {
+        top: 0,
+        bottom: 0,
+        left: 0,
+        right: 0,
+    };
+
+    /// The same padding `p` on all four sides.
+    pub const fn symmetric(p: usize) -> Self {
+        Self {
+            top: p,
+            bottom: p,
+            left: p,
+            right: p,
+        }
+    }
+
+    /// `ph` rows above and below, `pw` columns left and right (PyTorch's `padding = (ph, pw)`).
+    pub const fn hw(ph: usize, pw: usize) -> Self {
+        Self {
+            top: ph,
+            bottom: ph,
+            left: pw,
+            right: pw,
+        }
+    }
+}
+
+/// The output clamp `[lo, hi]` of a kernel: the full int8 range, or a fused ReLU.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct OutputRange {
+    /// Smallest output code.
+    pub lo: i32,
+    /// Largest output code.
+    pub hi: i32,
+}
+
+impl OutputRange {
+    /// `[-128, 127]`: no activation.
+    pub const FULL: Self = Self { lo: I8_MIN, hi: I8_MAX };
+
+    /// Fused ReLU for an output zero point `z_out`: `[max(z_out, -128), 127]` (real 0 is code
+    /// `z_out`).
+    pub fn relu(z_out: i32) -> Self {
+        Self {
+            lo: z_out.clamp(I8_MIN, I8_MAX),
+            hi: I8_MAX,
+        }
+    }
+
+    /// Checks `-128 ≤ lo ≤ hi ≤ 127`.
+    pub fn check(self) -> Result<(), KernelError> {
+        if I8_MIN <= self.lo && self.lo <= self.hi && self.hi <= I8_MAX {
+            Ok(())
+        } else {
+            Err(KernelError::InvalidOutputRange {
+                lo: self.lo,
+                hi: self.hi,
+            })
+        }
+    }
+}
+
+/// The shape of an elementwise kernel: a flat tensor of `len` elements (any layout, the same for
+/// every operand).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ElementwiseShape {
+    /// Element count, at least 1.
+    pub len: usize,
+}
+
+impl ElementwiseShape {
+    /// A flat tensor of `len` elements.
+    pub const fn new(len: usize) -> Self {
+        Self { len }
+    }
+
+    pub(crate) fn check(&self) -> Result<(), KernelError> {
+        if self.len == 0 {
+            Err(KernelError::ZeroDimension(Dim::Length))
+        } else {
+            Ok(())
+        }
+    }
+}
+
+/// Checks `dim != 0`.
+pub(crate) fn nonzero(value: usize, dim: Dim) -> Result<(), KernelError> {
+    if value == 0 {
+        Err(KernelError::ZeroDimension(dim))
+    } else {
+        Ok(())
+    }
+}
+
+/// Checks that a slice has exactly the length a shape implies.
+pub(crate) fn check_len(buffer: Buffer, expected: usize, actual: usize) -> Result<(), KernelError> {
+    if expected == actual {
+        Ok(())
+    } else {
+        Err(KernelError::BufferLength {
+            buffer,
+            expected,
+            actual,
+        })
+    }
+}
+
+/// Checks that the scratch slice holds at least `required` bytes.
+pub(crate) fn check_scratch(required: usize, actual: usize) -> Result<(), KernelError> {
+    if actual >= required {
+        Ok(())
+    } else {
+        Err(KernelError::ScratchTooSmall { required, actual })
+    }
+}
+
+/// Checks an int8 zero point.
+pub(crate) fn check_zero_point(operand: Operand, value: i32) -> Result<(), KernelError> {
+    if (I8_MIN..=I8_MAX).contains(&value) {
+        Ok(())
+    } else {
+        Err(KernelError::ZeroPointOutOfRange { operand, value })
+    }
+}
+
+/// The product of `factors`, or [`KernelError::LengthOverflow`].
+pub(crate) fn checked_len(buffer: Buffer, factors: &[usize]) -> Result<usize, KernelError> {
+    factors
+        .iter()
+        .try_fold(1usize, |acc, &f| acc.checked_mul(f))
+        .ok_or(KernelError::LengthOverflow(buffer))
+}
+
+/// Output extent of a sliding window along one axis:
+/// `(input + pad_before + pad_after − ((kernel − 1) · dilation + 1)) / stride + 1`.
+///
+/// All arguments except the paddings must be non-zero (checked by the caller). `dim` names the
+/// input dimension in errors.
+pub(crate) fn window_output(
+    input: usize,
+    pad_before: usize,
+    pad_after: usize,
+    kernel: usize,
+    stride: usize,
+    dilation: usize,
+    dim: Dim,
+) -> Result<usize, KernelError> {
+    let padded = input
+        .checked_add(pad_before)
+        .and_then(|v| v.checked_add(pad_after))
+        .ok_or(KernelError::DimensionOverflow(dim))?;
+    let window = (kernel - 1)
+        .checked_mul(dilation)
+        .and_then(|v| v.checked_add(1))
+        .ok_or(KernelError::DimensionOverflow(dim))?;
+    if window > padded {
+        return Err(KernelError::WindowLargerThanInput(dim));
+    }
+    Ok((padded - window) / stride + 1)
+}
