@@ -72,10 +72,22 @@ struct RunArgs {
 }
 
 fn main() -> Result<()> {
+    restore_default_sigpipe();
     match Cli::parse().command {
         Command::Inspect { weights } => inspect(&weights),
         Command::Run(args) => run(&args),
         Command::Eval(args) => eval::run(&args),
+    }
+}
+
+/// Rust ignores SIGPIPE, so `println!` panics when stdout is a closed pipe (`ctadepth ... | head`);
+/// the default action ends the process quietly, as for any command-line tool.
+fn restore_default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called first thing in main, before any other thread exists; SIG_DFL is a valid
+    // disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 
