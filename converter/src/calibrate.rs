@@ -122,6 +122,8 @@ impl TensorStats {
 /// How a tensor is stored on the integer path (quantization spec 1).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Precision {
+    /// int8 with the camera's fixed grid: scale 1/255, zero point −128 (a u8 pixel minus 128).
+    Camera,
     /// int8, asymmetric, per tensor, calibrated range.
     I8,
     /// int16, symmetric, calibrated range (inverse depth).
@@ -142,6 +144,7 @@ pub fn default_precision(graph: &Graph) -> Vec<Precision> {
         let name = graph.tensors[node.output.0].name.as_str();
         p[node.output.0] = match &node.op {
             Op::Input if shape[0] == 4 => Precision::F32,
+            Op::Input => Precision::Camera,
             Op::PoseMean | Op::DepthFromInverse => Precision::F32,
             Op::Add(_) if shape == [6, 1, 1] => Precision::F32,
             Op::AttentionMatrix { .. } => Precision::ProbU16,
@@ -192,6 +195,16 @@ impl QuantParams {
         Self {
             scale,
             zero_point,
+            qmin: -128,
+            qmax: 127,
+        }
+    }
+
+    /// The camera's 8-bit grid on [0, 1]: `real = (q + 128) / 255`.
+    pub fn camera_u8() -> Self {
+        Self {
+            scale: 1.0 / 255.0,
+            zero_point: -128,
             qmin: -128,
             qmax: 127,
         }
@@ -293,6 +306,7 @@ impl Calibration {
                     ClipMethod::Mse => st.mse_range(levels),
                 };
                 match p {
+                    Precision::Camera => Some(QuantParams::camera_u8()),
                     Precision::I8 => Some(QuantParams::asymmetric_i8(lo, hi)),
                     Precision::I16 => Some(QuantParams::symmetric_i16(lo, hi)),
                     Precision::Q15 => Some(QuantParams::q15()),
@@ -357,6 +371,15 @@ mod tests {
         assert!((q.fake_quantize(3.0) - 3.0).abs() <= q.scale);
         assert!((q.fake_quantize(-1.0) + 1.0).abs() <= q.scale);
         assert_eq!(q.fake_quantize(100.0), q.fake_quantize(3.0 + q.scale));
+    }
+
+    #[test]
+    fn camera_grid_is_exact_for_u8_pixels() {
+        let q = QuantParams::camera_u8();
+        for p in 0..=255u8 {
+            let x = p as f32 / 255.0;
+            assert!((q.fake_quantize(x) - x).abs() < 1e-6, "{p}");
+        }
     }
 
     #[test]
