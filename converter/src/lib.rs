@@ -1,5 +1,6 @@
 //! `ctadepth-converter`: the offline, `std` side of ctadepth.
 //!
+//! - [`blob`]: the blob writer (the runtime's `format` module is the reader and the schema);
 //! - [`checkpoint`]: reads a safetensors checkpoint and its configuration, checks every key,
 //!   folds BatchNorms (the contract of `docs/checkpoint.md`);
 //! - [`graph`]: the network as a graph of ops over named tensors, built once from the config;
@@ -7,6 +8,7 @@
 //! - [`plan`]: the static memory planner (an offset per tensor in one arena, from live intervals).
 #![deny(missing_docs)]
 
+pub mod blob;
 pub mod calibrate;
 pub mod checkpoint;
 pub mod float;

@@ -3,6 +3,7 @@
 //! Everything that the float executor (in `ctadepth-converter`) and the integer engine must share
 //! bit for bit lives here, so both paths use one definition:
 //! - [`config`]: the model configuration carried by every checkpoint and blob;
+//! - [`format`]: the blob container (header, meta record, data items) and its validation;
 //! - [`geometry`]: the camera geometry of spec 5.5 (pose to rotation, back-projection,
 //!   projection, sampling coordinates);
 //! - [`quant`]: the fixed-point requantization of quantization spec 2 (the integer path's one
@@ -18,6 +19,7 @@
 extern crate std;
 
 pub mod config;
+pub mod format;
 pub mod geometry;
 pub mod kernels;
 pub mod quant;

@@ -38,6 +38,8 @@ pub enum Buffer {
     Input,
     /// The second input of a binary kernel.
     InputB,
+    /// The third input of a ternary kernel.
+    InputC,
     /// Weights (OHWI for convolutions).
     Weights,
     /// Per-output-channel int32 bias.
@@ -48,6 +50,8 @@ pub enum Buffer {
     Output,
     /// Caller-provided scratch memory.
     Scratch,
+    /// The second output of a kernel with two outputs.
+    OutputB,
 }
 
 impl Buffer {
@@ -55,11 +59,13 @@ impl Buffer {
         match self {
             Self::Input => "input",
             Self::InputB => "second input",
+            Self::InputC => "third input",
             Self::Weights => "weights",
             Self::Bias => "bias",
             Self::Multipliers => "multipliers",
             Self::Output => "output",
             Self::Scratch => "scratch",
+            Self::OutputB => "second output",
         }
     }
 }
@@ -89,6 +95,22 @@ pub enum Dim {
     DilationWidth,
     /// Element count of an elementwise kernel.
     Length,
+    /// Output height (resize, crop, adaptive pool).
+    OutputHeight,
+    /// Output width (resize, crop, adaptive pool).
+    OutputWidth,
+    /// Number of groups of a group norm.
+    Groups,
+    /// Upscale factor of a pixel shuffle.
+    Factor,
+    /// Tokens (rows) of a layer norm.
+    Tokens,
+    /// Attention heads.
+    Heads,
+    /// Channels per attention head.
+    HeadDim,
+    /// Attention window size.
+    Window,
 }
 
 impl Dim {
@@ -105,6 +127,14 @@ impl Dim {
             Self::DilationHeight => "dilation height",
             Self::DilationWidth => "dilation width",
             Self::Length => "length",
+            Self::OutputHeight => "output height",
+            Self::OutputWidth => "output width",
+            Self::Groups => "groups",
+            Self::Factor => "factor",
+            Self::Tokens => "tokens",
+            Self::Heads => "attention heads",
+            Self::HeadDim => "head dimension",
+            Self::Window => "attention window",
         }
     }
 }
@@ -185,6 +215,30 @@ pub enum KernelError {
     },
     /// The add's left shift is outside `[0, 22]`.
     InvalidLeftShift(i32),
+    /// A dimension that must be a multiple of `divisor` is not (group norm channels, pixel shuffle
+    /// input channels).
+    NotDivisible {
+        /// Which dimension.
+        dim: Dim,
+        /// The divisor it must be a multiple of.
+        divisor: usize,
+    },
+    /// A real scale (f32 on target) that is not finite and positive.
+    InvalidScale(Operand),
+    /// A kernel taking a list of inputs got `count` of them; it takes 1 to `max`.
+    InputCount {
+        /// The number passed.
+        count: usize,
+        /// The largest number accepted.
+        max: usize,
+    },
+    /// A dimension above the largest the kernel supports.
+    DimensionTooLarge {
+        /// Which dimension.
+        dim: Dim,
+        /// The largest accepted value.
+        max: usize,
+    },
     /// A weight equal to -128 (weights are in `[-127, 127]`, spec 1).
     WeightOutOfRange {
         /// Flat index into the weights slice.
@@ -196,6 +250,21 @@ pub enum KernelError {
         /// The output channel.
         channel: usize,
     },
+    /// A window-attention shift that is not smaller than the window.
+    InvalidShift {
+        /// The shift passed.
+        shift: usize,
+        /// The window size.
+        window: usize,
+    },
+    /// `Σ_m A[row][m] · max|v − z_v|` leaves the i32 range: the int32 accumulator of this row of
+    /// an attention application could overflow.
+    RowSumOverflow {
+        /// The row (query token).
+        row: usize,
+    },
+    /// A convex-upsampling exp table whose entry for code difference 0 is 0 (a weight sum could be 0).
+    InvalidExpTable,
 }
 
 impl fmt::Display for KernelError {
@@ -228,10 +297,21 @@ impl fmt::Display for KernelError {
                 write!(f, "{} multiplier {index} is invalid", operand.name())
             }
             Self::InvalidLeftShift(s) => write!(f, "add left shift {s} is outside [0, 22]"),
+            Self::NotDivisible { dim, divisor } => write!(f, "{} is not a multiple of {divisor}", dim.name()),
+            Self::InvalidScale(operand) => write!(f, "{} scale is not finite and positive", operand.name()),
+            Self::InputCount { count, max } => write!(f, "{count} inputs passed, the kernel takes 1 to {max}"),
+            Self::DimensionTooLarge { dim, max } => write!(f, "{} is above {max}", dim.name()),
             Self::WeightOutOfRange { index } => write!(f, "weight {index} is -128 (weights are in [-127, 127])"),
             Self::AccumulatorOverflow { channel } => {
                 write!(f, "the int32 accumulator of output channel {channel} could overflow")
             }
+            Self::InvalidShift { shift, window } => {
+                write!(f, "attention shift {shift} is not smaller than the window {window}")
+            }
+            Self::RowSumOverflow { row } => {
+                write!(f, "the int32 accumulator of attention row {row} could overflow")
+            }
+            Self::InvalidExpTable => write!(f, "convex-upsampling exp table has entry 0 equal to 0"),
         }
     }
 }

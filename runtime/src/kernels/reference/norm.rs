@@ -1,0 +1,530 @@
+//! Integer-only LayerNorm (per token over C) and GroupNorm (per group of channels over the whole
+//! NHWC map), int8 in and out, with a per-channel affine part and a fused clamp.
+//!
+//! # Arithmetic (exact definition)
+//!
+//! A *group* is the set of `N` values normalised together: the `C` channels of one token for
+//! [`layer_norm_s8`], the `H·W·C/g` values of one channel group for [`group_norm_s8`]. With
+//! `d = x − z_in` (the input scale cancels in a normalisation), in i64:
+//!
+//! ```text
+//! S1 = Σ d,   S2 = Σ d²,   V = N·S2 − S1²  (= N²·σ², σ² the biased variance in code units, V ≥ 0)
+//! ```
+//!
+//! The float normalised value `(d − S1/N) / sqrt(σ² + e)`, with `e = eps / s_in²` the epsilon in
+//! code² units, equals `a / sqrt(V + e·N²)` with `a = N·d − S1` (an exact integer). The converter
+//! stores `e` as `eps = round(e · 2^48)` ([`NormParams::eps`], [`eps_to_fixed`]).
+//!
+//! **Per group**, the inverse standard deviation ([`inverse_std`]):
+//!
+//! ```text
+//! if V = 0: every a is 0: inv = 0 (the output is the affine offset β', as in float for eps > 0)
+//! T   = V·2^48 + eps·N²                                   (u128, exact, T < 2^109)
+//! L   = bit length of T;   k = floor((L − 61) / 2)        (k in [−6, 24])
+//! T'  = T >> 2k  (or T << −2k when k < 0)                 (T' in [2^60, 2^62), a u64)
+//! q   = isqrt(T')                                         (exact floor square root, q in [2^30, 2^31))
+//! R   = floor((2^62 + q) / (2q))                          (2^61 / q rounded half up, in [2^30, 2^31])
+//! inv = Multiplier { mantissa: R, shift: 12 − k }         (R = 2^31 is stored as 2^30 with shift + 1)
+//! ```
+//!
+//! so that `inv = R · 2^(−19 − k) ≈ 2^18 / sqrt(V + e·N²)`.
+//!
+//! **Per channel** `c`, the offline constants are `γ'_c = γ_c / s_out` as a sign and a magnitude
+//! multiplier `G_c = |γ'_c| · 2^(12 − 18)` (so `|γ'_c| < 2^16`: `G_c.shift ≤ 10`), and
+//! `B_c = round(β_c / s_out · 2^12)`. Per (group, channel) the two multipliers are combined with
+//! one rounding ([`mul_multipliers`]):
+//!
+//! ```text
+//! P = inv.mantissa · G_c.mantissa                          (u64, in [2^60, 2^62))
+//! P ≥ 2^61:  M = (P + 2^30) >> 31,  shift = inv.shift + G_c.shift
+//! P < 2^61:  M = (P + 2^29) >> 30,  shift = inv.shift + G_c.shift − 1
+//! M = 2^31 is stored as 2^30 with shift + 1; shift < −31 (or a zero factor) gives M = 0, shift = 0
+//! ```
+//!
+//! `M_c ≈ |γ'_c| · 2^12 / sqrt(V + e·N²)`, and **per value**:
+//!
+//! ```text
+//! t   = scale_rounded(γ_c < 0 ? −a : a, M_c) + B_c        (Q12 output codes, i64)
+//! out = clamp(z_out + ((t + 2^11) >> 12), lo, hi)         (ties toward +inf; ReLU: lo = z_out)
+//! ```
+//!
+//! Every rounding is spec 2's (ties toward +inf); the sign of γ is folded into `a` before
+//! rounding, so a negative γ rounds the same way as a positive one. The normalised value itself is
+//! never rounded: only the combined multiplier (relative precision about 2^-29) and the Q12 result.
+//!
+//! # Accuracy
+//!
+//! Relative to the exact `|γ'| / sqrt(V + e·N²)`, `M_c` errs by at most about `2^-29` (the floor
+//! square root of `T'` below `2^-30`, `R`, `G_c` and the product each rounding at `2^-31`, the
+//! truncation of `T` below `2^-60`) plus the Q48 epsilon's share, at most `N·2^-49` (the rounded
+//! `eps` moves `T` by `N²·2^-49`, and `V ≥ N − 1` when `V > 0`). In output codes the error before
+//! the final rounding is at most `|γ'·n|·(2^-29 + N·2^-49) + 2^-13 + 2^-13` (the rounding of `t` and
+//! of `B_c`). For outputs inside the int8 range (`|γ'·n| ≤ 2^8`) and `N ≤ 2^22` this is below
+//! `2^-11`, so the output equals the float LayerNorm / GroupNorm quantized with the same parameters
+//! (rounded half up) except within `2^-11` of a rounding tie, where it differs by one code.
+//!
+//! `eps = 0` is allowed: a constant group then gives `β'` (float gives NaN).
+//!
+//! # Limits and overflow
+//!
+//! `N ≤ NORM_MAX_LEN = 2^22` values per group (else [`KernelError::DimensionTooLarge`] on
+//! [`Dim::Length`]): then `N·S2 ≤ 65025·2^44 < 2^60` and `S1² < 2^60` fit an i64, and
+//! `|a| ≤ 255·(N − 1) < 2^30` fits the i32 accumulator of [`scale_rounded`], negated too.
+//! `e ≤ 2^16` code² ([`MAX_EPS_CODES`], so that `eps` fits a u64), `|γ'| < 2^16` and `|β'| < 2^19`
+//! codes (checked offline; the kernel checks `G_c.shift ≤ 10`). Then `inv.shift ≤ 19` and the
+//! combined shift is at most 30, a valid multiplier.
+
+use core::fmt;
+
+use crate::kernels::{
+    check_len, check_scratch, check_zero_point, checked_len, nonzero, Buffer, Dim, KernelError, Operand, OutputRange,
+};
+use crate::quant::{scale_rounded, Multiplier, MultiplierError};
+
+/// Largest number of values normalised together (a token's channels, a group's `H·W·C/g`).
+pub const NORM_MAX_LEN: usize = 1 << 22;
+
+/// [`inverse_std`] is `2^INV_STD_BITS / sqrt(V + e·N²)`.
+pub const INV_STD_BITS: i32 = 18;
+
+/// Fraction bits of the affine result `t` before the final rounding.
+pub const AFFINE_FRAC_BITS: i32 = 12;
+
+/// Largest [`NormChannel::gamma`] shift: `|γ'| < 2^16`, so a combined multiplier stays valid.
+pub const GAMMA_MAX_SHIFT: i32 = 10;
+
+/// Fraction bits of [`NormParams::eps`] (code² units).
+pub const EPS_FRAC_BITS: u32 = 48;
+
+/// Largest epsilon in code² units (`eps / s_in²`) [`eps_to_fixed`] accepts: `2^16`, so that the
+/// Q48 value fits a u64.
+pub const MAX_EPS_CODES: f64 = (1u64 << 16) as f64;
+
+/// Scratch bytes [`layer_norm_s8`] and [`group_norm_s8`] need, whatever the shape: 0.
+pub fn scratch_bytes<S>(_shape: &S) -> usize {
+    0
+}
+
+/// Why the offline builders could not represent a norm's parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum NormBuildError {
+    /// `gamma`, `beta` and the storage for the per-channel constants differ in length.
+    LengthMismatch {
+        /// `gamma.len()`.
+        gamma: usize,
+        /// `beta.len()`.
+        beta: usize,
+        /// `storage.len()`.
+        storage: usize,
+    },
+    /// A scale that is not finite and positive.
+    InvalidScale(f64),
+    /// An epsilon that is negative, not finite, or above [`MAX_EPS_CODES`] in code² units.
+    InvalidEps(f64),
+    /// `|γ_c| / s_out` is not finite or not below `2^16` (see [`GAMMA_MAX_SHIFT`]).
+    Gamma {
+        /// The channel.
+        channel: usize,
+        /// Why.
+        error: MultiplierError,
+    },
+    /// `β_c / s_out · 2^12` is not finite or outside the i32 range.
+    Beta {
+        /// The channel.
+        channel: usize,
+        /// `β_c`.
+        value: f64,
+    },
+}
+
+impl fmt::Display for NormBuildError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::LengthMismatch { gamma, beta, storage } => write!(
+                f,
+                "norm gamma ({gamma}), beta ({beta}) and channel storage ({storage}) differ in length"
+            ),
+            Self::InvalidScale(s) => write!(f, "norm scale {s} is not finite and positive"),
+            Self::InvalidEps(e) => write!(f, "norm epsilon {e} is negative, not finite or too large"),
+            Self::Gamma { channel, error } => write!(f, "norm gamma of channel {channel}: {error}"),
+            Self::Beta { channel, value } => write!(f, "norm beta {value} of channel {channel} is out of range"),
+        }
+    }
+}
+
+/// The per-channel affine constants of a norm: `γ' = γ / s_out` as sign and magnitude, and
+/// `β' = β / s_out` in Q12.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NormChannel {
+    /// `|γ_c| / s_out · 2^(12 − 18)`, shift at most [`GAMMA_MAX_SHIFT`]: combined with
+    /// [`inverse_std`] it rescales `a` to Q12 output codes.
+    pub gamma: Multiplier,
+    /// True when `γ_c < 0`: `a` is negated before rescaling.
+    pub gamma_negative: bool,
+    /// `round(β_c / s_out · 2^12)` (half away from zero): the offset in Q12 output codes.
+    pub beta: i32,
+}
+
+impl NormChannel {
+    /// Offline (converter side, f64): the constants of one channel with weight `gamma`, bias
+    /// `beta` and output scale `s_out`. `channel` only names the channel in errors.
+    pub fn from_float(gamma: f64, beta: f64, s_out: f64, channel: usize) -> Result<Self, NormBuildError> {
+        if !(s_out.is_finite() && s_out > 0.0) {
+            return Err(NormBuildError::InvalidScale(s_out));
+        }
+        if !gamma.is_finite() {
+            return Err(NormBuildError::Gamma {
+                channel,
+                error: MultiplierError::NotFiniteOrNegative(gamma),
+            });
+        }
+        let scale = libm::pow(2.0, (AFFINE_FRAC_BITS - INV_STD_BITS) as f64);
+        let magnitude = libm::fabs(gamma) / s_out * scale;
+        let m = Multiplier::from_real(magnitude).map_err(|error| NormBuildError::Gamma { channel, error })?;
+        if m.shift > GAMMA_MAX_SHIFT {
+            return Err(NormBuildError::Gamma {
+                channel,
+                error: MultiplierError::TooLarge(gamma / s_out),
+            });
+        }
+        let b = libm::round(beta / s_out * (1u32 << AFFINE_FRAC_BITS) as f64);
+        if !(b.is_finite() && b >= i32::MIN as f64 && b <= i32::MAX as f64) {
+            return Err(NormBuildError::Beta { channel, value: beta });
+        }
+        Ok(Self {
+            gamma: m,
+            gamma_negative: gamma < 0.0 && m.mantissa != 0,
+            beta: b as i32,
+        })
+    }
+}
+
+/// Offline (converter side, f64): `round(eps / s_in² · 2^48)`, the epsilon of [`NormParams::eps`].
+pub fn eps_to_fixed(eps: f64, s_in: f64) -> Result<u64, NormBuildError> {
+    if !(s_in.is_finite() && s_in > 0.0) {
+        return Err(NormBuildError::InvalidScale(s_in));
+    }
+    let e = eps / (s_in * s_in);
+    if !(e.is_finite() && (0.0..=MAX_EPS_CODES).contains(&e)) {
+        return Err(NormBuildError::InvalidEps(eps));
+    }
+    let q = libm::round(e * libm::pow(2.0, EPS_FRAC_BITS as f64));
+    // e ≤ 2^16 gives q ≤ 2^64, and 2^64 itself saturates (a relative change of 2^-64).
+    Ok(if q >= u64::MAX as f64 { u64::MAX } else { q as u64 })
+}
+
+/// Quantized parameters of [`layer_norm_s8`] and [`group_norm_s8`]. The per-channel constants are
+/// borrowed: the converter (or a test) owns them.
+#[derive(Clone, Copy, Debug)]
+pub struct NormParams<'a> {
+    /// Input zero point `z_in`, in `[-128, 127]`.
+    pub input_zero_point: i32,
+    /// Output zero point `z_out`, in `[-128, 127]`.
+    pub output_zero_point: i32,
+    /// `round(eps / s_in² · 2^48)`: the epsilon in Q48 code² units ([`eps_to_fixed`]).
+    pub eps: u64,
+    /// One entry per channel.
+    pub channels: &'a [NormChannel],
+    /// Output clamp (fused ReLU: [`OutputRange::relu`]).
+    pub range: OutputRange,
+}
+
+/// The parameters of [`layer_norm_s8`].
+pub type LayerNormParams<'a> = NormParams<'a>;
+
+/// The parameters of [`group_norm_s8`].
+pub type GroupNormParams<'a> = NormParams<'a>;
+
+impl<'a> NormParams<'a> {
+    /// Offline (converter side, f64): parameters of a LayerNorm / GroupNorm with weight `gamma`,
+    /// bias `beta` and epsilon `eps`, for input `(s_in, z_in)` and output `(s_out, z_out)`
+    /// (`real = s·(q − z)`), no clamp (see [`NormParams::with_range`]). The per-channel constants
+    /// are written to `storage` (one entry per channel), which the result borrows. Zero points are
+    /// checked by the kernel.
+    pub fn from_float(
+        gamma: &[f32],
+        beta: &[f32],
+        input: (f64, i32),
+        output: (f64, i32),
+        eps: f64,
+        storage: &'a mut [NormChannel],
+    ) -> Result<Self, NormBuildError> {
+        if gamma.len() != beta.len() || gamma.len() != storage.len() {
+            return Err(NormBuildError::LengthMismatch {
+                gamma: gamma.len(),
+                beta: beta.len(),
+                storage: storage.len(),
+            });
+        }
+        let eps = eps_to_fixed(eps, input.0)?;
+        for (channel, ((slot, &g), &b)) in storage.iter_mut().zip(gamma).zip(beta).enumerate() {
+            *slot = NormChannel::from_float(g as f64, b as f64, output.0, channel)?;
+        }
+        Ok(Self {
+            input_zero_point: input.1,
+            output_zero_point: output.1,
+            eps,
+            channels: storage,
+            range: OutputRange::FULL,
+        })
+    }
+
+    /// The same parameters with the output clamp `range`.
+    pub const fn with_range(mut self, range: OutputRange) -> Self {
+        self.range = range;
+        self
+    }
+
+    /// Checks zero points, the clamp, one channel entry per channel and their multipliers (valid,
+    /// shift at most [`GAMMA_MAX_SHIFT`]).
+    pub fn check(&self, channels: usize) -> Result<(), KernelError> {
+        check_zero_point(Operand::Input, self.input_zero_point)?;
+        check_zero_point(Operand::Output, self.output_zero_point)?;
+        self.range.check()?;
+        check_len(Buffer::Weights, channels, self.channels.len())?;
+        for (index, ch) in self.channels.iter().enumerate() {
+            if !ch.gamma.is_valid() || ch.gamma.shift > GAMMA_MAX_SHIFT {
+                return Err(KernelError::InvalidMultiplier {
+                    operand: Operand::Output,
+                    index,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Exact floor square root of a u64 (digit by digit, integer only).
+pub fn isqrt_u64(x: u64) -> u64 {
+    let mut rem = x;
+    let mut root = 0u64;
+    let mut bit = 1u64 << 62;
+    while bit > x {
+        bit >>= 2;
+    }
+    while bit != 0 {
+        if rem >= root + bit {
+            rem -= root + bit;
+            root = (root >> 1) + bit;
+        } else {
+            root >>= 1;
+        }
+        bit >>= 2;
+    }
+    root
+}
+
+/// The multiplier `inv ≈ 2^18 / sqrt(V + e·N²)` of a group of `n` values with `Σd = s1`,
+/// `Σd² = s2` and Q48 epsilon `eps` (see the [module documentation](self)); `None` when
+/// `V = n·s2 − s1² ≤ 0` (all values equal). Exact as documented for `1 ≤ n ≤ NORM_MAX_LEN` and `|d| ≤ 255`; other arguments give an
+/// unspecified (valid, panic-free) result.
+pub fn inverse_std(n: usize, s1: i64, s2: i64, eps: u64) -> Option<Multiplier> {
+    let v = (n as i64).saturating_mul(s2).saturating_sub(s1.saturating_mul(s1));
+    if v <= 0 {
+        return None;
+    }
+    let n = n as u128;
+    let t = ((v as u128) << EPS_FRAC_BITS).saturating_add((eps as u128).saturating_mul(n.saturating_mul(n)));
+    // v ≥ 1, so t ≥ 2^48: bit length in [49, 128], k in [−6, 33], shift in [−21, 19].
+    let bits = 128 - t.leading_zeros() as i32;
+    let k = (bits - 61).div_euclid(2);
+    let t_norm = if k >= 0 { t >> (2 * k) } else { t << (-2 * k) } as u64;
+    let q = isqrt_u64(t_norm).max(1);
+    let mut r = ((1u64 << 62) + q) / (2 * q);
+    let mut shift = INV_STD_BITS + EPS_FRAC_BITS as i32 / 2 - 30 - k;
+    if r >= 1 << 31 {
+        r = 1 << 30;
+        shift += 1;
+    }
+    Some(Multiplier {
+        mantissa: r as i32,
+        shift,
+    })
+}
+
+/// The product of two multipliers with one rounding (module documentation): `M` with
+/// `M·2^(shift − 31) ≈ x · y`. A zero factor, or a product below `2^-32`, gives `(0, 0)`, exact for
+/// every accumulator below `2^30` in magnitude. Valid for valid factors whose shifts sum to at most
+/// 30 (the kernels' case); other factors give an unspecified but panic-free result.
+pub fn mul_multipliers(x: Multiplier, y: Multiplier) -> Multiplier {
+    const ZERO: Multiplier = Multiplier { mantissa: 0, shift: 0 };
+    if x.mantissa <= 0 || y.mantissa <= 0 {
+        return ZERO;
+    }
+    let p = x.mantissa as u64 * y.mantissa as u64;
+    let (mut m, mut shift) = if p >= 1 << 61 {
+        ((p + (1 << 30)) >> 31, x.shift + y.shift)
+    } else {
+        ((p + (1 << 29)) >> 30, x.shift + y.shift - 1)
+    };
+    if m >= 1 << 31 {
+        m = 1 << 30;
+        shift += 1;
+    }
+    if shift < crate::quant::MIN_SHIFT {
+        return ZERO;
+    }
+    Multiplier {
+        mantissa: m.min(i32::MAX as u64) as i32,
+        shift,
+    }
+}
+
+/// The combined multiplier of one (group, channel): `inv ⊗ G_c`, or 0 for a constant group.
+#[inline]
+fn channel_multiplier(inv: Option<Multiplier>, ch: &NormChannel) -> Multiplier {
+    match inv {
+        None => Multiplier { mantissa: 0, shift: 0 },
+        Some(inv) => mul_multipliers(inv, ch.gamma),
+    }
+}
+
+/// The affine part and the final rounding of one value with `a = N·d − S1` (module
+/// documentation).
+#[inline]
+fn affine(a: i64, m: Multiplier, ch: &NormChannel, z_out: i32, range: OutputRange) -> i8 {
+    // |a| < 2^30 for valid groups (module documentation); the clamp only keeps the cast exact.
+    let a = a.clamp(-(1 << 30), 1 << 30) as i32;
+    let signed = if ch.gamma_negative { -a } else { a };
+    let t = scale_rounded(signed, m) + ch.beta as i64;
+    let y = z_out as i64 + ((t + (1 << (AFFINE_FRAC_BITS - 1))) >> AFFINE_FRAC_BITS);
+    y.clamp(range.lo as i64, range.hi as i64) as i8
+}
+
+/// Shape of [`layer_norm_s8`]: `tokens` rows of `channels` values (`[tokens][channels]`, e.g. the
+/// pixels of an NHWC map), each row normalised over its channels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LayerNormShape {
+    /// Rows (tokens, pixels).
+    pub tokens: usize,
+    /// Channels per token, at most [`NORM_MAX_LEN`].
+    pub channels: usize,
+}
+
+/// LayerNorm over the channels of each token (exact arithmetic in the
+/// [module documentation](self)). `input` and `output` are `[tokens][channels]`; `params.channels`
+/// has one entry per channel.
+pub fn layer_norm_s8(
+    shape: &LayerNormShape,
+    params: &NormParams<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let &LayerNormShape { tokens, channels } = shape;
+    nonzero(tokens, Dim::Tokens)?;
+    nonzero(channels, Dim::InputChannels)?;
+    if channels > NORM_MAX_LEN {
+        return Err(KernelError::DimensionTooLarge {
+            dim: Dim::Length,
+            max: NORM_MAX_LEN,
+        });
+    }
+    let len = checked_len(Buffer::Input, &[tokens, channels])?;
+    check_len(Buffer::Input, len, input.len())?;
+    check_len(Buffer::Output, len, output.len())?;
+    check_scratch(scratch_bytes(shape), scratch.len())?;
+    params.check(channels)?;
+    let (z_in, z_out) = (params.input_zero_point, params.output_zero_point);
+    let n = channels as i64;
+    for (x, out) in input.chunks_exact(channels).zip(output.chunks_exact_mut(channels)) {
+        let (mut s1, mut s2) = (0i64, 0i64);
+        for &v in x {
+            let d = (v as i32 - z_in) as i64;
+            s1 += d;
+            s2 += d * d;
+        }
+        let inv = inverse_std(channels, s1, s2, params.eps);
+        for ((o, &v), ch) in out.iter_mut().zip(x).zip(params.channels) {
+            let a = n * (v as i32 - z_in) as i64 - s1;
+            *o = affine(a, channel_multiplier(inv, ch), ch, z_out, params.range);
+        }
+    }
+    Ok(())
+}
+
+/// Shape of [`group_norm_s8`]: an `[in_h][in_w][channels]` map whose channels form `groups`
+/// consecutive groups of `channels / groups`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GroupNormShape {
+    /// Height.
+    pub in_h: usize,
+    /// Width.
+    pub in_w: usize,
+    /// Channels, a multiple of `groups`.
+    pub channels: usize,
+    /// Groups (≥ 1).
+    pub groups: usize,
+}
+
+impl GroupNormShape {
+    /// Values per group, `in_h · in_w · channels / groups`, checked to be at most
+    /// [`NORM_MAX_LEN`].
+    pub fn group_len(&self) -> Result<usize, KernelError> {
+        nonzero(self.in_h, Dim::InputHeight)?;
+        nonzero(self.in_w, Dim::InputWidth)?;
+        nonzero(self.channels, Dim::InputChannels)?;
+        nonzero(self.groups, Dim::Groups)?;
+        if !self.channels.is_multiple_of(self.groups) {
+            return Err(KernelError::NotDivisible {
+                dim: Dim::InputChannels,
+                divisor: self.groups,
+            });
+        }
+        let too_large = KernelError::DimensionTooLarge {
+            dim: Dim::Length,
+            max: NORM_MAX_LEN,
+        };
+        let n =
+            checked_len(Buffer::Input, &[self.in_h, self.in_w, self.channels / self.groups]).map_err(|_| too_large)?;
+        if n > NORM_MAX_LEN {
+            return Err(too_large);
+        }
+        Ok(n)
+    }
+}
+
+/// GroupNorm (exact arithmetic in the [module documentation](self)): group `g` holds channels
+/// `g·C/groups .. (g + 1)·C/groups` of every pixel; the affine part is per channel.
+/// `input` and `output` are `[in_h][in_w][channels]`.
+pub fn group_norm_s8(
+    shape: &GroupNormShape,
+    params: &NormParams<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let group_len = shape.group_len()?;
+    let &GroupNormShape { channels, groups, .. } = shape;
+    let len = checked_len(Buffer::Input, &[shape.in_h, shape.in_w, channels])?;
+    check_len(Buffer::Input, len, input.len())?;
+    check_len(Buffer::Output, len, output.len())?;
+    check_scratch(scratch_bytes(shape), scratch.len())?;
+    params.check(channels)?;
+    let (z_in, z_out) = (params.input_zero_point, params.output_zero_point);
+    let per_group = channels / groups;
+    let n = group_len as i64;
+    for g in 0..groups {
+        let first = g * per_group;
+        let (mut s1, mut s2) = (0i64, 0i64);
+        for x in input.chunks_exact(channels) {
+            for &v in &x[first..][..per_group] {
+                let d = (v as i32 - z_in) as i64;
+                s1 += d;
+                s2 += d * d;
+            }
+        }
+        let inv = inverse_std(group_len, s1, s2, params.eps);
+        let affine_g = &params.channels[first..][..per_group];
+        for (x, out) in input.chunks_exact(channels).zip(output.chunks_exact_mut(channels)) {
+            let out = &mut out[first..][..per_group];
+            for ((o, &v), ch) in out.iter_mut().zip(&x[first..][..per_group]).zip(affine_g) {
+                let a = n * (v as i32 - z_in) as i64 - s1;
+                // The combined multiplier depends on (group, channel) only; an optimized kernel
+                // computes it once per group and channel.
+                *o = affine(a, channel_multiplier(inv, ch), ch, z_out, params.range);
+            }
+        }
+    }
+    Ok(())
+}
