@@ -3,6 +3,7 @@
 //! It wires the crates together and holds no maths of its own: `inspect` describes a checkpoint,
 //! `run` runs the float executor of `ctadepth-converter` on frames.
 
+mod convert;
 mod eval;
 mod io;
 
@@ -35,15 +36,20 @@ enum Command {
     },
     /// Run the network in float on a reference frame and its neighbours.
     Run(RunArgs),
+    /// Convert a checkpoint into an integer blob (calibration, lowering, memory plan).
+    Convert(convert::ConvertArgs),
     /// Evaluate the float network on a dataset split (KITTI Eigen protocol, spec section 6).
     Eval(eval::EvalArgs),
 }
 
 #[derive(Parser)]
 struct RunArgs {
-    /// Checkpoint (safetensors) to run.
-    #[arg(long)]
-    weights: PathBuf,
+    /// Checkpoint (safetensors) to run in float.
+    #[arg(long, required_unless_present = "model")]
+    weights: Option<PathBuf>,
+    /// Integer blob (from `convert`) to run on the integer engine instead.
+    #[arg(long, conflicts_with = "weights")]
+    model: Option<PathBuf>,
     /// A frame as OFFSET=PATH (repeat: 0 is the reference, -1 the previous frame, ...). Exactly
     /// the offsets of the checkpoint's refine_offsets and lge_offsets plus 0 are required. PATH is
     /// a float32 .npy of shape (3, H, W) in [0, 1] at the network size, or an image (PNG/JPEG),
@@ -76,6 +82,7 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Inspect { weights } => inspect(&weights),
         Command::Run(args) => run(&args),
+        Command::Convert(args) => convert::convert(&args),
         Command::Eval(args) => eval::run(&args),
     }
 }
@@ -161,8 +168,33 @@ fn inspect(weights: &Path) -> Result<()> {
     Ok(())
 }
 
+fn run_model(model: &Path, args: &RunArgs) -> Result<()> {
+    let start = Instant::now();
+    let (depth, poses) = convert::run_int(&model.to_path_buf(), &args.frames, &args.intrinsics)?;
+    println!("integer inference: {:.3} s", start.elapsed().as_secs_f64());
+    let valid = depth.iter().filter(|d| **d > 0.0).count();
+    println!("depth: {valid} of {} pixels valid", depth.len());
+    for (o, p) in poses {
+        let v: Vec<String> = p.iter().map(|x| format!("{x:+.5}")).collect();
+        println!("pose {o:+}: [{}]", v.join(", "));
+    }
+    if let Some(path) = &args.out {
+        io::write_npy(path, &depth.view())?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.png {
+        io::write_depth_png(path, &depth.view())?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
 fn run(args: &RunArgs) -> Result<()> {
-    let (ckpt, graph) = load(&args.weights)?;
+    if let Some(model) = &args.model {
+        return run_model(model, args);
+    }
+    let weights = args.weights.as_ref().context("--weights or --model is required")?;
+    let (ckpt, graph) = load(weights)?;
     let cfg = ckpt.config.clone();
     let model = FloatModel::new(graph, &ckpt)?;
     let (net_w, net_h) = (cfg.width as usize, cfg.height as usize);

@@ -5,6 +5,7 @@
 //!   folds BatchNorms (the contract of `docs/checkpoint.md`);
 //! - [`graph`]: the network as a graph of ops over named tensors, built once from the config;
 //! - [`float`]: the float executor that interprets the graph (accuracy reference, calibration);
+//! - [`lower`]: the float graph, its weights and calibration into a blob's integer program;
 //! - [`plan`]: the static memory planner (an offset per tensor in one arena, from live intervals).
 #![deny(missing_docs)]
 
@@ -13,6 +14,7 @@ pub mod calibrate;
 pub mod checkpoint;
 pub mod float;
 pub mod graph;
+pub mod lower;
 pub mod plan;
 
 pub use checkpoint::Checkpoint;

@@ -9,7 +9,9 @@
 //! - [`quant`]: the fixed-point requantization of quantization spec 2 (the integer path's one
 //!   rounding mode);
 //! - [`kernels`]: the integer kernels, starting with the scalar reference kernels that define
-//!   every output bit (conv2d, add, lookup tables, max pool).
+//!   every output bit (conv2d, add, lookup tables, max pool);
+//! - [`program`], [`model`], [`engine`]: the static integer program of a blob, its validation
+//!   and the arena interpreter that runs it without allocating.
 //!
 //! The crate needs neither `std` nor `alloc` (features `alloc` and `std` are off by default).
 #![no_std]
@@ -19,9 +21,12 @@
 extern crate std;
 
 pub mod config;
+pub mod engine;
 pub mod format;
 pub mod geometry;
 pub mod kernels;
+pub mod model;
+pub mod program;
 pub mod quant;
 
 pub use config::{ConfigError, ModelConfig, Offsets, MAX_OFFSETS};

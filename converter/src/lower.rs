@@ -1,0 +1,903 @@
+//! Lowering: the float [`Graph`] with its checkpoint and calibration into a blob holding the
+//! static integer program of `ctadepth_runtime::program` (see `docs/format.md`, "Program").
+//!
+//! Per tensor the storage format of [`default_precision`] is used, with these constraints forced
+//! on the calibrated parameters:
+//! - every inverse-depth tensor (I16) shares one symmetric scale, the largest calibrated
+//!   magnitude × [`INV_DEPTH_HEADROOM`] (the value is carried through every update);
+//! - every feature map that is warped or is the reference of a cost (the MAE outputs of all
+//!   frames) shares one int8 range (the union), as the squared-difference kernel requires;
+//! - shape-only ops (max pool, resize, adaptive pool, pixel shuffle, pad, crop, warp) give their
+//!   output the input's parameters (the kernels do not requantize);
+//! - a sigmoid / tanh conv is a conv into an int8 pre-activation temporary, whose range is the
+//!   inverse activation of the calibrated output range (logit / atanh of min and max, clamped
+//!   at 1e-4 from saturation), then a 256-entry int8 → int16 table into Q15 (or the inverse-depth
+//!   scale for the initial depth);
+//! - an int16 tensor read by an int8 kernel (conv, concat, add) goes through an int8 temporary
+//!   (`requantize_s16_s8`) with the tensor's own calibrated int8 range, or the concat's output
+//!   parameters when it feeds a concat.
+
+use crate::blob::{BlobError, BlobWriter};
+use crate::calibrate::{default_precision, Calibration, ClipMethod, Precision, QuantParams, TensorStats};
+use crate::checkpoint::{fold_batchnorm, Checkpoint, CheckpointError};
+use crate::graph::{Act, Graph, GraphInput, Op as GOp};
+use crate::plan::{self, Buffer};
+use ctadepth_runtime::format::ItemRef;
+use ctadepth_runtime::kernels::reference::attention::{
+    attention_matrix_scratch_bytes, build_convex_exp_table, window_attention_scratch_bytes, AttentionShape,
+    WindowAttentionShape,
+};
+use ctadepth_runtime::kernels::reference::softmax::{
+    logit_from_real, logit_multiplier, prob_output_multiplier, MASK_LOGIT,
+};
+use ctadepth_runtime::kernels::reference::warp::SquaredDiffMeanParams;
+use ctadepth_runtime::kernels::reference::{
+    build_lut_s8, build_lut_s8_to_s16, AddParams, AddS16Params, NormChannel, NormParams,
+};
+use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
+use ctadepth_runtime::program::{ConcatIn, DType, Op, ProgramHeader, TensorDesc, TENSOR_RECORD_LEN};
+use ctadepth_runtime::quant::Multiplier;
+use std::collections::HashMap;
+
+/// Headroom of the shared inverse-depth scale over the calibrated magnitude.
+pub const INV_DEPTH_HEADROOM: f32 = 1.5;
+
+/// Arena alignment and tensor alignment of the lowered program.
+pub const ARENA_ALIGN: usize = 16;
+
+/// Why a graph could not be lowered.
+#[derive(Debug, thiserror::Error)]
+pub enum LowerError {
+    /// A weight is missing or malformed.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// The blob could not be written.
+    #[error(transparent)]
+    Blob(#[from] BlobError),
+    /// A parameter (multiplier, norm constant, table) is not representable.
+    #[error("{node}: {why}")]
+    Param {
+        /// Node (tensor) name.
+        node: String,
+        /// What failed.
+        why: String,
+    },
+    /// A tensor was never calibrated.
+    #[error("tensor {0} has no calibration range")]
+    Uncalibrated(String),
+}
+
+/// Sizes of a lowered model.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct LowerReport {
+    /// Blob bytes.
+    pub model_bytes: usize,
+    /// Arena bytes.
+    pub arena_bytes: usize,
+    /// Largest sum of live tensor bytes (lower bound of the tensor part of the arena).
+    pub peak_live_bytes: usize,
+    /// Kernel scratch bytes.
+    pub scratch_bytes: usize,
+    /// Staging bytes.
+    pub staging_bytes: usize,
+    /// Program tensors (graph tensors plus temporaries).
+    pub tensors: usize,
+    /// Program ops.
+    pub ops: usize,
+}
+
+/// A lowered model.
+pub struct Lowered {
+    /// The blob.
+    pub blob: Vec<u8>,
+    /// Sizes.
+    pub report: LowerReport,
+    /// Name of every program tensor (graph names, then temporaries).
+    pub names: Vec<String>,
+    /// Description of every program tensor.
+    pub tensors: Vec<TensorDesc>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Q {
+    dtype: DType,
+    scale: f32,
+    zp: i32,
+    /// `[C, H, W]`.
+    shape: [usize; 3],
+}
+
+fn sanitize(q: QuantParams) -> QuantParams {
+    if q.scale < 1e-8 {
+        QuantParams::asymmetric_i8(-1e-2, 1e-2)
+    } else {
+        q
+    }
+}
+
+fn real_range(q: &Q) -> (f32, f32) {
+    (q.scale * (-128 - q.zp) as f32, q.scale * (127 - q.zp) as f32)
+}
+
+struct L<'g> {
+    g: &'g Graph,
+    ckpt: &'g Checkpoint,
+    q: Vec<Q>,
+    names: Vec<String>,
+    ops: Vec<Op>,
+    items: Vec<(Vec<u8>, u32)>,
+    probe: BlobWriter,
+    i8_of: HashMap<usize, u32>,
+    dedup: HashMap<Vec<u8>, ItemRef>,
+    i8_params: Vec<Option<QuantParams>>,
+    scratch: usize,
+    staging_channels: usize,
+}
+
+fn perr(node: &str, why: impl std::fmt::Display) -> LowerError {
+    LowerError::Param {
+        node: node.to_string(),
+        why: why.to_string(),
+    }
+}
+
+impl L<'_> {
+    fn item(&mut self, bytes: Vec<u8>) -> Result<ItemRef, LowerError> {
+        // Identical arrays (the refiner reuses its weights every iteration) are stored once.
+        if let Some(r) = self.dedup.get(&bytes) {
+            return Ok(*r);
+        }
+        let r = self.probe.add_item(&bytes, 16)?;
+        self.dedup.insert(bytes.clone(), r);
+        self.items.push((bytes, 16));
+        Ok(r)
+    }
+
+    fn item_i32(&mut self, v: &[i32]) -> Result<ItemRef, LowerError> {
+        self.item(v.iter().flat_map(|x| x.to_le_bytes()).collect())
+    }
+
+    fn temp(&mut self, name: String, q: Q) -> u32 {
+        self.q.push(q);
+        self.names.push(name);
+        (self.q.len() - 1) as u32
+    }
+
+    fn mult(&self, t: usize, m: f64) -> Result<Multiplier, LowerError> {
+        Multiplier::from_real(m).map_err(|e| perr(&self.names[t], e))
+    }
+
+    /// An int8 view of tensor `t`: itself, or an int8 temporary (`target` params, else its own
+    /// calibrated int8 range).
+    fn src8(&mut self, t: usize, target: Option<QuantParams>) -> Result<u32, LowerError> {
+        let q = self.q[t];
+        if q.dtype == DType::I8 {
+            return Ok(t as u32);
+        }
+        if target.is_none() {
+            if let Some(&c) = self.i8_of.get(&t) {
+                return Ok(c);
+            }
+        }
+        let p = match target {
+            Some(p) => p,
+            None => sanitize(self.i8_params[t].ok_or_else(|| LowerError::Uncalibrated(self.names[t].clone()))?),
+        };
+        let tq = Q {
+            dtype: DType::I8,
+            scale: p.scale,
+            zp: p.zero_point,
+            shape: q.shape,
+        };
+        let name = format!("{}.i8", self.names[t]);
+        let out = self.temp(name, tq);
+        let multiplier = self.mult(t, q.scale as f64 / p.scale as f64)?;
+        self.ops.push(Op::RequantS16S8 {
+            input: t as u32,
+            output: out,
+            multiplier,
+        });
+        if target.is_none() {
+            self.i8_of.insert(t, out);
+        }
+        Ok(out)
+    }
+
+    fn requant(&self, from: usize, to: usize) -> Result<Option<Multiplier>, LowerError> {
+        let (a, b) = (self.q[from], self.q[to]);
+        if a.scale == b.scale && a.zp == b.zp {
+            Ok(None)
+        } else {
+            Ok(Some(self.mult(to, a.scale as f64 / b.scale as f64)?))
+        }
+    }
+}
+
+fn preact(st: &TensorStats, act: Act) -> QuantParams {
+    let inv = |y: f32| -> f32 {
+        let y = y as f64;
+        let x = match act {
+            Act::Sigmoid => {
+                let y = y.clamp(1e-4, 1.0 - 1e-4);
+                (y / (1.0 - y)).ln()
+            }
+            _ => y.clamp(-1.0 + 2e-4, 1.0 - 2e-4).atanh(),
+        };
+        x as f32
+    };
+    if !(st.min.is_finite() && st.max.is_finite()) {
+        return QuantParams::asymmetric_i8(-8.0, 8.0);
+    }
+    sanitize(QuantParams::asymmetric_i8(inv(st.min), inv(st.max)))
+}
+
+/// Lowers `graph` with the weights of `ckpt` and the ranges of `cal` (clipped by `method`).
+pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMethod) -> Result<Lowered, LowerError> {
+    let n = graph.tensors.len();
+    let precision = default_precision(graph);
+    let base = cal.params(&precision, method);
+    let i8_params = cal.params(&vec![Precision::I8; n], method);
+    // Shared inverse-depth scale.
+    let mut inv_max = 0.0f32;
+    for (t, p) in precision.iter().enumerate() {
+        if *p == Precision::I16 {
+            let st = &cal.stats[t];
+            if st.min.is_finite() && st.max.is_finite() {
+                inv_max = inv_max.max(st.min.abs()).max(st.max.abs());
+            }
+        }
+    }
+    let inv_q = QuantParams::symmetric_i16(-inv_max * INV_DEPTH_HEADROOM, inv_max * INV_DEPTH_HEADROOM);
+    let mut q: Vec<Q> = Vec::with_capacity(n);
+    for (t, info) in graph.tensors.iter().enumerate() {
+        let (dtype, scale, zp) = match precision[t] {
+            Precision::Camera => (DType::I8, 1.0 / 255.0, -128),
+            Precision::I8 => {
+                let p = sanitize(base[t].ok_or_else(|| LowerError::Uncalibrated(info.name.clone()))?);
+                (DType::I8, p.scale, p.zero_point)
+            }
+            Precision::I16 => (DType::I16, inv_q.scale, 0),
+            Precision::Q15 => (DType::I16, 1.0 / 32768.0, 0),
+            Precision::ProbU16 => (DType::U16, 1.0 / 65535.0, 0),
+            Precision::F32 => (DType::F32, 1.0, 0),
+        };
+        q.push(Q {
+            dtype,
+            scale,
+            zp,
+            shape: info.shape,
+        });
+    }
+    // Shared feature range for warps and costs.
+    let mut shared: Vec<usize> = Vec::new();
+    for node in &graph.nodes {
+        if matches!(node.op, GOp::Warp { .. } | GOp::SquaredDiffMean) && !shared.contains(&node.inputs[0].0) {
+            shared.push(node.inputs[0].0);
+        }
+    }
+    if !shared.is_empty() {
+        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+        for &t in &shared {
+            let (a, b) = real_range(&q[t]);
+            lo = lo.min(a);
+            hi = hi.max(b);
+        }
+        let p = QuantParams::asymmetric_i8(lo, hi);
+        for &t in &shared {
+            q[t].scale = p.scale;
+            q[t].zp = p.zero_point;
+        }
+    }
+    // Shape-only ops keep their input's parameters.
+    for node in &graph.nodes {
+        if matches!(
+            node.op,
+            GOp::MaxPool { .. }
+                | GOp::ResizeBilinear
+                | GOp::AdaptiveAvgPool { .. }
+                | GOp::PixelShuffle { .. }
+                | GOp::PadBottomRight
+                | GOp::Crop
+                | GOp::Warp { .. }
+        ) {
+            let src = q[node.inputs[0].0];
+            let o = &mut q[node.output.0];
+            o.scale = src.scale;
+            o.zp = src.zp;
+        }
+    }
+
+    let mut l = L {
+        g: graph,
+        ckpt,
+        q,
+        names: graph.tensors.iter().map(|t| t.name.clone()).collect(),
+        ops: Vec::new(),
+        items: Vec::new(),
+        probe: BlobWriter::new(ckpt.config.clone(), 0, ARENA_ALIGN as u32),
+        i8_of: HashMap::new(),
+        dedup: HashMap::new(),
+        i8_params,
+        scratch: 0,
+        staging_channels: 0,
+    };
+    for node in &graph.nodes {
+        lower_node(&mut l, node, cal)?;
+    }
+    finish(l, graph, ckpt)
+}
+
+fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Result<(), LowerError> {
+    let out = node.output.0;
+    let name = l.names[out].clone();
+    let ins: Vec<usize> = node.inputs.iter().map(|t| t.0).collect();
+    let o32 = out as u32;
+    match &node.op {
+        GOp::Input => {}
+        GOp::Zeros => l.ops.push(Op::Zeros { output: o32 }),
+        GOp::Conv(spec) => {
+            let x = l.src8(ins[0], None)?;
+            let xq = l.q[x as usize];
+            let w = l.ckpt.get(&format!("{}.weight", spec.key))?;
+            let b = if spec.bias {
+                Some(l.ckpt.get(&format!("{}.bias", spec.key))?)
+            } else {
+                None
+            };
+            let (wd, bd) = match &spec.bn {
+                Some(bn) => {
+                    let (w, b) = fold_batchnorm(w, b, bn, l.ckpt)?;
+                    (w.data, b.data)
+                }
+                None => (
+                    w.data.clone(),
+                    b.map_or_else(|| vec![0.0; spec.cout], |b| b.data.clone()),
+                ),
+            };
+            let (kh, kw) = spec.kernel;
+            let (co, ci) = (spec.cout, spec.cin);
+            let per = ci * kh * kw;
+            // Output of the conv itself: the tensor, or an int8 pre-activation.
+            let (conv_out, relu) = match spec.act {
+                Act::None | Act::Relu => (o32, spec.act == Act::Relu),
+                Act::Sigmoid | Act::Tanh => {
+                    let p = preact(&cal.stats[out], spec.act);
+                    let tq = Q {
+                        dtype: DType::I8,
+                        scale: p.scale,
+                        zp: p.zero_point,
+                        shape: l.q[out].shape,
+                    };
+                    (l.temp(format!("{name}.pre"), tq), false)
+                }
+            };
+            let yq = l.q[conv_out as usize];
+            let mut wq = vec![0i8; co * per];
+            let mut bias = vec![0i32; co];
+            let mut mults = Vec::with_capacity(2 * co);
+            for c in 0..co {
+                let wc = &wd[c * per..(c + 1) * per];
+                let m = wc.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+                let sw = if m > 0.0 { m as f64 / 127.0 } else { 1.0 };
+                for i in 0..ci {
+                    for ky in 0..kh {
+                        for kx in 0..kw {
+                            let v = wc[(i * kh + ky) * kw + kx] as f64 / sw;
+                            wq[((c * kh + ky) * kw + kx) * ci + i] = v.round().clamp(-127.0, 127.0) as i8;
+                        }
+                    }
+                }
+                let sacc = xq.scale as f64 * sw;
+                bias[c] = (bd[c] as f64 / sacc).round().clamp(-1073741824.0, 1073741824.0) as i32;
+                let mm = l.mult(out, sacc / yq.scale as f64)?;
+                mults.push(mm.mantissa);
+                mults.push(mm.shift);
+            }
+            let weights = l.item(wq.iter().map(|&v| v as u8).collect())?;
+            let bias = l.item_i32(&bias)?;
+            let multipliers = l.item_i32(&mults)?;
+            l.staging_channels = l.staging_channels.max(co);
+            l.ops.push(Op::Conv {
+                input: x,
+                output: conv_out,
+                kernel: (kh as u32, kw as u32),
+                stride: (spec.stride.0 as u32, spec.stride.1 as u32),
+                pad: (spec.pad.0 as u32, spec.pad.1 as u32),
+                weights,
+                bias,
+                multipliers,
+                relu,
+            });
+            if conv_out != o32 {
+                let f: fn(f64) -> f64 = if spec.act == Act::Sigmoid {
+                    |x| 1.0 / (1.0 + (-x).exp())
+                } else {
+                    f64::tanh
+                };
+                let table = build_lut_s8_to_s16(f, yq.scale as f64, yq.zp, l.q[out].scale as f64);
+                let table = l.item(table.iter().flat_map(|v| v.to_le_bytes()).collect())?;
+                l.ops.push(Op::LutS8ToS16 {
+                    input: conv_out,
+                    output: o32,
+                    table,
+                });
+            }
+        }
+        GOp::MaxPool { kernel, stride, pad } => l.ops.push(Op::MaxPool {
+            input: ins[0] as u32,
+            output: o32,
+            kernel: *kernel as u32,
+            stride: *stride as u32,
+            pad: *pad as u32,
+        }),
+        GOp::AdaptiveAvgPool { .. } => l.ops.push(Op::AdaptiveAvgPool {
+            input: ins[0] as u32,
+            output: o32,
+        }),
+        GOp::ResizeBilinear => l.ops.push(Op::ResizeBilinear {
+            input: ins[0] as u32,
+            output: o32,
+        }),
+        GOp::PixelShuffle { factor } => l.ops.push(Op::PixelShuffle {
+            input: ins[0] as u32,
+            output: o32,
+            factor: *factor as u32,
+        }),
+        GOp::PadBottomRight => l.ops.push(Op::Pad {
+            input: ins[0] as u32,
+            output: o32,
+        }),
+        GOp::Crop => l.ops.push(Op::Crop {
+            input: ins[0] as u32,
+            output: o32,
+        }),
+        GOp::GroupNorm { key, .. } | GOp::LayerNorm { key } => {
+            let relu = matches!(node.op, GOp::GroupNorm { act: Act::Relu, .. });
+            if let GOp::GroupNorm { act, .. } = &node.op {
+                if !matches!(act, Act::None | Act::Relu) {
+                    return Err(perr(&name, "group norm activation other than ReLU"));
+                }
+            }
+            let x = l.src8(ins[0], None)?;
+            let (xq, yq) = (l.q[x as usize], l.q[out]);
+            let gamma = l.ckpt.get(&format!("{key}.weight"))?.data.clone();
+            let beta = l.ckpt.get(&format!("{key}.bias"))?.data.clone();
+            let mut storage = vec![
+                NormChannel {
+                    gamma: Multiplier { mantissa: 0, shift: 0 },
+                    gamma_negative: false,
+                    beta: 0
+                };
+                gamma.len()
+            ];
+            let p = NormParams::from_float(
+                &gamma,
+                &beta,
+                (xq.scale as f64, xq.zp),
+                (yq.scale as f64, yq.zp),
+                1e-5,
+                &mut storage,
+            )
+            .map_err(|e| perr(&name, format!("{e:?}")))?;
+            let eps = p.eps;
+            let v: Vec<i32> = storage
+                .iter()
+                .flat_map(|c| [c.gamma.mantissa, c.gamma.shift, c.gamma_negative as i32, c.beta])
+                .collect();
+            let channels = l.item_i32(&v)?;
+            l.staging_channels = l.staging_channels.max(gamma.len());
+            l.ops.push(match &node.op {
+                GOp::GroupNorm { groups, .. } => Op::GroupNorm {
+                    input: x,
+                    output: o32,
+                    groups: *groups as u32,
+                    eps,
+                    channels,
+                    relu,
+                },
+                _ => Op::LayerNorm {
+                    input: x,
+                    output: o32,
+                    eps,
+                    channels,
+                },
+            });
+        }
+        GOp::Gelu | GOp::Activation(_) => {
+            let x = l.src8(ins[0], None)?;
+            let (xq, yq) = (l.q[x as usize], l.q[out]);
+            let act = match node.op {
+                GOp::Activation(a) => Some(a),
+                _ => None,
+            };
+            match (act, yq.dtype) {
+                (Some(a @ (Act::Tanh | Act::Sigmoid)), DType::I16) => {
+                    let f: fn(f64) -> f64 = if a == Act::Sigmoid {
+                        |x| 1.0 / (1.0 + (-x).exp())
+                    } else {
+                        f64::tanh
+                    };
+                    let table = build_lut_s8_to_s16(f, xq.scale as f64, xq.zp, yq.scale as f64);
+                    let table = l.item(table.iter().flat_map(|v| v.to_le_bytes()).collect())?;
+                    l.ops.push(Op::LutS8ToS16 {
+                        input: x,
+                        output: o32,
+                        table,
+                    });
+                }
+                (_, DType::I8) => {
+                    let f: fn(f64) -> f64 = match act {
+                        None => |x| 0.5 * x * (1.0 + libm::erf(x / std::f64::consts::SQRT_2)),
+                        Some(Act::Relu) => |x| x.max(0.0),
+                        Some(Act::None) => |x| x,
+                        Some(Act::Sigmoid) => |x| 1.0 / (1.0 + (-x).exp()),
+                        Some(Act::Tanh) => f64::tanh,
+                    };
+                    let table = build_lut_s8(f, xq.scale as f64, xq.zp, yq.scale as f64, yq.zp);
+                    let table = l.item(table.iter().map(|&v| v as u8).collect())?;
+                    l.ops.push(Op::LutS8 {
+                        input: x,
+                        output: o32,
+                        table,
+                    });
+                }
+                _ => return Err(perr(&name, "unsupported activation format")),
+            }
+        }
+        GOp::Scale(f) => {
+            let x = l.src8(ins[0], None)?;
+            let m = l.mult(out, *f as f64 * l.q[x as usize].scale as f64 / l.q[out].scale as f64)?;
+            l.ops.push(Op::RequantS8 {
+                input: x,
+                output: o32,
+                multiplier: m,
+            });
+        }
+        GOp::SliceChannels { start } => {
+            let x = l.src8(ins[0], None)?;
+            let requant = l.requant(x as usize, out)?;
+            l.ops.push(Op::Slice {
+                input: x,
+                output: o32,
+                start: *start as u32,
+                requant,
+            });
+        }
+        GOp::Concat => {
+            let yq = l.q[out];
+            let target = QuantParams {
+                scale: yq.scale,
+                zero_point: yq.zp,
+                qmin: -128,
+                qmax: 127,
+            };
+            let mut inputs = heapless::Vec::new();
+            for &t in &ins {
+                let x = if l.q[t].dtype == DType::I8 {
+                    t as u32
+                } else {
+                    l.src8(t, Some(target))?
+                };
+                let requant = l.requant(x as usize, out)?;
+                inputs
+                    .push(ConcatIn { tensor: x, requant })
+                    .map_err(|_| perr(&name, "too many concat inputs"))?;
+            }
+            l.ops.push(Op::Concat { output: o32, inputs });
+        }
+        GOp::Add(act) => {
+            let yq = l.q[out];
+            match yq.dtype {
+                DType::F32 => l.ops.push(Op::AddPose {
+                    a: ins[0] as u32,
+                    b: ins[1] as u32,
+                    output: o32,
+                }),
+                DType::I16 => {
+                    let (a, b) = (l.q[ins[0]], l.q[ins[1]]);
+                    if a.dtype != DType::I16 || b.dtype != DType::I16 {
+                        return Err(perr(&name, "int16 add of a non-int16 input"));
+                    }
+                    let p = AddS16Params::from_scales(a.scale as f64, b.scale as f64, yq.scale as f64)
+                        .map_err(|e| perr(&name, e))?;
+                    l.ops.push(Op::AddS16 {
+                        a: ins[0] as u32,
+                        b: ins[1] as u32,
+                        output: o32,
+                        multiplier_a: p.multiplier_a,
+                        multiplier_b: p.multiplier_b,
+                    });
+                }
+                _ => {
+                    let a = l.src8(ins[0], None)?;
+                    let b = l.src8(ins[1], None)?;
+                    let (qa, qb) = (l.q[a as usize], l.q[b as usize]);
+                    let p =
+                        AddParams::from_scales(qa.scale as f64, qa.zp, qb.scale as f64, qb.zp, yq.scale as f64, yq.zp)
+                            .map_err(|e| perr(&name, e))?;
+                    l.ops.push(Op::AddS8 {
+                        a,
+                        b,
+                        output: o32,
+                        left_shift: p.left_shift,
+                        multiplier_a: p.input_multiplier,
+                        multiplier_b: p.input_b_multiplier,
+                        multiplier_out: p.output_multiplier,
+                        relu: *act == Act::Relu,
+                    });
+                }
+            }
+        }
+        GOp::Mul => l.ops.push(Op::MulQ15 {
+            a: ins[0] as u32,
+            b: ins[1] as u32,
+            output: o32,
+        }),
+        GOp::GruUpdate => l.ops.push(Op::GruUpdate {
+            h: ins[0] as u32,
+            z: ins[1] as u32,
+            q: ins[2] as u32,
+            output: o32,
+        }),
+        GOp::WindowAttention {
+            bias_key,
+            heads,
+            window,
+            shift,
+        } => {
+            let (qk, v) = (l.src8(ins[0], None)?, l.src8(ins[1], None)?);
+            let (qq, vq, yq) = (l.q[qk as usize], l.q[v as usize], l.q[out]);
+            let table: Vec<i32> = l
+                .ckpt
+                .get(bias_key)?
+                .data
+                .iter()
+                .map(|&x| logit_from_real(x as f64))
+                .collect();
+            let bias = l.item_i32(&table)?;
+            let hd = yq.shape[0] / heads;
+            let scale = (hd as f32).powf(-0.5) as f64;
+            let lm = logit_multiplier(scale, qq.scale as f64, qq.scale as f64).map_err(|e| perr(&name, e))?;
+            let om = prob_output_multiplier(vq.scale as f64, yq.scale as f64).map_err(|e| perr(&name, e))?;
+            let shape = WindowAttentionShape {
+                height: yq.shape[1],
+                width: yq.shape[2],
+                channels: yq.shape[0],
+                heads: *heads,
+                window: *window,
+                shift: *shift,
+            };
+            l.scratch = l.scratch.max(window_attention_scratch_bytes(&shape));
+            l.ops.push(Op::WindowAttention {
+                qk,
+                v,
+                output: o32,
+                heads: *heads as u32,
+                window: *window as u32,
+                shift: *shift as u32,
+                bias,
+                logit_multiplier: lm,
+                output_multiplier: om,
+                mask_logit: MASK_LOGIT,
+            });
+        }
+        GOp::PoseMean => {
+            let x = l.src8(ins[0], None)?;
+            l.ops.push(Op::PoseMean {
+                input: x,
+                output: o32,
+                scale: l.q[x as usize].scale,
+            });
+        }
+        GOp::Broadcast => l.ops.push(Op::PoseToMap {
+            input: ins[0] as u32,
+            output: o32,
+            scale: l.q[out].scale,
+        }),
+        GOp::Warp { stride } => l.ops.push(Op::Warp {
+            feature: ins[0] as u32,
+            inverse_depth: ins[1] as u32,
+            pose: ins[2] as u32,
+            intrinsics: ins[3] as u32,
+            output: o32,
+            inverse_depth_scale: l.q[ins[1]].scale,
+            stride: *stride as u32,
+        }),
+        GOp::SquaredDiffMean => {
+            let r = l.q[ins[0]];
+            for &w in &ins[1..] {
+                if (l.q[w].scale, l.q[w].zp) != (r.scale, r.zp) {
+                    return Err(perr(&name, "warped and reference features have different parameters"));
+                }
+            }
+            let yq = l.q[out];
+            let p = SquaredDiffMeanParams::from_scales(r.scale as f64, ins.len() - 1, yq.scale as f64, yq.zp)
+                .map_err(|e| perr(&name, e))?;
+            let mut warped = heapless::Vec::new();
+            for &w in &ins[1..] {
+                warped
+                    .push(w as u32)
+                    .map_err(|_| perr(&name, "too many warped inputs"))?;
+            }
+            l.ops.push(Op::SquaredDiffMean {
+                reference: ins[0] as u32,
+                warped,
+                output: o32,
+                multiplier: p.multiplier,
+            });
+        }
+        GOp::AttentionMatrix { scale } => {
+            let (a, b) = (l.src8(ins[0], None)?, l.src8(ins[1], None)?);
+            let (qa, qb) = (l.q[a as usize], l.q[b as usize]);
+            let m = logit_multiplier(*scale as f64, qa.scale as f64, qb.scale as f64).map_err(|e| perr(&name, e))?;
+            let shape = AttentionShape::new(qa.shape[1], qa.shape[2], qa.shape[0]);
+            l.scratch = l.scratch.max(attention_matrix_scratch_bytes(&shape));
+            l.ops.push(Op::AttentionMatrix {
+                q: a,
+                k: b,
+                output: o32,
+                logit_multiplier: m,
+            });
+        }
+        GOp::AttentionApply => {
+            let v = l.src8(ins[1], None)?;
+            let m = prob_output_multiplier(l.q[v as usize].scale as f64, l.q[out].scale as f64)
+                .map_err(|e| perr(&name, e))?;
+            l.ops.push(Op::AttentionApply {
+                a: ins[0] as u32,
+                v,
+                output: o32,
+                output_multiplier: m,
+            });
+        }
+        GOp::ConvexUpsample { factor } => {
+            let mask = l.src8(ins[1], None)?;
+            let t = build_convex_exp_table(l.q[mask as usize].scale as f64).map_err(|e| perr(&name, e))?;
+            let v: Vec<i32> = t.iter().map(|&x| x as i32).collect();
+            let exp_table = l.item_i32(&v)?;
+            if l.q[ins[0]].scale != l.q[out].scale {
+                return Err(perr(&name, "convex upsampling changes the inverse-depth scale"));
+            }
+            l.ops.push(Op::ConvexUpsample {
+                inverse_depth: ins[0] as u32,
+                mask,
+                output: o32,
+                factor: *factor as u32,
+                exp_table,
+            });
+        }
+        GOp::DepthFromInverse => l.ops.push(Op::DepthOutput {
+            input: ins[0] as u32,
+            scale: l.q[ins[0]].scale,
+        }),
+    }
+    Ok(())
+}
+
+fn finish(l: L<'_>, graph: &Graph, ckpt: &Checkpoint) -> Result<Lowered, LowerError> {
+    let nt = l.q.len();
+    // Which tensors have storage: everything written by an op or fed as an input.
+    let mut written = vec![false; nt];
+    let mut first = vec![0usize; nt];
+    let mut last = vec![0usize; nt];
+    let end = l.ops.len().saturating_sub(1);
+    for (_, t) in &graph.inputs {
+        written[t.0] = true;
+    }
+    for (i, op) in l.ops.iter().enumerate() {
+        op.for_each_input(|t| last[t as usize] = last[t as usize].max(i));
+        if let Some(o) = op.output() {
+            written[o as usize] = true;
+            first[o as usize] = i;
+            last[o as usize] = last[o as usize].max(i);
+        }
+    }
+    let cfg = &ckpt.config;
+    let mut poses = heapless::Vec::new();
+    for o in cfg.frame_offsets().iter().copied().filter(|&o| o != 0) {
+        let t = graph
+            .output(&format!("stage{}/pose{o}", cfg.stages))
+            .or_else(|| graph.output(&format!("init/pose{o}")))
+            .ok_or_else(|| perr("poses", format!("no pose output for frame {o}")))?;
+        last[t.0] = end;
+        let _ = poses.push((o, t.0 as u32));
+    }
+    let inv = graph
+        .output("final/invdepth")
+        .ok_or_else(|| perr("final/invdepth", "missing"))?;
+    last[inv.0] = last[inv.0].max(end);
+    let bytes: Vec<usize> = (0..nt)
+        .map(|t| {
+            if written[t] {
+                let s = l.q[t].shape;
+                s[0] * s[1] * s[2] * l.q[t].dtype.size()
+            } else {
+                0
+            }
+        })
+        .collect();
+    let buffers: Vec<Buffer> = (0..nt)
+        .map(|t| Buffer {
+            size: bytes[t],
+            first: first[t],
+            last: last[t].max(first[t]),
+            align: ARENA_ALIGN,
+        })
+        .collect();
+    let arena_plan = plan::plan(&buffers);
+    plan::verify(&buffers, &arena_plan).map_err(|e| perr("plan", e))?;
+    let up = |x: usize| x.div_ceil(ARENA_ALIGN) * ARENA_ALIGN;
+    let scratch_offset = up(arena_plan.arena_bytes);
+    let scratch_bytes = up(l.scratch);
+    let staging_offset = scratch_offset + scratch_bytes;
+    let staging_bytes = up((l.staging_channels + 1) * STAGING_ENTRY_BYTES);
+    let arena_bytes = staging_offset + staging_bytes;
+
+    let tensors: Vec<TensorDesc> = (0..nt)
+        .map(|t| {
+            let q = &l.q[t];
+            TensorDesc {
+                offset: if bytes[t] > 0 { arena_plan.offsets[t] as u32 } else { 0 },
+                bytes: bytes[t] as u32,
+                dtype: q.dtype,
+                h: q.shape[1] as u32,
+                w: q.shape[2] as u32,
+                c: q.shape[0] as u32,
+                zero_point: q.zp,
+                scale: q.scale,
+            }
+        })
+        .collect();
+    let mut frames = heapless::Vec::new();
+    let mut intrinsics = 0;
+    for (gi, t) in &graph.inputs {
+        match gi {
+            GraphInput::Frame(o) => {
+                let _ = frames.push((*o, t.0 as u32));
+            }
+            GraphInput::Intrinsics => intrinsics = t.0 as u32,
+        }
+    }
+    let header = ProgramHeader {
+        tensor_count: nt as u32,
+        op_count: l.ops.len() as u32,
+        scratch_offset: scratch_offset as u32,
+        scratch_bytes: scratch_bytes as u32,
+        staging_offset: staging_offset as u32,
+        staging_bytes: staging_bytes as u32,
+        frames,
+        intrinsics,
+        inverse_depth: (inv.0 as u32, l.q[inv.0].scale),
+        poses,
+    };
+    let postcard_err = |e: postcard::Error| perr("program", e);
+    let mut program = postcard::to_allocvec(&header).map_err(postcard_err)?;
+    program.reserve(nt * TENSOR_RECORD_LEN);
+    for t in &tensors {
+        program.extend_from_slice(&t.encode());
+    }
+    for op in &l.ops {
+        program.extend_from_slice(&postcard::to_allocvec(op).map_err(postcard_err)?);
+    }
+    let mut writer = BlobWriter::new(cfg.clone(), arena_bytes as u64, ARENA_ALIGN as u32);
+    for (bytes, align) in &l.items {
+        writer.add_item(bytes, *align)?;
+    }
+    let blob = writer.finish(&program)?;
+    let report = LowerReport {
+        model_bytes: blob.len(),
+        arena_bytes,
+        peak_live_bytes: arena_plan.peak_live_bytes,
+        scratch_bytes,
+        staging_bytes,
+        tensors: nt,
+        ops: l.ops.len(),
+    };
+    let _ = l.g;
+    Ok(Lowered {
+        blob,
+        report,
+        names: l.names,
+        tensors,
+    })
+}

@@ -1,0 +1,89 @@
+//! Shared by the integer-runtime tests: the `tiny` fixture converted to a blob.
+#![allow(dead_code)]
+
+use ctadepth_converter::calibrate::{Calibration, ClipMethod};
+use ctadepth_converter::graph;
+use ctadepth_converter::lower::{lower, Lowered};
+use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
+use ndarray::{Array3, ArrayD};
+use ndarray_npy::ReadNpyExt;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+pub fn dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/tiny")
+}
+
+pub fn frames(transform: impl Fn(f32) -> f32) -> BTreeMap<i32, Array3<f32>> {
+    [-2, -1, 0, 1]
+        .into_iter()
+        .map(|o| {
+            let f = std::fs::File::open(dir().join(format!("frame{o}.npy"))).unwrap();
+            let a: Array3<f32> = ArrayD::<f32>::read_npy(f).unwrap().into_dimensionality().unwrap();
+            (o, a.mapv(&transform))
+        })
+        .collect()
+}
+
+pub fn intrinsics() -> [f32; 4] {
+    let k: Vec<f32> = std::fs::read_to_string(dir().join("intrinsics.txt"))
+        .unwrap()
+        .trim()
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    [k[0], k[1], k[2], k[3]]
+}
+
+/// The fixture frames on the camera grid: float `[3, H, W]` (u8 / 255) and u8 HWC.
+pub fn camera_frames() -> (BTreeMap<i32, Array3<f32>>, BTreeMap<i32, Vec<u8>>) {
+    let f = frames(|v| (v * 255.0).round().clamp(0.0, 255.0) / 255.0);
+    let u = f
+        .iter()
+        .map(|(o, a)| {
+            let (_, h, w) = a.dim();
+            let mut v = Vec::with_capacity(3 * h * w);
+            for y in 0..h {
+                for x in 0..w {
+                    for c in 0..3 {
+                        v.push((a[[c, y, x]] * 255.0).round() as u8);
+                    }
+                }
+            }
+            (*o, v)
+        })
+        .collect();
+    (f, u)
+}
+
+pub struct Fixture {
+    pub model: FloatModel,
+    pub lowered: Lowered,
+}
+
+pub fn convert() -> Fixture {
+    let ckpt = Checkpoint::from_path(&dir().join("weights.safetensors")).unwrap();
+    let model = FloatModel::new(graph::build(&ckpt.config), &ckpt).unwrap();
+    let k = intrinsics();
+    let calib: Vec<FloatInputs> = [(0.9f32, 0.05f32), (1.1, -0.05), (1.0, 0.0), (0.8, 0.1)]
+        .iter()
+        .map(|&(g, b)| FloatInputs {
+            frames: frames(|v| (v * g + b).clamp(0.0, 1.0)),
+            intrinsics: k,
+        })
+        .collect();
+    let cal = Calibration::collect(&model, &calib).unwrap();
+    let lowered = lower(model.graph(), &ckpt, &cal, ClipMethod::MinMax).unwrap();
+    Fixture { model, lowered }
+}
+
+/// A 64-aligned zeroed arena.
+pub fn arena(bytes: usize) -> Vec<u128> {
+    vec![0u128; bytes.div_ceil(16) + 4]
+}
+
+pub fn arena_bytes(a: &mut [u128]) -> &mut [u8] {
+    // 16-aligned storage viewed as bytes.
+    let len = a.len() * 16;
+    unsafe { std::slice::from_raw_parts_mut(a.as_mut_ptr().cast::<u8>(), len) }
+}

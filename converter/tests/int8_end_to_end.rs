@@ -1,0 +1,101 @@
+//! The `tiny` fixture converted to an int8 blob and run by the engine, against the float
+//! executor on the same (camera-grid) frames.
+
+mod common;
+
+use ctadepth_converter::blob::AlignedBytes;
+use ctadepth_converter::calibrate::sqnr_db;
+use ctadepth_converter::FloatInputs;
+use ctadepth_runtime::engine::{Engine, Output};
+use ctadepth_runtime::model::Model;
+use ctadepth_runtime::program::{DType, TensorDesc};
+use ndarray::Array3;
+use std::collections::HashMap;
+
+/// Dequantizes an NHWC tensor into `[C, H, W]`.
+pub fn dequantize(d: &TensorDesc, bytes: &[u8]) -> Array3<f32> {
+    let (h, w, c) = (d.h as usize, d.w as usize, d.c as usize);
+    let get = |i: usize| -> f32 {
+        match d.dtype {
+            DType::I8 => d.scale * (bytes[i] as i8 as i32 - d.zero_point) as f32,
+            DType::I16 => d.scale * i16::from_le_bytes([bytes[2 * i], bytes[2 * i + 1]]) as f32,
+            DType::U16 => u16::from_le_bytes([bytes[2 * i], bytes[2 * i + 1]]) as f32 / 65535.0,
+            DType::F32 => f32::from_le_bytes(bytes[4 * i..4 * i + 4].try_into().unwrap()),
+        }
+    };
+    Array3::from_shape_fn((c, h, w), |(ci, y, x)| get((y * w + x) * c + ci))
+}
+
+#[test]
+fn int8_engine_matches_float_on_tiny() {
+    let fx = common::convert();
+    let r = &fx.lowered.report;
+    eprintln!(
+        "model {} bytes, arena {} bytes (largest live set {}), {} tensors, {} ops",
+        r.model_bytes, r.arena_bytes, r.peak_live_bytes, r.tensors, r.ops
+    );
+    let blob = AlignedBytes::copy_from(&fx.lowered.blob);
+    let model = Model::parse(blob.as_slice()).unwrap();
+    let (float_frames, u8_frames) = common::camera_frames();
+    let k = common::intrinsics();
+    let reference = fx
+        .model
+        .run(&FloatInputs {
+            frames: float_frames,
+            intrinsics: k,
+        })
+        .unwrap();
+    let g = fx.model.graph();
+    let named: HashMap<u32, String> = g.outputs.iter().map(|(n, t)| (t.0 as u32, n.clone())).collect();
+    let frames: Vec<(i32, &[u8])> = u8_frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
+    let (h, w) = model.input_size();
+    let op_out: Vec<Option<u32>> = model.ops().map(|o| o.unwrap().output()).collect();
+    let run = |observe: bool| {
+        let mut storage = common::arena(model.arena_bytes());
+        let arena = common::arena_bytes(&mut storage);
+        let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
+        let mut out = Output::new(&mut inv, &mut depth);
+        let mut got: Vec<(String, Array3<f32>)> = Vec::new();
+        let mut hook = |op: u32, d: &TensorDesc, bytes: &[u8]| {
+            if !observe {
+                return;
+            }
+            if let Some(name) = op_out[op as usize].and_then(|t| named.get(&t)) {
+                got.push((name.clone(), dequantize(d, bytes)));
+            }
+        };
+        Engine::run_observed(&model, arena, &frames, k, &mut out, &mut hook).unwrap();
+        let poses = out.poses;
+        let n = out.pose_count;
+        (inv, depth, poses, n, got, arena.to_vec())
+    };
+    let (inv, _depth, poses, n, got, arena1) = run(true);
+    let mut rows: Vec<(f64, String)> = Vec::new();
+    for (name, t) in &got {
+        if let Some(r) = reference.get(name) {
+            rows.push((sqnr_db(r, t), name.clone()));
+        }
+    }
+    rows.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
+    for (s, name) in &rows {
+        eprintln!("{name:<40} {s:7.1} dB");
+    }
+    let fref = &reference["final/invdepth"];
+    let e: f64 = fref
+        .iter()
+        .zip(&inv)
+        .map(|(r, x)| ((x - r) / r).abs() as f64)
+        .sum::<f64>()
+        / inv.len() as f64;
+    eprintln!("final inverse depth mean relative error {:.3} %", 100.0 * e);
+    for (i, p) in poses.iter().take(n).enumerate() {
+        eprintln!("pose {i}: {p:?}");
+    }
+    // Deterministic: a second run gives identical bytes.
+    let (inv2, _, poses2, _, _, arena2) = run(false);
+    assert_eq!(inv, inv2);
+    assert_eq!(poses, poses2);
+    assert_eq!(arena1, arena2);
+    // Measured 0.236 % (min/max clipping); the budget is 2 %.
+    assert!(e <= 0.005, "mean relative error {e}");
+}
