@@ -1,6 +1,8 @@
 //! `ctadepth convert` and `ctadepth run --model`: the integer path from the command line.
 
+use crate::eval::data;
 use crate::io;
+use crate::validate;
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use ctadepth_converter::blob::AlignedBytes;
@@ -8,12 +10,15 @@ use ctadepth_converter::calibrate::{Calibration, ClipMethod};
 use ctadepth_converter::graph;
 use ctadepth_converter::lower::lower;
 use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
+use ctadepth_runtime::config::ModelConfig;
 use ctadepth_runtime::engine::{Engine, Output};
 use ctadepth_runtime::model::Model;
 use ctadepth_runtime::Intrinsics;
+use ctadepth_sim::render::{Camera, RenderOptions};
+use ctadepth_sim::Sequence;
 use ndarray::Array3;
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Frames by offset (float CHW) and intrinsics at the network size.
 type Frames = (BTreeMap<i32, Array3<f32>>, [f32; 4]);
@@ -22,25 +27,40 @@ type Frames = (BTreeMap<i32, Array3<f32>>, [f32; 4]);
 type IntResult = (ndarray::Array2<f32>, Vec<(i32, [f32; 6])>);
 
 /// Arguments of `convert`.
+///
+/// Calibration source, in this order: `--calib DIR` (a dataset split), else `--frame` (photometric
+/// variants of the given frames), else `--calib-synthetic N` frame sets rendered by the simulator.
 #[derive(Parser)]
 pub struct ConvertArgs {
     /// Checkpoint (safetensors).
     #[arg(long)]
     weights: PathBuf,
-    /// Calibration: this many photometric variants (gain and offset) of the `--frame` frames.
+    /// Calibration: with `--frame`, this many photometric variants (gain and offset) of the given
+    /// frames (default 8); without `--frame` or `--calib`, this many frame sets rendered by the
+    /// ctadepth-sim street simulator at the network size (sequence i, frames around a centre).
     #[arg(long, value_name = "N")]
-    calib_synthetic: usize,
+    calib_synthetic: Option<usize>,
+    /// Calibration from a dataset directory in the layout of docs/dataset.md (the first
+    /// `--calib-count` samples of split `--calib-split`).
+    #[arg(long, value_name = "DIR", conflicts_with = "frames")]
+    calib: Option<PathBuf>,
+    /// Split of the `--calib` dataset to read.
+    #[arg(long, value_name = "SPLIT", default_value = "train")]
+    calib_split: String,
+    /// Number of samples taken from the `--calib` split.
+    #[arg(long, value_name = "N", default_value_t = 8)]
+    calib_count: usize,
     /// Frames as OFFSET=PATH (as for `run`), the source of the calibration variants.
     #[arg(
         long = "frame",
         value_name = "OFFSET=PATH",
-        required = true,
-        allow_hyphen_values = true
+        allow_hyphen_values = true,
+        requires = "intrinsics"
     )]
     frames: Vec<String>,
-    /// Intrinsics fx,fy,cx,cy of the frames as given.
+    /// Intrinsics fx,fy,cx,cy of the `--frame` frames as given.
     #[arg(long, value_name = "FX,FY,CX,CY", allow_hyphen_values = true)]
-    intrinsics: String,
+    intrinsics: Option<String>,
     /// Output blob.
     #[arg(long)]
     out: PathBuf,
@@ -69,23 +89,10 @@ pub fn load_frames(args: &[String], intrinsics: &str, net_w: usize, net_h: usize
     Ok((frames, given.resized(size, (net_w as u32, net_h as u32)).to_array()))
 }
 
-/// `ctadepth convert`.
-pub fn convert(args: &ConvertArgs) -> Result<()> {
-    let ckpt = Checkpoint::from_path(&args.weights)?;
-    let cfg = ckpt.config.clone();
-    let model = FloatModel::new(graph::build(&cfg), &ckpt)?;
-    let (frames, intrinsics) = load_frames(&args.frames, &args.intrinsics, cfg.width as usize, cfg.height as usize)?;
-    let method = match args.clip.as_str() {
-        "minmax" => ClipMethod::MinMax,
-        "percentile" => ClipMethod::Percentile(99.99),
-        "mse" => ClipMethod::Mse,
-        other => bail!("unknown clip method {other} (minmax, percentile, mse)"),
-    };
-    let n = args.calib_synthetic.max(1);
-    let bar = indicatif::ProgressBar::new(n as u64);
-    let samples: Vec<FloatInputs> = (0..n)
+/// Photometric variants (gain and offset) of one frame set.
+fn variants(frames: &BTreeMap<i32, Array3<f32>>, intrinsics: [f32; 4], n: usize) -> Vec<FloatInputs> {
+    (0..n)
         .map(|i| {
-            bar.inc(1);
             let t = i as f32 / n as f32;
             let (gain, offset) = (0.8 + 0.4 * t, 0.1 - 0.2 * t);
             FloatInputs {
@@ -96,17 +103,128 @@ pub fn convert(args: &ConvertArgs) -> Result<()> {
                 intrinsics,
             }
         })
-        .collect();
-    bar.set_message("calibrating");
+        .collect()
+}
+
+/// The first `count` samples of a dataset split.
+fn dataset_samples(dir: &Path, split: &str, count: usize, cfg: &ModelConfig) -> Result<Vec<FloatInputs>> {
+    let offsets: Vec<i32> = cfg.frame_offsets().iter().copied().collect();
+    let dataset = data::open(dir, split, &offsets).with_context(|| format!("calibration data {}", dir.display()))?;
+    let (net_w, net_h) = (cfg.width as usize, cfg.height as usize);
+    let mut out = Vec::new();
+    for sample in dataset.samples.iter().take(count.max(1)) {
+        let mut frames = BTreeMap::new();
+        let mut size = None;
+        for (&offset, path) in &sample.frames {
+            let frame = io::load_frame(path, net_w, net_h)?;
+            size.get_or_insert(frame.original_size);
+            frames.insert(offset, frame.chw);
+        }
+        let size = size.with_context(|| format!("sample {} has no frame", sample.name))?;
+        let k = data::read_intrinsics(&sample.calib)?;
+        out.push(FloatInputs {
+            frames,
+            intrinsics: k.resized(size, (cfg.width, cfg.height)).to_array(),
+        });
+    }
+    if out.is_empty() {
+        bail!("{}: split {split} has no sample", dir.display());
+    }
+    Ok(out)
+}
+
+/// `n` frame sets rendered by the simulator at the network size: sequence `i`, the frames at the
+/// model's offsets around a centre frame.
+fn sim_samples(n: usize, cfg: &ModelConfig, bar: &indicatif::ProgressBar) -> Vec<FloatInputs> {
+    let offsets: Vec<i32> = cfg.frame_offsets().iter().copied().collect();
+    let lo = offsets.iter().copied().min().unwrap_or(0).min(0);
+    let hi = offsets.iter().copied().max().unwrap_or(0).max(0);
+    let (w, h) = (cfg.width as usize, cfg.height as usize);
+    let cam = Camera::kitti_like(w, h);
+    let opts = RenderOptions::default();
+    let centre = (-lo) as usize + 2;
+    let frames_needed = centre + hi as usize + 1;
+    (0..n)
+        .map(|i| {
+            let seq = Sequence::new(0x00c7_ade9, i as u64, frames_needed, 1.0);
+            let frames = offsets
+                .iter()
+                .map(|&o| {
+                    let f = seq.render(&cam, (centre as i32 + o) as usize, &opts);
+                    let chw = Array3::from_shape_fn((3, h, w), |(c, y, x)| f.rgb[(y * w + x) * 3 + c] as f32 / 255.0);
+                    (o, chw)
+                })
+                .collect();
+            bar.inc(1);
+            FloatInputs {
+                frames,
+                intrinsics: [cam.fx as f32, cam.fy as f32, cam.cx as f32, cam.cy as f32],
+            }
+        })
+        .collect()
+}
+
+/// `ctadepth convert`.
+pub fn convert(args: &ConvertArgs) -> Result<()> {
+    let ckpt = Checkpoint::from_path(&args.weights)
+        .with_context(|| format!("reading checkpoint {}", args.weights.display()))?;
+    let cfg = ckpt.config.clone();
+    let model = FloatModel::new(graph::build(&cfg), &ckpt)
+        .with_context(|| format!("{}: weights do not fit the graph", args.weights.display()))?;
+    let method = match args.clip.as_str() {
+        "minmax" => ClipMethod::MinMax,
+        "percentile" => ClipMethod::Percentile(99.99),
+        "mse" => ClipMethod::Mse,
+        other => bail!("unknown clip method {other} (minmax, percentile, mse)"),
+    };
+    let (w, h) = (cfg.width as usize, cfg.height as usize);
+    let samples: Vec<FloatInputs> = if let Some(dir) = &args.calib {
+        dataset_samples(dir, &args.calib_split, args.calib_count, &cfg)?
+    } else if !args.frames.is_empty() {
+        let k = args
+            .intrinsics
+            .as_deref()
+            .context("--intrinsics is required with --frame")?;
+        let (frames, intrinsics) = load_frames(&args.frames, k, w, h)?;
+        variants(&frames, intrinsics, args.calib_synthetic.unwrap_or(8).max(1))
+    } else {
+        let n = args
+            .calib_synthetic
+            .context("give a calibration source: --calib DIR, --frame ... or --calib-synthetic N")?
+            .max(1);
+        let bar = indicatif::ProgressBar::new(n as u64);
+        bar.set_message("rendering");
+        let s = sim_samples(n, &cfg, &bar);
+        bar.finish_and_clear();
+        s
+    };
     let cal = Calibration::collect(&model, &samples)?;
-    bar.finish_and_clear();
     let lowered = lower(model.graph(), &ckpt, &cal, method)?;
     std::fs::write(&args.out, &lowered.blob).with_context(|| format!("writing {}", args.out.display()))?;
     let r = &lowered.report;
-    println!("wrote {} ({} bytes)", args.out.display(), r.model_bytes);
+    let ckpt_bytes = std::fs::metadata(&args.weights).map(|m| m.len()).unwrap_or(0);
+    println!(
+        "wrote {} ({} bytes, {:.1} % of the float checkpoint's {} bytes)",
+        args.out.display(),
+        lowered.blob.len(),
+        100.0 * lowered.blob.len() as f64 / ckpt_bytes.max(1) as f64,
+        ckpt_bytes
+    );
     println!(
         "arena {} bytes (largest live set {}, scratch {}, staging {}), {} tensors, {} ops",
         r.arena_bytes, r.peak_live_bytes, r.scratch_bytes, r.staging_bytes, r.tensors, r.ops
+    );
+    let blob = AlignedBytes::copy_from(&lowered.blob);
+    let int = Model::parse(blob.as_slice()).map_err(|e| anyhow::anyhow!("the written blob: {e}"))?;
+    let first = &samples[0];
+    let mut c = validate::compare(&model, &int, &first.frames, first.intrinsics)?;
+    c.rows.sort_by(|a, b| a.sqnr_db.total_cmp(&b.sqnr_db));
+    c.rows.truncate(10);
+    println!("worst SQNR (int8 vs float, first calibration sample):");
+    validate::print_table(&c.rows);
+    println!(
+        "final inverse depth mean relative error {:.3} %",
+        100.0 * c.invdepth_mean_rel_error
     );
     if let Some(path) = &args.report {
         std::fs::write(path, serde_json::to_string_pretty(r)?)?;
@@ -121,24 +239,10 @@ pub fn run_int(model_path: &PathBuf, frames: &[String], intrinsics: &str) -> Res
     let model = Model::parse(blob.as_slice()).map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
     let (h, w) = model.input_size();
     let (frames, k) = load_frames(frames, intrinsics, w, h)?;
-    let u8_frames: Vec<(i32, Vec<u8>)> = frames
-        .iter()
-        .map(|(o, f)| {
-            let mut v = Vec::with_capacity(3 * h * w);
-            for y in 0..h {
-                for x in 0..w {
-                    for c in 0..3 {
-                        v.push((255.0 * f[[c, y, x]]).round().clamp(0.0, 255.0) as u8);
-                    }
-                }
-            }
-            (*o, v)
-        })
-        .collect();
+    let u8_frames: Vec<(i32, Vec<u8>)> = frames.iter().map(|(o, f)| (*o, validate::to_u8(f))).collect();
     let refs: Vec<(i32, &[u8])> = u8_frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
-    let mut arena = vec![0u128; model.arena_bytes().div_ceil(16)];
-    // SAFETY: u128 storage viewed as bytes (16-aligned, fully initialised, exclusively borrowed).
-    let arena: &mut [u8] = unsafe { std::slice::from_raw_parts_mut(arena.as_mut_ptr().cast::<u8>(), arena.len() * 16) };
+    let mut storage = validate::arena_storage(model.arena_bytes());
+    let arena = validate::arena_bytes(&mut storage);
     let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
     let mut out = Output::new(&mut inv, &mut depth);
     Engine::run(&model, arena, &refs, k, &mut out).map_err(|e| anyhow::anyhow!("engine: {e}"))?;

@@ -6,6 +6,7 @@
 mod convert;
 mod eval;
 mod io;
+mod validate;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
@@ -38,6 +39,8 @@ enum Command {
     Run(RunArgs),
     /// Convert a checkpoint into an integer blob (calibration, lowering, memory plan).
     Convert(convert::ConvertArgs),
+    /// Compare the int8 engine with the float executor tensor by tensor (SQNR, max error, cosine).
+    Validate(validate::ValidateArgs),
     /// Evaluate the float network on a dataset split (KITTI Eigen protocol, spec section 6).
     Eval(eval::EvalArgs),
 }
@@ -83,6 +86,7 @@ fn main() -> Result<()> {
         Command::Inspect { weights } => inspect(&weights),
         Command::Run(args) => run(&args),
         Command::Convert(args) => convert::convert(&args),
+        Command::Validate(args) => validate::validate(&args),
         Command::Eval(args) => eval::run(&args),
     }
 }

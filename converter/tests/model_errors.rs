@@ -1,0 +1,226 @@
+//! Hand-made corruptions of the `tiny` blob, each with a valid CRC, that `Model::parse` must
+//! refuse with one specific [`Error`] variant: the program is decoded (header, tensor table,
+//! ops), one field is changed, and the blob is rebuilt around the re-encoded program.
+
+mod common;
+
+use ctadepth_converter::blob::{AlignedBytes, BlobWriter};
+use ctadepth_runtime::format::BlobView;
+use ctadepth_runtime::model::{Error, Model};
+use ctadepth_runtime::program::{Op, ProgramHeader, TensorDesc, TENSOR_RECORD_LEN};
+use std::sync::OnceLock;
+
+/// A decoded blob: program header, tensors and ops, plus what is needed to rebuild the blob.
+#[derive(Clone)]
+struct Program {
+    header: ProgramHeader,
+    tensors: Vec<TensorDesc>,
+    ops: Vec<Op>,
+    data: Vec<u8>,
+    config: ctadepth_runtime::ModelConfig,
+    arena_bytes: u64,
+    arena_align: u32,
+    /// Written instead of the number of ops when set.
+    op_count: Option<u32>,
+}
+
+impl Program {
+    fn decode(blob: &[u8]) -> Self {
+        let aligned = AlignedBytes::copy_from(blob);
+        let view = BlobView::parse(aligned.as_slice()).unwrap();
+        let (header, rest) = postcard::take_from_bytes::<ProgramHeader>(view.program()).unwrap();
+        let (table, mut rest) = rest.split_at(header.tensor_count as usize * TENSOR_RECORD_LEN);
+        let tensors = table
+            .chunks_exact(TENSOR_RECORD_LEN)
+            .map(|r| TensorDesc::decode(r.try_into().unwrap()).unwrap())
+            .collect();
+        let mut ops = Vec::new();
+        for _ in 0..header.op_count {
+            let (op, r) = postcard::take_from_bytes::<Op>(rest).unwrap();
+            ops.push(op);
+            rest = r;
+        }
+        assert!(rest.is_empty());
+        Program {
+            header,
+            tensors,
+            ops,
+            data: view.data().to_vec(),
+            config: view.config().clone(),
+            arena_bytes: view.meta().arena_bytes,
+            arena_align: view.meta().arena_align,
+            op_count: None,
+        }
+    }
+
+    /// The blob again, with a valid CRC (the data section keeps its item offsets).
+    fn encode(&self) -> Vec<u8> {
+        let mut header = self.header.clone();
+        header.tensor_count = self.tensors.len() as u32;
+        header.op_count = self.op_count.unwrap_or(self.ops.len() as u32);
+        let mut program = postcard::to_allocvec(&header).unwrap();
+        for t in &self.tensors {
+            program.extend_from_slice(&t.encode());
+        }
+        for op in &self.ops {
+            program.extend_from_slice(&postcard::to_allocvec(op).unwrap());
+        }
+        let mut w = BlobWriter::new(self.config.clone(), self.arena_bytes, self.arena_align);
+        if !self.data.is_empty() {
+            let r = w.add_item(&self.data, 64).unwrap();
+            assert_eq!(r.offset, 0);
+        }
+        w.finish(&program).unwrap()
+    }
+
+    fn parse(&self) -> Result<(), Error> {
+        let blob = AlignedBytes::copy_from(&self.encode());
+        Model::parse(blob.as_slice()).map(|_| ())
+    }
+
+    /// Index of the first op matching `f`.
+    fn find(&self, f: impl Fn(&Op) -> bool) -> usize {
+        self.ops.iter().position(f).expect("no such op in the tiny program")
+    }
+}
+
+/// The tiny program, converted once for all the tests.
+fn tiny() -> Program {
+    static TINY: OnceLock<Program> = OnceLock::new();
+    TINY.get_or_init(|| Program::decode(&common::convert().lowered.blob))
+        .clone()
+}
+
+#[test]
+fn the_unchanged_program_round_trips() {
+    let p = tiny();
+    assert_eq!(p.parse(), Ok(()));
+}
+
+#[test]
+fn tensor_outside_the_arena() {
+    let mut p = tiny();
+    let i = p.tensors.iter().position(|t| t.bytes > 0).unwrap();
+    p.tensors[i].offset = p.arena_bytes as u32;
+    assert_eq!(p.parse(), Err(Error::TensorOutOfArena(i as u32)));
+}
+
+#[test]
+fn tensor_with_a_wrong_size() {
+    let mut p = tiny();
+    let i = p.tensors.iter().position(|t| t.bytes > 16).unwrap();
+    p.tensors[i].bytes -= 16;
+    assert_eq!(p.parse(), Err(Error::TensorSize(i as u32)));
+}
+
+#[test]
+fn op_reading_a_tensor_before_it_is_written() {
+    let mut p = tiny();
+    let frames: Vec<u32> = p.header.frames.iter().map(|f| f.1).collect();
+    // A conv whose input is written by an earlier op, moved to the front.
+    let k = p.find(|o| matches!(o, Op::Conv { input, .. } if !frames.contains(input)));
+    let Op::Conv { input, .. } = p.ops[k] else {
+        unreachable!()
+    };
+    let op = p.ops.remove(k);
+    p.ops.insert(0, op);
+    assert_eq!(p.parse(), Err(Error::ReadBeforeWrite { op: 0, tensor: input }));
+}
+
+#[test]
+fn output_overlapping_an_input() {
+    let mut p = tiny();
+    let k = p.find(|o| matches!(o, Op::Conv { .. }));
+    let Op::Conv { input, .. } = p.ops[k] else {
+        unreachable!()
+    };
+    if let Op::Conv { output, .. } = &mut p.ops[k] {
+        *output = input;
+    }
+    assert_eq!(
+        p.parse(),
+        Err(Error::OutputOverlapsInput {
+            op: k as u32,
+            tensor: input
+        })
+    );
+}
+
+#[test]
+fn tensor_index_past_the_table() {
+    let mut p = tiny();
+    let k = p.find(|o| matches!(o, Op::Conv { .. }));
+    let past = p.tensors.len() as u32;
+    if let Op::Conv { input, .. } = &mut p.ops[k] {
+        *input = past;
+    }
+    assert_eq!(
+        p.parse(),
+        Err(Error::TensorIndex {
+            op: k as u32,
+            tensor: past
+        })
+    );
+}
+
+#[test]
+fn invalid_multiplier() {
+    let mut p = tiny();
+    let k = p.find(|o| matches!(o, Op::RequantS8 { .. } | Op::RequantS16S8 { .. }));
+    match &mut p.ops[k] {
+        Op::RequantS8 { multiplier, .. } | Op::RequantS16S8 { multiplier, .. } => {
+            // Below 2^30 and not zero: not a normalised Q31 mantissa.
+            multiplier.mantissa = 12345;
+        }
+        _ => unreachable!(),
+    }
+    assert_eq!(p.parse(), Err(Error::Multiplier(k as u32)));
+}
+
+#[test]
+fn invalid_multiplier_in_a_conv_item() {
+    let mut p = tiny();
+    let k = p.find(|o| matches!(o, Op::Conv { .. }));
+    let Op::Conv { multipliers, .. } = p.ops[k] else {
+        unreachable!()
+    };
+    let at = multipliers.offset as usize;
+    p.data[at..at + 4].copy_from_slice(&7i32.to_le_bytes());
+    assert_eq!(p.parse(), Err(Error::Multiplier(k as u32)));
+}
+
+#[test]
+fn item_with_a_wrong_length() {
+    let mut p = tiny();
+    let k = p.find(|o| matches!(o, Op::Conv { .. }));
+    let Op::Conv { bias, .. } = p.ops[k] else {
+        unreachable!()
+    };
+    if let Op::Conv { bias, .. } = &mut p.ops[k] {
+        bias.len -= 4;
+    }
+    assert_eq!(
+        p.parse(),
+        Err(Error::ItemLength {
+            op: k as u32,
+            expected: bias.len as usize,
+            found: bias.len as usize - 4
+        })
+    );
+}
+
+#[test]
+fn trailing_program_bytes() {
+    // An op count one short leaves the last op's bytes behind.
+    let mut p = tiny();
+    p.op_count = Some(p.ops.len() as u32 - 1);
+    assert_eq!(p.parse(), Err(Error::TrailingProgramBytes));
+}
+
+#[test]
+fn header_inputs_inconsistent() {
+    // One frame input fewer than the configuration's offsets.
+    let mut p = tiny();
+    p.header.frames.pop();
+    assert_eq!(p.parse(), Err(Error::Inputs));
+}
