@@ -30,9 +30,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Print a checkpoint's configuration, parameter count and MACs per module.
+    /// Print a checkpoint's configuration, parameter count and MACs per module, or an integer
+    /// blob's size, arena bytes, largest live set and ops.
     Inspect {
-        /// Checkpoint (safetensors with the ctadepth config in its metadata).
+        /// A checkpoint (safetensors with the ctadepth config in its metadata) or a blob (.ctd
+        /// from `ctadepth convert`).
         weights: PathBuf,
     },
     /// Run the network in float on a reference frame and its neighbours.
@@ -108,7 +110,76 @@ fn load(weights: &Path) -> Result<(Checkpoint, Graph)> {
     Ok((ckpt, graph))
 }
 
+/// An integer blob: what the firmware needs to know before linking it.
+fn inspect_blob(path: &Path, bytes: &[u8]) -> Result<()> {
+    let aligned = ctadepth_converter::blob::AlignedBytes::copy_from(bytes);
+    let model = ctadepth_runtime::model::Model::parse(aligned.as_slice())
+        .map_err(|e| anyhow::anyhow!("{}: not a valid ctadepth blob: {e}", path.display()))?;
+    let c = model.view().config();
+    let n = model.tensor_count() as usize;
+    // Lifetimes from the op order: a tensor lives from its first write (or op 0 for a graph
+    // input) to its last read.
+    let (mut first, mut last) = (vec![usize::MAX; n], vec![0usize; n]);
+    let mut kinds: BTreeMap<&'static str, usize> = BTreeMap::new();
+    let mut ops = 0;
+    for (i, op) in model.ops().enumerate() {
+        let op = op.map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        *kinds.entry(op.kind()).or_default() += 1;
+        op.for_each_input(|t| {
+            let t = t as usize;
+            first[t] = first[t].min(i);
+            last[t] = last[t].max(i);
+        });
+        if let Some(o) = op.output() {
+            let o = o as usize;
+            first[o] = first[o].min(i);
+            last[o] = last[o].max(i);
+        }
+        ops = i + 1;
+    }
+    let mut delta = vec![0i64; ops + 1];
+    for t in 0..n {
+        if first[t] == usize::MAX {
+            continue;
+        }
+        let bytes = model.tensor(t as u32).map_err(|e| anyhow::anyhow!("{e}"))?.bytes as i64;
+        delta[first[t]] += bytes;
+        delta[last[t] + 1] -= bytes;
+    }
+    let (mut live, mut peak, mut peak_op) = (0i64, 0i64, 0usize);
+    for (i, d) in delta.iter().take(ops).enumerate() {
+        live += d;
+        if live > peak {
+            (peak, peak_op) = (live, i);
+        }
+    }
+    let mib = |b: f64| b / (1024.0 * 1024.0);
+    println!("blob         {} ({} bytes)", path.display(), bytes.len());
+    println!("preset       {}, input {} x {}", c.preset, c.height, c.width);
+    println!(
+        "frames       refine {:?}, lge {:?}",
+        c.refine_offsets.as_slice(),
+        c.lge_offsets.as_slice()
+    );
+    println!(
+        "arena        {} bytes ({:.2} MiB); largest live set {:.2} MiB at op {peak_op}",
+        model.arena_bytes(),
+        mib(model.arena_bytes() as f64),
+        mib(peak as f64)
+    );
+    println!("program      {n} tensors, {ops} ops");
+    for (kind, count) in kinds {
+        println!("  {kind:<24} {count:>5}");
+    }
+    Ok(())
+}
+
 fn inspect(weights: &Path) -> Result<()> {
+    let bytes = std::fs::read(weights).with_context(|| format!("reading {}", weights.display()))?;
+    if bytes.starts_with(b"CTADEPTH") {
+        return inspect_blob(weights, &bytes);
+    }
+    drop(bytes);
     let (ckpt, graph) = load(weights)?;
     ckpt.check_params(&graph.params)?;
     let c = &ckpt.config;

@@ -203,3 +203,37 @@ fn inspect_prints_config_parameters_and_macs() {
         assert!(text.contains(needle), "missing {needle}:\n{text}");
     }
 }
+
+#[test]
+fn inspect_prints_a_blobs_arena_and_largest_live_set() {
+    let tmp = tempfile::tempdir().unwrap();
+    let blob = tmp.path().join("tiny.ctd");
+    let weights = fixture().join("weights.safetensors").display().to_string();
+    let k = intrinsics();
+    let frames = frame_args(&[0, -1, 1, -2]);
+    let mut args = vec![
+        "convert",
+        "--weights",
+        &weights,
+        "--calib-synthetic",
+        "1",
+        "--intrinsics",
+        &k,
+    ];
+    args.extend(frames.iter().map(|s| s.as_str()));
+    args.extend(["--out", blob.to_str().unwrap()]);
+    let o = ctadepth(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = ctadepth(&["inspect", blob.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    for needle in [
+        "preset       tiny",
+        "arena",
+        "largest live set",
+        "window_attention",
+        "warp",
+    ] {
+        assert!(text.contains(needle), "missing {needle}:\n{text}");
+    }
+}
