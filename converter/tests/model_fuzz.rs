@@ -52,20 +52,28 @@ fn corrupted_models_never_panic() {
     let prog_len = view.1;
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
     let mut parsed = 0;
+    // Every corrupted program that still validates is also run (a whole inference each), up to
+    // MAX_RUNS of them, to bound the test's time.
+    const MAX_RUNS: usize = 10;
     let mut try_run = |bytes: &[u8], parsed: &mut usize| {
         let b = AlignedBytes::copy_from(bytes);
         if let Ok(model) = Model::parse(b.as_slice()) {
             *parsed += 1;
-            let mut out = Output::new(&mut inv, &mut depth);
-            let _ = Engine::run(&model, arena, &frames, k, &mut out);
+            if *parsed <= MAX_RUNS {
+                let mut out = Output::new(&mut inv, &mut depth);
+                let _ = Engine::run(&model, arena, &frames, k, &mut out);
+            }
         }
     };
-    // Truncations.
-    for cut in [0, 1, 63, 64, 100, good.len() / 2, good.len() - 1] {
+    // Truncations: 500 cut points spread over the blob, plus the edges.
+    let cuts = (0..1000)
+        .map(|i| i * good.len() / 1000)
+        .chain([1, 63, 64, 65, good.len() - 1]);
+    for cut in cuts {
         assert!(Model::parse(AlignedBytes::copy_from(&good[..cut]).as_slice()).is_err());
     }
-    // Bit flips in the program, CRC recomputed. Only a few runs: most flips are rejected.
-    for _ in 0..100 {
+    // Bit flips in the program, CRC recomputed: 1000 corrupted programs.
+    for _ in 0..1000 {
         let mut bytes = good.clone();
         for _ in 0..1 + rng.next() % 3 {
             let at = prog_start + (rng.next() as usize) % prog_len;
@@ -74,12 +82,15 @@ fn corrupted_models_never_panic() {
         recrc(&mut bytes);
         try_run(&bytes, &mut parsed);
     }
-    eprintln!("{parsed} of 100 bit-flipped programs still validated (and ran without panicking)");
+    eprintln!("{parsed} of 1000 bit-flipped programs still validated (the first {MAX_RUNS} ran without panicking)");
     // Random programs.
     let config = ctadepth_converter::Checkpoint::from_path(&common::dir().join("weights.safetensors"))
         .unwrap()
         .config;
-    for len in [0usize, 1, 7, 64, 500, 4096] {
+    let lens = [0usize, 1, 7, 64, 500, 4096]
+        .into_iter()
+        .chain((0..500).map(|i| 1 + (i * 37) % 5000));
+    for len in lens {
         let program: Vec<u8> = (0..len).map(|_| rng.next() as u8).collect();
         let blob = BlobWriter::new(config.clone(), 1024, 16).finish(&program).unwrap();
         let aligned = AlignedBytes::copy_from(&blob);
