@@ -15,7 +15,8 @@ round(--step-epochs * steps_per_epoch) steps (fractional --step-epochs allowed, 
 runs can scale the paper's 30-of-100-epochs schedule).
 
 RUN_DIR gets: last.pt (model, optimiser, scheduler, epoch, step, position in the epoch, RNG
-states, wall time; written at each epoch end and when stopping early), train_log.csv (one row per
+states, wall time; written at each epoch end, every --ckpt-minutes inside an epoch and when
+stopping early), train_log.csv (one row per
 step), val_log.csv (one row per validation), final.safetensors (f32) and final-f16.safetensors
 (docs/checkpoint.md, via checkpoint.save_checkpoint), rank<r>_state.txt (sha256 + sum of each
 rank's final state_dict; the DDP test compares them), args.json.
@@ -59,6 +60,9 @@ def parse_args(argv=None):
     ap.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
     ap.add_argument("--batch", type=int, default=4, help="batch size per process")
     ap.add_argument("--lr", type=float, default=2e-4)
+    ap.add_argument("--lr-override", type=float, default=None,
+                    help="with --resume: set the learning rate to this value (StepLR then keeps "
+                         "decaying it from there)")
     ap.add_argument("--step-epochs", type=float, default=30.0,
                     help="StepLR period in epochs (fractional allowed; applied per step)")
     ap.add_argument("--gamma-lr", type=float, default=0.5)
@@ -86,6 +90,8 @@ def parse_args(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=None,
                     help="torch threads per process (default: cores / local processes)")
+    ap.add_argument("--ckpt-minutes", type=float, default=5.0,
+                    help="also write last.pt inside an epoch every this many minutes")
     ap.add_argument("--log-every", type=int, default=1, help="train_log.csv row every K steps")
     return ap.parse_args(argv)
 
@@ -237,6 +243,9 @@ def main(argv=None):
         start_epoch, step = ck["epoch"], ck["step"]
         skip_batches, wall_prev = ck["batch_in_epoch"], ck["wall_s"]
         set_rng_state(ck["rng"])
+        if args.lr_override is not None:
+            for g in opt.param_groups:
+                g["lr"] = args.lr_override
     ddp = TrainWrapper(model)
     if D.on:
         ddp = DDP(ddp, device_ids=[D.local_rank] if D.cuda else None)
@@ -267,7 +276,10 @@ def main(argv=None):
     def wall():
         return wall_prev + time.time() - t_start
 
+    t_ckpt = [time.time()]
+
     def save(epoch, batch_in_epoch):
+        t_ckpt[0] = time.time()
         if D.main:
             ck = {"model": model.state_dict(), "optimizer": opt.state_dict(),
                   "scheduler": sched.state_dict(), "epoch": epoch, "step": step,
@@ -334,9 +346,13 @@ def main(argv=None):
                 stop = 1.0
             if args.max_steps is not None and step >= args.max_steps:
                 stop = 1.0
-            if D.all_sum(torch.tensor([stop], device=D.device)).item() > 0:
+            ck = 1.0 if (time.time() - t_ckpt[0]) / 60 >= args.ckpt_minutes else 0.0
+            flags = D.all_sum(torch.tensor([stop, ck], device=D.device))
+            if flags[0].item() > 0:
                 stopped = True
                 break
+            if flags[1].item() > 0 and b_in_epoch < steps_per_epoch:
+                save(epoch, b_in_epoch)  # periodic, inside the epoch
         D.broadcast_buffers(model)
         if stopped and b_in_epoch < steps_per_epoch:
             save(epoch, b_in_epoch)  # resume continues inside this epoch
