@@ -165,6 +165,7 @@ fn convert_calibrates_on_a_dataset() {
             },
             val: None,
             test: None,
+            velocity: false,
         },
         |_| {},
     )

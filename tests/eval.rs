@@ -397,3 +397,98 @@ fn eval_errors_name_the_file() {
         text(&o)
     );
 }
+
+/// The fixture converted to an int8 blob (calibrated on two simulator frame sets).
+fn fixture_blob(dir: &Path) -> PathBuf {
+    let blob = dir.join("tiny.ctd");
+    let o = ctadepth(&[
+        "convert",
+        "--weights",
+        &weights(),
+        "--calib-synthetic",
+        "2",
+        "--out",
+        blob.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    blob
+}
+
+#[test]
+fn eval_int8_blob_beside_and_without_the_float_network() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    sim_dataset(&data);
+    let blob = fixture_blob(tmp.path());
+    // `eval` on the test split with these predictor flags; the output and the JSON report.
+    let eval_json = |predictors: &[&str], name: &str| {
+        let json = tmp.path().join(name);
+        let mut args = vec!["eval"];
+        args.extend_from_slice(predictors);
+        args.extend_from_slice(&["--data", data.to_str().unwrap(), "--split", "test"]);
+        args.extend_from_slice(&["--json", json.to_str().unwrap()]);
+        let o = ctadepth(&args);
+        assert!(o.status.success(), "{}", text(&o));
+        (o, read_json(&json))
+    };
+    let w = weights();
+    let (o, both) = eval_json(&["--weights", &w, "--model", blob.to_str().unwrap()], "both.json");
+    let labels: Vec<&str> = both["predictions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p.as_str().unwrap())
+        .collect();
+    assert_eq!(labels, ["init", "stage1", "stage2", "stage3", "final", "final-int8"]);
+    assert!(both["model"].as_str().unwrap().ends_with("tiny.ctd"));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        stdout.lines().filter(|l| l.starts_with("final-int8")).count(),
+        3,
+        "{stdout}"
+    );
+    // The int8 path follows the float one closely (0.24 % mean inverse-depth error on this
+    // fixture, tests int8_end_to_end), so the metrics must agree to well under 1 %.
+    for region in ["all", "static", "dynamic"] {
+        let f = &both["results"]["final"][region]["metrics"];
+        let q = &both["results"]["final-int8"][region]["metrics"];
+        check_metrics(q, &format!("final-int8/{region}"));
+        for k in ["abs_rel", "rmse", "rmse_log"] {
+            let (f, q) = (f[k].as_f64().unwrap(), q[k].as_f64().unwrap());
+            assert!((f - q).abs() <= 0.01 * f, "{region} {k}: float {f} int8 {q}");
+        }
+    }
+
+    // The blob alone: only the engine's prediction; no preset (blobs do not store one).
+    let (_, alone) = eval_json(&["--model", blob.to_str().unwrap()], "int8.json");
+    assert_eq!(alone["predictions"], serde_json::json!(["final-int8"]));
+    assert_eq!(alone["preset"], Value::Null);
+    assert_eq!(alone["checkpoint"], Value::Null);
+    assert_eq!(alone["frame_offsets"], serde_json::json!([0, -1, 1, -2]));
+    assert_eq!(
+        alone["results"]["final-int8"], both["results"]["final-int8"],
+        "the engine is deterministic"
+    );
+    assert!(alone["per_image"][0]["final_scale"].as_f64().unwrap() > 0.0);
+
+    // A corrupt blob is named in the error.
+    let bad = tmp.path().join("bad.ctd");
+    let mut bytes = fs::read(&blob).unwrap();
+    bytes.truncate(bytes.len() / 2);
+    fs::write(&bad, bytes).unwrap();
+    let o = ctadepth(&[
+        "eval",
+        "--model",
+        bad.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--split",
+        "test",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("bad.ctd"), "{}", text(&o));
+    // Neither --weights nor --model.
+    let o = ctadepth(&["eval", "--data", data.to_str().unwrap(), "--split", "test"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--weights"), "{}", text(&o));
+}

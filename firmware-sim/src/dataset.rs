@@ -6,6 +6,7 @@ use crate::{Sequence, FRAME_RATE};
 use anyhow::{ensure, Context, Result};
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ExtendedColorType, ImageEncoder};
+use ndarray_npy::WriteNpyExt;
 use std::fmt::Write as _;
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -34,6 +35,8 @@ pub struct DatasetConfig {
     pub val: Option<usize>,
     /// See `val`.
     pub test: Option<usize>,
+    /// Also write `velocity/<frame>.npy` per frame (see [`write_velocity`]).
+    pub velocity: bool,
 }
 
 /// What was written.
@@ -117,6 +120,20 @@ pub fn write_frame(dir: &Path, f: usize, frame: &Frame) -> Result<()> {
     Ok(())
 }
 
+/// Writes `velocity/<frame>.npy` under the sequence directory `dir`: float32 `(H, W, 3)`, the
+/// velocity (m/s, camera axes of that frame) of the surface at each pixel centre, zero where it is
+/// static. With the poses it gives every pixel's true motion between frames (an analysis aid:
+/// `reference/ctadepth_ref/motion_analysis.py`; training and evaluation do not read it).
+pub fn write_velocity(dir: &Path, f: usize, frame: &Frame) -> Result<()> {
+    let path = dir.join("velocity").join(format!("{f:06}.npy"));
+    let flat: Vec<f32> = frame.velocity.iter().flatten().copied().collect();
+    let a = ndarray::Array3::from_shape_vec((frame.height, frame.width, 3), flat)
+        .context("velocity buffer does not match the frame size")?;
+    let file = fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+    a.write_npy(std::io::BufWriter::new(file))
+        .with_context(|| format!("writing {}", path.display()))
+}
+
 /// One `poses.txt` line: the row-major 3x4 `T_wc`.
 pub fn pose_line(p: &Pose) -> String {
     let m = p.to_3x4();
@@ -187,7 +204,12 @@ pub fn write_dataset(cfg: &DatasetConfig, mut progress: impl FnMut(usize)) -> Re
     for i in 0..cfg.sequences {
         let name = sequence_name(i);
         let dir = cfg.out.join(&name);
-        for sub in ["image", "depth", "mask"] {
+        let subs: &[&str] = if cfg.velocity {
+            &["image", "depth", "mask", "velocity"]
+        } else {
+            &["image", "depth", "mask"]
+        };
+        for sub in subs {
             fs::create_dir_all(dir.join(sub)).with_context(|| format!("creating {}", dir.join(sub).display()))?;
         }
         let seq = Sequence::new(cfg.seed, i as u64, cfg.frames, cfg.speed);
@@ -198,6 +220,9 @@ pub fn write_dataset(cfg: &DatasetConfig, mut progress: impl FnMut(usize)) -> Re
             poses.push('\n');
             let frame = seq.render(&cam, f, &cfg.render);
             write_frame(&dir, f, &frame)?;
+            if cfg.velocity {
+                write_velocity(&dir, f, &frame)?;
+            }
             done += 1;
             progress(done);
         }

@@ -87,6 +87,10 @@ struct DatasetArgs {
     /// Test sequences, taken just before the validation ones (default as --val-sequences).
     #[arg(long)]
     test_sequences: Option<usize>,
+    /// Also write SEQ/velocity/<frame>.npy: float32 (H, W, 3), the velocity in m/s (camera axes of
+    /// that frame) of the surface at each pixel centre, zero where static (docs/dataset.md).
+    #[arg(long)]
+    velocity: bool,
 }
 
 fn parse_size(s: &str) -> Result<(usize, usize), String> {
@@ -123,6 +127,7 @@ fn dataset(args: DatasetArgs) -> Result<()> {
         render,
         val: args.val_sequences,
         test: args.test_sequences,
+        velocity: args.velocity,
     };
     let total = (cfg.sequences * cfg.frames) as u64;
     let bar = ProgressBar::new(total);

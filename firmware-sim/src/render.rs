@@ -86,6 +86,10 @@ pub struct Frame {
     pub depth: Vec<f32>,
     /// 255 where the pixel centre sees a moving car, else 0.
     pub mask: Vec<u8>,
+    /// Velocity (m/s) of the surface the pixel centre sees, in this frame's camera axes (x right,
+    /// y down, z forward); zero for everything static. Moving cars translate without turning, so
+    /// this is the whole motion of the point.
+    pub velocity: Vec<[f32; 3]>,
 }
 
 /// A car at the frame's time.
@@ -418,6 +422,7 @@ struct Chunk<'a> {
     rgb: &'a mut [u8],
     depth: &'a mut [f32],
     mask: &'a mut [u8],
+    velocity: &'a mut [[f32; 3]],
 }
 
 /// Renders the scene at time `time` (seconds) from the camera-to-street pose `pose`.
@@ -431,6 +436,7 @@ pub fn render(scene: &Scene, cam: &Camera, pose: &Pose, time: f64, opts: &Render
         rgb: vec![0; w * h * 3],
         depth: vec![0.0; w * h],
         mask: vec![0; w * h],
+        velocity: vec![[0.0; 3]; w * h],
     };
     let rows_per_chunk = 4;
     let chunks: Vec<Chunk> = frame
@@ -438,12 +444,14 @@ pub fn render(scene: &Scene, cam: &Camera, pose: &Pose, time: f64, opts: &Render
         .chunks_mut(rows_per_chunk * w * 3)
         .zip(frame.depth.chunks_mut(rows_per_chunk * w))
         .zip(frame.mask.chunks_mut(rows_per_chunk * w))
+        .zip(frame.velocity.chunks_mut(rows_per_chunk * w))
         .enumerate()
-        .map(|(i, ((rgb, depth), mask))| Chunk {
+        .map(|(i, (((rgb, depth), mask), velocity))| Chunk {
             row0: i * rows_per_chunk,
             rgb,
             depth,
             mask,
+            velocity,
         })
         .collect();
     let queue = Mutex::new(chunks.into_iter());
@@ -495,6 +503,8 @@ fn render_rows(scene: &Scene, cars: &[CarState], bins: &Bins, cam: &Camera, pose
                 if let Target::Car(ci, _) = hit.target {
                     if cars[ci].car.moving {
                         chunk.mask[i] = 255;
+                        let v = pose.r.transpose() * cars[ci].car.vel;
+                        chunk.velocity[i] = [v.x as f32, v.y as f32, v.z as f32];
                     }
                 }
             }

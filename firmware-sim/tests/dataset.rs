@@ -4,6 +4,7 @@ use ctadepth_sim::dataset::{depth_to_u16, write_dataset, DatasetConfig};
 use ctadepth_sim::render::{Camera, RenderOptions};
 use ctadepth_sim::trajectory::Pose;
 use ctadepth_sim::Sequence;
+use ndarray_npy::ReadNpyExt;
 use std::collections::BTreeSet;
 use std::fs;
 use std::path::Path;
@@ -23,6 +24,7 @@ fn config(out: &Path) -> DatasetConfig {
         },
         val: None,
         test: None,
+        velocity: true,
     }
 }
 
@@ -93,6 +95,13 @@ fn written_dataset_reads_back() {
             let mask = mask.to_luma8().into_raw();
             assert!(mask.iter().all(|m| *m == 0 || *m == 255));
             assert_eq!(mask, frame.mask);
+            let vel_path = dir.join("velocity").join(format!("{f:06}.npy"));
+            let vel = ndarray::Array3::<f32>::read_npy(fs::File::open(&vel_path).unwrap()).unwrap();
+            assert_eq!(vel.dim(), (48, 144, 3));
+            for (i, (v, want)) in vel.as_slice().unwrap().chunks(3).zip(&frame.velocity).enumerate() {
+                assert_eq!(v, want, "velocity of pixel {i}");
+                assert!(frame.mask[i] > 0 || v == [0.0; 3], "static pixel {i} moves: {v:?}");
+            }
         }
     }
 

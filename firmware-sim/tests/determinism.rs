@@ -43,11 +43,13 @@ fn same_seed_gives_identical_bytes_with_any_thread_count() {
         },
         val: Some(1),
         test: Some(0),
+        velocity: true,
     };
     write_dataset(&cfg(a.path(), 1), |_| {}).unwrap();
     write_dataset(&cfg(b.path(), 3), |_| {}).unwrap();
     let (fa, fb) = (files(a.path()), files(b.path()));
-    assert_eq!(fa.len(), 1 + 3 + 2 * (2 + 3 * 5)); // dataset.json, splits, per sequence calib, poses, PNGs
+    // dataset.json, splits, per sequence calib, poses, 3 PNGs and a velocity array per frame
+    assert_eq!(fa.len(), 1 + 3 + 2 * (2 + 4 * 5));
     assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
     for (name, bytes) in &fa {
         assert!(bytes == &fb[name], "{name} differs");

@@ -1,9 +1,9 @@
 //! Multi-view consistency of the rendered depth and poses: static pixels re-project onto the
-//! neighbour frame's depth, moving cars do not.
+//! neighbour frame's depth, moving cars do not, unless their rendered velocity moves them.
 
 use ctadepth_runtime::geometry::Intrinsics;
 use ctadepth_sim::render::{Camera, RenderOptions};
-use ctadepth_sim::Sequence;
+use ctadepth_sim::{Sequence, FRAME_RATE};
 use glam::DVec3;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -39,8 +39,9 @@ fn sample_depth(depth: &[f32], w: usize, h: usize, u: f64, v: f64) -> Option<f64
 }
 
 /// Relative depth errors of reference pixels warped into the neighbour, split into static and
-/// dynamic pixels.
-fn warp_errors(seq: &Sequence, cam: &Camera, r: usize, n: usize) -> (Vec<f64>, Vec<f64>) {
+/// dynamic pixels. With `move_points`, each point first moves by its rendered velocity over the
+/// time between the frames.
+fn warp_errors(seq: &Sequence, cam: &Camera, r: usize, n: usize, move_points: bool) -> (Vec<f64>, Vec<f64>) {
     let opts = RenderOptions {
         supersample: 1,
         threads: 2,
@@ -57,7 +58,17 @@ fn warp_errors(seq: &Sequence, cam: &Camera, r: usize, n: usize) -> (Vec<f64>, V
                 continue;
             }
             let x = k.backproject(u as f32, v as f32, d);
-            let p = t_nr.apply(DVec3::new(x[0] as f64, x[1] as f64, x[2] as f64));
+            let mut x = DVec3::new(x[0] as f64, x[1] as f64, x[2] as f64);
+            if move_points {
+                let vel = fr.velocity[i].map(f64::from);
+                x += DVec3::from_array(vel) * ((n as f64 - r as f64) / FRAME_RATE);
+            } else {
+                assert!(
+                    fr.mask[i] > 0 || fr.velocity[i] == [0.0; 3],
+                    "static pixel with a velocity"
+                );
+            }
+            let p = t_nr.apply(x);
             if p.z < 0.5 {
                 continue;
             }
@@ -83,7 +94,7 @@ fn static_pixels_reproject_and_moving_cars_do_not() {
     for index in 0..4 {
         let seq = Sequence::new(11, index, 20, 1.0);
         for (r, n) in [(10, 11), (10, 12), (10, 8)] {
-            let (stat, dyn_) = warp_errors(&seq, &cam, r, n);
+            let (stat, dyn_) = warp_errors(&seq, &cam, r, n, false);
             assert!(stat.len() > 1000, "too few static pixels: {}", stat.len());
             let med = median(stat.clone());
             let within = fraction_within(&stat, 0.02);
@@ -105,6 +116,24 @@ fn static_pixels_reproject_and_moving_cars_do_not() {
         dwithin < swithin - 0.3,
         "dynamic within 1 %: {dwithin} vs static {swithin}"
     );
+}
+
+#[test]
+fn moving_cars_reproject_once_moved_by_their_velocity() {
+    let cam = Camera::kitti_like(288, 96);
+    let mut all_dynamic = Vec::new();
+    for index in 0..4 {
+        let seq = Sequence::new(11, index, 20, 1.0);
+        for (r, n) in [(10, 11), (10, 12), (10, 8)] {
+            all_dynamic.extend(warp_errors(&seq, &cam, r, n, true).1);
+        }
+    }
+    assert!(all_dynamic.len() > 200, "too few dynamic pixels: {}", all_dynamic.len());
+    let med = median(all_dynamic.clone());
+    let within = fraction_within(&all_dynamic, 0.02);
+    eprintln!("dynamic, moved: median {med:.5}, {within:.3} within 2 %");
+    assert!(med < 0.01, "moved dynamic median relative error {med}");
+    assert!(within > 0.7, "only {within} of moved dynamic pixels within 2 %");
 }
 
 fn fraction_within(errors: &[f64], tol: f64) -> f64 {

@@ -1,12 +1,14 @@
-//! `ctadepth eval`: the KITTI Eigen evaluation protocol (spec section 6) of the float network on a
-//! dataset split.
+//! `ctadepth eval`: the KITTI Eigen evaluation protocol (spec section 6) of the float network
+//! and/or the int8 blob on a dataset split.
 //!
-//! For every sample of the split the reference frame and the neighbours the checkpoint reads
-//! (`ModelConfig::frame_offsets`) are loaded at the network size, the float executor runs once,
-//! and four kinds of prediction are scored against the ground-truth depth at its native
-//! resolution: the initial prediction (`init/invdepth`, 1/8 grid), every stage
-//! (`stage<s>/invdepth`, 1/8 grid) and the final one (`final/invdepth`, convex-upsampled to the
-//! network size). Each is turned into depth at its own resolution with the output rule
+//! For every sample of the split the reference frame and the neighbours the network reads
+//! (`ModelConfig::frame_offsets`, or the blob's frame inputs) are loaded at the network size, the
+//! float executor and/or the integer engine run once ([`predict`]), and these predictions are
+//! scored against the ground-truth depth at its native resolution: from the float network the
+//! initial prediction (`init/invdepth`, 1/8 grid), every stage (`stage<s>/invdepth`, 1/8 grid)
+//! and the final one (`final/invdepth`, convex-upsampled to the network size); from the engine
+//! its final inverse depth (`final-int8`). Each is turned into depth at its own resolution with
+//! the output rule
 //! (`1 / max(inv, 1e-6)`, 0 where `inv <= 0`) and resized to the ground truth bilinearly with
 //! `align_corners = True`, as DRO's `compute_depth_metrics` does.
 //!
@@ -23,14 +25,15 @@
 
 pub mod data;
 pub mod metrics;
+pub mod predict;
 
 use anyhow::{bail, Context, Result};
-use ctadepth_converter::{graph, Checkpoint, FloatInputs, FloatModel};
-use ctadepth_runtime::{Intrinsics, ModelConfig};
+use ctadepth_runtime::Intrinsics;
 use data::{Calib, Dataset, Layout, Sample};
 use indicatif::{ProgressBar, ProgressStyle};
 use metrics::{Accumulator, Crop, CropBox, EvalParams, Metrics, Protocol, Region};
-use ndarray::{s, Array2, Axis};
+use ndarray::{s, Array2};
+use predict::{Predictors, Source, INT8_FINAL};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -39,9 +42,15 @@ use std::time::Instant;
 /// Arguments of `ctadepth eval`.
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {
-    /// Checkpoint (safetensors) to evaluate.
-    #[arg(long)]
-    weights: PathBuf,
+    /// Checkpoint (safetensors): scores the float network's initial prediction, every stage and
+    /// the final one.
+    #[arg(long, required_unless_present = "model")]
+    weights: Option<PathBuf>,
+    /// Integer blob (`ctadepth convert`): scores the int8 engine's final prediction
+    /// (`final-int8`). With --weights as well, both run on every sample and are reported side by
+    /// side (the blob must read the same frames at the same size).
+    #[arg(long, value_name = "M.ctd")]
+    model: Option<PathBuf>,
     /// Dataset root: a `ctadepth-sim dataset` directory or the KITTI raw root (docs/dataset.md).
     #[arg(long)]
     data: PathBuf,
@@ -107,9 +116,10 @@ struct ScaleReport {
 struct ImageReport {
     sample: String,
     line: usize,
-    /// DRO median-scale factor of the final prediction.
+    /// DRO median-scale factor of the final prediction (the float one when both are evaluated).
     final_scale: Option<f32>,
-    /// Final prediction's metrics per region (`null`: no valid pixel there).
+    /// Final prediction's metrics per region (`null`: no valid pixel there; the float one when
+    /// both are evaluated).
     #[serde(rename = "final")]
     final_: BTreeMap<&'static str, Option<Metrics>>,
 }
@@ -117,8 +127,10 @@ struct ImageReport {
 /// The whole JSON report.
 #[derive(Serialize)]
 struct Report {
-    checkpoint: String,
-    preset: String,
+    checkpoint: Option<String>,
+    model: Option<String>,
+    /// The checkpoint's preset (`null` when only a blob is evaluated: blobs do not store it).
+    preset: Option<String>,
     network_size: [u32; 2],
     frame_offsets: Vec<i32>,
     data: String,
@@ -168,11 +180,9 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             params.max_depth
         );
     }
-    let ckpt = Checkpoint::from_path(&args.weights)?;
-    let cfg = ckpt.config.clone();
-    let model = FloatModel::new(graph::build(&cfg), &ckpt)
-        .with_context(|| format!("{}: weights do not fit the graph", args.weights.display()))?;
-    let offsets: Vec<i32> = cfg.frame_offsets().iter().copied().collect();
+    let mut predictors = Predictors::open(args.weights.as_deref(), args.model.as_deref())?;
+    let offsets = predictors.offsets();
+    let net_size = predictors.size();
 
     let dataset = data::open(&args.data, &args.split, &offsets)?;
     let crop = args.crop.unwrap_or(match dataset.layout {
@@ -183,7 +193,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         .limit
         .map_or(usize::MAX, |n| usize::try_from(n).unwrap_or(usize::MAX));
     let samples: Vec<&Sample> = dataset.samples.iter().take(limit).collect();
-    let predictions = prediction_names(&cfg);
+    let predictions = predictors.predictions();
 
     println!(
         "evaluating {} of {} samples of {} ({} layout, split {})",
@@ -209,8 +219,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         bar.set_message(sample.name.clone());
         let image = evaluate_sample(
             sample,
-            &model,
-            &cfg,
+            &mut predictors,
+            net_size,
             &predictions,
             &mut intrinsics_cache,
             crop,
@@ -226,9 +236,10 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let seconds = start.elapsed().as_secs_f64();
 
     let report = Report {
-        checkpoint: args.weights.display().to_string(),
-        preset: cfg.preset.to_string(),
-        network_size: [cfg.height, cfg.width],
+        checkpoint: args.weights.as_ref().map(|p| p.display().to_string()),
+        model: args.model.as_ref().map(|p| p.display().to_string()),
+        preset: predictors.float.as_ref().map(|f| f.config.preset.to_string()),
+        network_size: [net_size.0 as u32, net_size.1 as u32],
         frame_offsets: offsets,
         data: dataset.root.display().to_string(),
         layout: dataset.layout,
@@ -285,29 +296,18 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// `(label, output name)` of every evaluated prediction, in report order.
-fn prediction_names(cfg: &ModelConfig) -> Vec<(String, String)> {
-    let mut v = vec![("init".to_string(), "init/invdepth".to_string())];
-    for s in 1..=cfg.stages {
-        v.push((format!("stage{s}"), format!("stage{s}/invdepth")));
-    }
-    v.push(("final".to_string(), "final/invdepth".to_string()));
-    v
-}
-
 #[allow(clippy::too_many_arguments)]
 fn evaluate_sample(
     sample: &Sample,
-    model: &FloatModel,
-    cfg: &ModelConfig,
-    predictions: &[(String, String)],
+    predictors: &mut Predictors,
+    (net_h, net_w): (usize, usize),
+    predictions: &[(String, Source)],
     intrinsics_cache: &mut HashMap<Calib, Intrinsics>,
     crop: Crop,
     params: &EvalParams,
     png_dir: Option<&Path>,
     stats: &mut [PredictionStats],
 ) -> Result<ImageReport> {
-    let (net_w, net_h) = (cfg.width as usize, cfg.height as usize);
     let mut frames = BTreeMap::new();
     let mut size: Option<(u32, u32, &Path)> = None;
     for (&offset, path) in &sample.frames {
@@ -335,8 +335,8 @@ fn evaluate_sample(
             k
         }
     };
-    let intrinsics = k.resized((img_w, img_h), (cfg.width, cfg.height)).to_array();
-    let outputs = model.run(&FloatInputs { frames, intrinsics })?;
+    let intrinsics = k.resized((img_w, img_h), (net_w as u32, net_h as u32)).to_array();
+    let outputs = predictors.predict(frames, intrinsics)?;
 
     let gt = data::read_depth_png(&sample.depth)?;
     let mask = sample.mask.as_deref().map(data::read_mask_png).transpose()?;
@@ -359,15 +359,20 @@ fn evaluate_sample(
         final_scale: None,
         final_: BTreeMap::new(),
     };
-    for (i, ((label, key), st)) in predictions.iter().zip(stats.iter_mut()).enumerate() {
+    // The per-image line, the PNG and the summary scale follow the float final prediction, or
+    // the engine's when only a blob is evaluated.
+    let headline = if predictors.float.is_some() {
+        "final"
+    } else {
+        INT8_FINAL
+    };
+    for ((label, source), st) in predictions.iter().zip(stats.iter_mut()) {
         let inv = outputs
-            .get(key)
-            .with_context(|| format!("the model has no output {key}"))?;
-        if inv.dim().0 != 1 {
-            bail!("the model output {key} has shape {:?}, expected one channel", inv.dim());
-        }
-        let inv = inv.index_axis(Axis(0), 0);
-        let depth = metrics::depth_map(&inv, gt_h, gt_w);
+            .iter()
+            .find(|(s, _)| s == source)
+            .map(|(_, inv)| inv)
+            .with_context(|| format!("no prediction {label}"))?;
+        let depth = metrics::depth_map(&inv.view(), gt_h, gt_w);
         let eval = metrics::evaluate_image(
             &depth.view(),
             &gt.view(),
@@ -381,8 +386,7 @@ fn evaluate_sample(
         if let Some(s) = eval.prepared.scale {
             st.scales.push(f64::from(s));
         }
-        if i + 1 == predictions.len() {
-            debug_assert_eq!(label, "final");
+        if label == headline {
             report.final_scale = eval.prepared.scale;
             for (region, m) in Region::ALL.iter().zip(eval.regions) {
                 report.final_.insert(region.name(), m);
@@ -431,9 +435,20 @@ fn write_json(path: &Path, report: &Report) -> Result<()> {
 fn print_table(report: &Report, dataset: &Dataset) {
     let adabins = report.protocol == Protocol::Adabins;
     println!();
+    let mut what = Vec::new();
+    if let (Some(c), Some(p)) = (&report.checkpoint, &report.preset) {
+        what.push(format!("checkpoint {c} (preset {p})"));
+    }
+    if let Some(m) = &report.model {
+        what.push(format!("int8 blob {m}"));
+    }
     println!(
-        "checkpoint {} (preset {}, {} x {}), {} images of {}",
-        report.checkpoint, report.preset, report.network_size[0], report.network_size[1], report.images, report.split
+        "{}, {} x {}, {} images of {}",
+        what.join(" and "),
+        report.network_size[0],
+        report.network_size[1],
+        report.images,
+        report.split
     );
     println!(
         "protocol {}{}, crop {}, valid ground truth {} < g < {} m{}",
@@ -504,12 +519,14 @@ fn print_table(report: &Report, dataset: &Dataset) {
             println!("{row}");
         }
     }
-    if let Some(s) = report.scales.get("final") {
-        println!();
-        println!(
-            "median-scale factor of the final prediction: mean {:.4}, std {:.4} over {} images",
-            s.mean, s.std, s.images
-        );
+    println!();
+    for label in ["final", INT8_FINAL] {
+        if let Some(s) = report.scales.get(label) {
+            println!(
+                "median-scale factor of {label}: mean {:.4}, std {:.4} over {} images",
+                s.mean, s.std, s.images
+            );
+        }
     }
     println!(
         "{:.1} s ({:.2} s per image)",

@@ -1,0 +1,184 @@
+//! Where `ctadepth eval` gets its predictions: the float executor (`--weights`: the initial
+//! prediction, every stage and the final one) and/or the integer engine (`--model`: its final
+//! inverse depth, the only depth the engine hands to its caller).
+
+use anyhow::{anyhow, bail, Context, Result};
+use ctadepth_converter::blob::AlignedBytes;
+use ctadepth_converter::{graph, Checkpoint, FloatInputs, FloatModel};
+use ctadepth_runtime::engine::{Engine, Output};
+use ctadepth_runtime::model::Model;
+use ctadepth_runtime::ModelConfig;
+use ndarray::{Array2, Array3};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Label of the integer engine's final prediction in the report.
+pub const INT8_FINAL: &str = "final-int8";
+
+/// One scored prediction: its report label and where it comes from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Source {
+    /// A named output of the float executor (`init/invdepth`, `stage<s>/invdepth`, ...).
+    Float(String),
+    /// The integer engine's final inverse depth.
+    Int8Final,
+}
+
+/// The float network of a checkpoint.
+pub struct FloatPredictor {
+    /// Its configuration.
+    pub config: ModelConfig,
+    model: FloatModel,
+}
+
+impl FloatPredictor {
+    /// Reads a checkpoint and builds its graph.
+    pub fn open(path: &Path) -> Result<Self> {
+        let ckpt = Checkpoint::from_path(path)?;
+        let config = ckpt.config.clone();
+        let model = FloatModel::new(graph::build(&config), &ckpt)
+            .with_context(|| format!("{}: weights do not fit the graph", path.display()))?;
+        Ok(Self { config, model })
+    }
+}
+
+/// A validated integer blob (the bytes stay owned here; [`Model`] borrows them per call).
+pub struct Int8Blob {
+    bytes: AlignedBytes,
+    /// Network input size `(height, width)`.
+    pub size: (usize, usize),
+    /// The frame offsets the program reads, in program order.
+    pub offsets: Vec<i32>,
+    arena_bytes: usize,
+}
+
+impl Int8Blob {
+    /// Reads and validates a blob.
+    pub fn open(path: &Path) -> Result<Self> {
+        let raw = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let bytes = AlignedBytes::copy_from(&raw);
+        let model = Model::parse(bytes.as_slice()).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        let size = model.input_size();
+        let offsets = model.header().frames.iter().map(|(o, _)| *o).collect();
+        let arena_bytes = model.arena_bytes();
+        Ok(Self {
+            bytes,
+            size,
+            offsets,
+            arena_bytes,
+        })
+    }
+}
+
+/// Both predictors (at least one present) and the integer engine's arena, allocated once.
+pub struct Predictors {
+    /// The float network, from `--weights`.
+    pub float: Option<FloatPredictor>,
+    /// The integer blob, from `--model`.
+    pub int8: Option<Int8Blob>,
+    arena: Vec<u128>,
+}
+
+impl Predictors {
+    /// Opens what was given and checks that both read the same frames at the same size.
+    pub fn open(weights: Option<&Path>, model: Option<&Path>) -> Result<Self> {
+        let float = weights.map(FloatPredictor::open).transpose()?;
+        let int8 = model.map(Int8Blob::open).transpose()?;
+        match (&float, &int8) {
+            (None, None) => bail!("give --weights (float network), --model (int8 blob) or both"),
+            (Some(f), Some(i)) => {
+                let fsize = (f.config.height as usize, f.config.width as usize);
+                if fsize != i.size {
+                    bail!(
+                        "the blob's input is {}x{} but the checkpoint's is {}x{}: not the checkpoint it was converted from",
+                        i.size.0,
+                        i.size.1,
+                        fsize.0,
+                        fsize.1
+                    );
+                }
+                let mut a: Vec<i32> = f.config.frame_offsets().iter().copied().collect();
+                let mut b = i.offsets.clone();
+                a.sort_unstable();
+                b.sort_unstable();
+                if a != b {
+                    bail!("the blob reads frames {b:?} but the checkpoint reads {a:?}");
+                }
+            }
+            _ => {}
+        }
+        let arena = crate::validate::arena_storage(int8.as_ref().map_or(0, |i| i.arena_bytes));
+        Ok(Self { float, int8, arena })
+    }
+
+    /// Network input size `(height, width)`.
+    pub fn size(&self) -> (usize, usize) {
+        match (&self.float, &self.int8) {
+            (Some(f), _) => (f.config.height as usize, f.config.width as usize),
+            (None, Some(i)) => i.size,
+            (None, None) => (0, 0),
+        }
+    }
+
+    /// The frame offsets every sample must provide.
+    pub fn offsets(&self) -> Vec<i32> {
+        match (&self.float, &self.int8) {
+            (Some(f), _) => f.config.frame_offsets().iter().copied().collect(),
+            (None, Some(i)) => i.offsets.clone(),
+            (None, None) => Vec::new(),
+        }
+    }
+
+    /// `(label, source)` of every prediction, in report order: the float ones, then the engine's.
+    pub fn predictions(&self) -> Vec<(String, Source)> {
+        let mut v = Vec::new();
+        if let Some(f) = &self.float {
+            v.push(("init".to_string(), Source::Float("init/invdepth".into())));
+            for s in 1..=f.config.stages {
+                v.push((format!("stage{s}"), Source::Float(format!("stage{s}/invdepth"))));
+            }
+            v.push(("final".to_string(), Source::Float("final/invdepth".into())));
+        }
+        if self.int8.is_some() {
+            v.push((INT8_FINAL.to_string(), Source::Int8Final));
+        }
+        v
+    }
+
+    /// Runs what is present on one sample (float CHW frames in [0, 1] at the network size, with
+    /// intrinsics at that size) and returns every prediction's inverse depth `[H, W]`, by source.
+    pub fn predict(
+        &mut self,
+        frames: BTreeMap<i32, Array3<f32>>,
+        intrinsics: [f32; 4],
+    ) -> Result<Vec<(Source, Array2<f32>)>> {
+        let mut out = Vec::new();
+        if let Some(i) = &self.int8 {
+            let model = Model::parse(i.bytes.as_slice()).map_err(|e| anyhow!("blob: {e}"))?;
+            let (h, w) = i.size;
+            // Frames from 8-bit files are k/255, so this round trip is exact.
+            let u8_frames: Vec<(i32, Vec<u8>)> = frames.iter().map(|(o, f)| (*o, crate::validate::to_u8(f))).collect();
+            let refs: Vec<(i32, &[u8])> = u8_frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
+            let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
+            let arena = crate::validate::arena_bytes(&mut self.arena);
+            Engine::run(&model, arena, &refs, intrinsics, &mut Output::new(&mut inv, &mut depth))
+                .map_err(|e| anyhow!("int8 engine: {e}"))?;
+            out.push((Source::Int8Final, Array2::from_shape_vec((h, w), inv)?));
+        }
+        if let Some(f) = &self.float {
+            let mut outputs = f.model.run(&FloatInputs { frames, intrinsics })?;
+            for (_, source) in self.predictions() {
+                let Source::Float(key) = &source else { continue };
+                let inv = outputs
+                    .remove(key)
+                    .with_context(|| format!("the float graph has no output {key}"))?;
+                let (c, h, w) = inv.dim();
+                if c != 1 {
+                    bail!("the model output {key} has shape {:?}, expected one channel", inv.dim());
+                }
+                out.push((source, inv.into_shape_with_order((h, w))?));
+            }
+        }
+        Ok(out)
+    }
+}
