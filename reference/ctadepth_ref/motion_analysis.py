@@ -20,11 +20,11 @@ inverse depth (no median scaling: the network is trained metric, as are the pose
 - ``follows_static``: among pixels where the truth and the static answer lie on opposite sides of
   the initial prediction (and both further than 2 % from it), the fraction whose step goes the
   static answer's way (0.5 = no preference; static pixels have static == truth);
-- the least-squares fit ``step ~ a * to_gt + b * to_static`` on dynamic pixels: ``b`` is how
-  much of the static-scene error the refiner imports;
 - AbsRel of init, final and of ``rho_static`` itself (the static-scene geometry as a
   prediction), for static pixels and for moving pixels split by their motion relative to the
-  camera: receding (z velocity > +1 m/s), approaching (< -1 m/s), lateral (the rest).
+  camera: receding (z velocity > +1 m/s), approaching (< -1 m/s), lateral (the rest);
+- the median true displacement to the farthest refine neighbour in cells of the 1/8 feature grid
+  the costs are computed on (how much parallax the refiner has to work with).
 """
 from __future__ import annotations
 
@@ -43,10 +43,14 @@ from .train_forward import forward_train
 FRAME_RATE = 10.0
 MIN_DEPTH, MAX_DEPTH = 0.2, 80.0
 CLASSES = ("static", "receding", "approaching", "lateral")
+FEATURE_STRIDE = 8  # the refiner's costs live on the 1/8 grid
 
 
-def static_inverse_depth(K, depth, vel, T_nr_list, offsets):
+def static_inverse_depth(K, depth, vel, T_nr_list, offsets, shift=None):
     """rho_static (H, W) for every pixel with depth > 0 (nan elsewhere).
+
+    With ``shift`` (an (H, W) array), it also receives the largest true image displacement of each
+    pixel over the neighbours, in pixels.
 
     K (4,) fx fy cx cy; depth (H, W) metres; vel (H, W, 3) m/s in reference-camera axes;
     T_nr_list [(4, 4)] reference->neighbour; offsets [int] frame offsets of those neighbours."""
@@ -64,6 +68,8 @@ def static_inverse_depth(K, depth, vel, T_nr_list, offsets):
         q = Q @ Km.T
         with np.errstate(divide="ignore", invalid="ignore"):
             un, vn = q[..., 0] / q[..., 2], q[..., 1] / q[..., 2]
+        if shift is not None:
+            np.fmax(shift, np.hypot(un - u, vn - v), out=shift)
         Ka = (ray @ R.T) @ Km.T  # homogeneous image of the ray direction
         Kb = Km @ t  # ... and of the camera offset (times the inverse depth)
         for obs, row in ((un, 0), (vn, 1)):
@@ -94,8 +100,9 @@ def analyse(model, cfg, data, split, max_samples=None, batch=4):
     order = frame_offsets(cfg)[1:]
     refine = list(cfg.refine_offsets)
     m = cfg.stages
-    rows = {c: {"n": 0, "init": 0.0, "final": 0.0, "static_geom": 0.0} for c in CLASSES}
-    fit = {c: [] for c in CLASSES}  # (step, to_gt, to_static) per pixel
+    rows = {c: {"n": 0, "init": 0.0, "final": 0.0, "static_geom": 0.0, "shift": []}
+            for c in CLASSES}
+    steps = {c: [] for c in CLASSES}  # (step, to_gt, to_static) per pixel
     model.eval()
     with torch.no_grad():
         for b in loader:
@@ -112,7 +119,8 @@ def analyse(model, cfg, data, split, max_samples=None, batch=4):
                     raise SystemExit(f"{vpath} is {vel.shape[:2]}, the network size is {g.shape}: "
                                      f"write the data at the network size")
                 T = [b["poses"][i, order.index(o)].numpy().astype(np.float64) for o in refine]
-                rho_s = static_inverse_depth(b["intrinsics"][i].numpy(), g, vel, T, refine)
+                shift = np.zeros_like(g)
+                rho_s = static_inverse_depth(b["intrinsics"][i].numpy(), g, vel, T, refine, shift)
                 r0 = out["invd_full"][0][i, 0].numpy().astype(np.float64)
                 rm = out["invd_full"][m][i, 0].numpy().astype(np.float64)
                 valid = (g > MIN_DEPTH) & (g < MAX_DEPTH) & (r0 > 0) & (rm > 0) & np.isfinite(rho_s)
@@ -129,15 +137,16 @@ def analyse(model, cfg, data, split, max_samples=None, batch=4):
                     row["init"] += float((np.abs(1.0 / r0[sel] - gg) / gg).sum())
                     row["final"] += float((np.abs(1.0 / rm[sel] - gg) / gg).sum())
                     row["static_geom"] += float((np.abs(1.0 / rho_s[sel] - gg) / gg).sum())
+                    row["shift"].append(shift[sel] / FEATURE_STRIDE)
                     li = np.log(r0[sel])
-                    fit[c].append(np.stack([np.log(rm[sel]) - li, np.log(rg[sel]) - li,
+                    steps[c].append(np.stack([np.log(rm[sel]) - li, np.log(rg[sel]) - li,
                                             np.log(rho_s[sel]) - li], -1))
     res = {"samples": len(ds), "split": split, "classes": {}}
     for c in CLASSES:
         row = rows[c]
         if row["n"] == 0:
             continue
-        f = np.concatenate(fit[c])
+        f = np.concatenate(steps[c])
         step, to_gt, to_st = f[:, 0], f[:, 1], f[:, 2]
         split_dir = (np.sign(to_gt) != np.sign(to_st)) & (np.abs(to_gt) > 0.02) & (np.abs(to_st) > 0.02)
         follows = float((np.sign(step[split_dir]) == np.sign(to_st[split_dir])).mean()) \
@@ -147,11 +156,8 @@ def analyse(model, cfg, data, split, max_samples=None, batch=4):
                  "abs_rel_final": row["final"] / row["n"],
                  "abs_rel_static_geometry": row["static_geom"] / row["n"],
                  "step_toward_truth": toward_gt,
+                 "median_shift_feature_px": float(np.median(np.concatenate(row["shift"]))),
                  "opposed_pixels": int(split_dir.sum()), "follows_static": follows}
-        if c != "static":
-            A = np.stack([to_gt, to_st], -1)
-            coef, *_ = np.linalg.lstsq(A, step, rcond=None)
-            entry["fit_a_truth"], entry["fit_b_static"] = float(coef[0]), float(coef[1])
         res["classes"][c] = entry
     return res
 
@@ -159,12 +165,12 @@ def analyse(model, cfg, data, split, max_samples=None, batch=4):
 def print_report(name, res):
     print(f"{name} on {res['split']} ({res['samples']} samples); AbsRel without median scaling")
     print(f"{'pixels':>12s} {'n':>8s} {'init':>7s} {'final':>7s} {'static-geom':>11s} "
-          f"{'->truth':>7s} {'opposed':>8s} {'->static':>8s} {'a(truth)':>8s} {'b(static)':>9s}")
+          f"{'->truth':>7s} {'opposed':>8s} {'->static':>8s} {'shift/8':>7s}")
     for c, e in res["classes"].items():
         print(f"{c:>12s} {e['pixels']:8d} {e['abs_rel_init']:7.4f} {e['abs_rel_final']:7.4f} "
               f"{e['abs_rel_static_geometry']:11.4f} {e['step_toward_truth']:7.3f} "
               f"{e['opposed_pixels']:8d} {e['follows_static']:8.3f} "
-              f"{e.get('fit_a_truth', float('nan')):8.3f} {e.get('fit_b_static', float('nan')):9.3f}")
+              f"{e['median_shift_feature_px']:7.2f}")
 
 
 def main(argv=None):
