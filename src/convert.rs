@@ -66,7 +66,7 @@ pub struct ConvertArgs {
     out: PathBuf,
     /// Clip method for activation ranges: minmax, percentile (two-sided 99.99 %) or mse. The
     /// default is the best measured: final inverse-depth error against float on a held-out frame
-    /// set with models/tiny-sim.safetensors was 0.548 % (percentile), 0.552 % (minmax), 0.659 % (mse).
+    /// set with models/tiny-sim-spec-loss.safetensors was 0.548 % (percentile), 0.552 % (minmax), 0.659 % (mse).
     #[arg(long, default_value = "percentile")]
     clip: String,
     /// Write the size report as JSON.

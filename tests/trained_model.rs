@@ -1,39 +1,51 @@
-//! The bundled trained model (`models/tiny-sim.safetensors`) on the bundled held-out sequence
-//! (`models/test-sequence`): the README's main command works, and the refiner does what the paper
-//! claims: the refined prediction beats the initial one overall and on moving objects.
+//! The bundled trained models on the bundled held-out sequence (`models/test-sequence`): the
+//! README's main command works; the default model's refined prediction beats its initial one
+//! overall and on static pixels; and it is better on moving objects than the same network trained
+//! with the spec's loss alone (`models/tiny-sim-spec-loss.safetensors`), which is why it is the
+//! default (models/README.md has the numbers on every held-out set and the analysis).
 
+use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
 
-#[test]
-fn refinement_beats_the_initial_prediction_overall_on_the_held_out_sequence() {
+/// `ctadepth eval` of a bundled checkpoint on the bundled sequence; the JSON report.
+fn eval(weights: &str, png_dir: Option<&Path>) -> Value {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let tmp = tempfile::tempdir().unwrap();
     let json = tmp.path().join("eval.json");
-    let pngs = tmp.path().join("png");
-    let out = Command::new(env!("CARGO_BIN_EXE_ctadepth"))
-        .args(["eval", "--weights"])
-        .arg(root.join("models/tiny-sim.safetensors"))
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_ctadepth"));
+    cmd.args(["eval", "--weights"])
+        .arg(root.join("models").join(weights))
         .arg("--data")
         .arg(root.join("models/test-sequence"))
         .args(["--split", "test", "--json"])
-        .arg(&json)
-        .arg("--png-dir")
-        .arg(&pngs)
-        .output()
-        .unwrap();
+        .arg(&json);
+    if let Some(dir) = png_dir {
+        cmd.arg("--png-dir").arg(dir);
+    }
+    let out = cmd.output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    let abs_rel = |pred: &str, region: &str| report["results"][pred][region]["metrics"]["abs_rel"].as_f64().unwrap();
+    serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+}
+
+fn abs_rel(report: &Value, pred: &str, region: &str) -> f64 {
+    report["results"][pred][region]["metrics"]["abs_rel"].as_f64().unwrap()
+}
+
+#[test]
+fn refinement_beats_the_initial_prediction_on_the_held_out_sequence() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pngs = tmp.path().join("png");
+    let report = eval("tiny-sim.safetensors", Some(&pngs));
     for region in ["all", "static", "dynamic"] {
         eprintln!(
             "{region}: AbsRel init {:.4} -> final {:.4}",
-            abs_rel("init", region),
-            abs_rel("final", region)
+            abs_rel(&report, "init", region),
+            abs_rel(&report, "final", region)
         );
     }
     for region in ["all", "static"] {
-        let (init, fin) = (abs_rel("init", region), abs_rel("final", region));
+        let (init, fin) = (abs_rel(&report, "init", region), abs_rel(&report, "final", region));
         assert!(
             fin < init,
             "{region}: final AbsRel {fin} is not below the initial {init}"
@@ -44,4 +56,17 @@ fn refinement_beats_the_initial_prediction_overall_on_the_held_out_sequence() {
         std::fs::read_dir(&pngs).unwrap().count() >= 10,
         "--png-dir wrote the depth images"
     );
+}
+
+#[test]
+fn the_default_model_is_better_on_moving_objects_than_the_spec_loss_one() {
+    let default = eval("tiny-sim.safetensors", None);
+    let spec = eval("tiny-sim-spec-loss.safetensors", None);
+    for pred in ["init", "final"] {
+        let (d, s) = (abs_rel(&default, pred, "dynamic"), abs_rel(&spec, pred, "dynamic"));
+        eprintln!("dynamic {pred}: default {d:.4}, spec loss {s:.4}");
+        assert!(d < s, "dynamic {pred}: default model {d} vs spec-loss model {s}");
+    }
+    let (d, s) = (abs_rel(&default, "final", "all"), abs_rel(&spec, "final", "all"));
+    assert!(d < s, "all pixels, final: default model {d} vs spec-loss model {s}");
 }

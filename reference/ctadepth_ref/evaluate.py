@@ -27,6 +27,11 @@ from .geometry import inv2depth
 from .train_forward import forward_train
 
 
+# Images by their number of valid dynamic pixels (at the network size): the per-image mean of
+# the dynamic AbsRel weighs an image with a few pixels of a distant car as much as a close one.
+SIZE_BINS = (("<100 px", 0, 100), ("100-999 px", 100, 1000), (">=1000 px", 1000, 1 << 62))
+
+
 def evaluate(model, cfg, data, split, max_samples=None, batch=4, min_depth=0.2, max_depth=80.0,
              split_file=None):
     ds = make_dataset(data, split, cfg, augment=False, max_samples=max_samples,
@@ -35,7 +40,8 @@ def evaluate(model, cfg, data, split, max_samples=None, batch=4, min_depth=0.2, 
     n_out = cfg.stages + 1
     names = ["init"] + [f"stage{s}" for s in range(1, cfg.stages + 1)]
     acc = {n: {"all_med": [], "all_raw": [], "dyn_med": [], "dyn_raw": [],
-               "dyn_pix_med": [0.0, 0], "dyn_pix_raw": [0.0, 0]} for n in names}
+               "dyn_pix_med": [0.0, 0], "dyn_pix_raw": [0.0, 0],
+               "dyn_by_size": {b: [] for b, _, _ in SIZE_BINS}} for n in names}
     model.eval()
     with torch.no_grad():
         for b in loader:
@@ -58,6 +64,11 @@ def evaluate(model, cfg, data, split, max_samples=None, batch=4, min_depth=0.2, 
                         a[f"all_{tag}"].append(float(err[valid].mean()))
                         if dyn.any():
                             a[f"dyn_{tag}"].append(float(err[dyn].mean()))
+                            if tag == "med":
+                                nd = int(dyn.sum())
+                                for bname, lo, hi in SIZE_BINS:
+                                    if lo <= nd < hi:
+                                        a["dyn_by_size"][bname].append(float(err[dyn].mean()))
                             a[f"dyn_pix_{tag}"][0] += float(err[dyn].sum())
                             a[f"dyn_pix_{tag}"][1] += int(dyn.sum())
     res = {"samples": len(ds), "split": split}
@@ -68,6 +79,8 @@ def evaluate(model, cfg, data, split, max_samples=None, batch=4, min_depth=0.2, 
             v = a[key]
             r[key] = sum(v) / len(v) if v else math.nan
         r["images_with_dynamic"] = len(a["dyn_med"])
+        r["dyn_med_by_size"] = {b: {"images": len(v), "abs_rel": sum(v) / len(v) if v else math.nan}
+                                for b, v in a["dyn_by_size"].items()}
         for tag in ("med", "raw"):
             s, c = a[f"dyn_pix_{tag}"]
             r[f"dyn_pix_{tag}"] = s / c if c else math.nan
@@ -96,6 +109,11 @@ def main(argv=None):
         r = res[n]
         print(f"{n:8s} {r['all_med']:10.4f} {r['all_raw']:10.4f} {r['dyn_med']:9.4f} "
               f"{r['dyn_raw']:9.4f} {r['dyn_pix_med']:10.4f} {r['dyn_pix_raw']:10.4f}")
+    print("dynamic AbsRel (med, per-image mean) by the image's number of dynamic pixels:")
+    for b, _, _ in SIZE_BINS:
+        print(f"  {b:>10s} ({res['init']['dyn_med_by_size'][b]['images']:3d} images): " + "  ".join(
+            f"{n} {res[n]['dyn_med_by_size'][b]['abs_rel']:.4f}"
+            for n in ["init"] + [f"stage{s}" for s in range(1, cfg.stages + 1)]))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=1)
