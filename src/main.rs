@@ -43,7 +43,7 @@ enum Command {
     Convert(convert::ConvertArgs),
     /// Compare the int8 engine with the float executor tensor by tensor (SQNR, max error, cosine).
     Validate(validate::ValidateArgs),
-    /// Evaluate the float network on a dataset split (KITTI Eigen protocol, spec section 6).
+    /// Evaluate the float network and/or an int8 blob on a dataset split (KITTI Eigen protocol, spec section 6).
     Eval(eval::EvalArgs),
 }
 
