@@ -8,10 +8,10 @@ use clap::Parser;
 use ctadepth_converter::blob::AlignedBytes;
 use ctadepth_converter::calibrate::{Calibration, ClipMethod};
 use ctadepth_converter::graph;
+use ctadepth_converter::host::HostArena;
 use ctadepth_converter::lower::lower;
 use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
 use ctadepth_runtime::config::ModelConfig;
-use ctadepth_runtime::engine::{Engine, Output};
 use ctadepth_runtime::model::Model;
 use ctadepth_runtime::Intrinsics;
 use ctadepth_sim::render::{Camera, RenderOptions};
@@ -235,22 +235,12 @@ pub fn convert(args: &ConvertArgs) -> Result<()> {
 }
 
 /// `ctadepth run --model`: the integer engine; returns the depth `[H, W]` and the poses.
-pub fn run_int(model_path: &PathBuf, frames: &[String], intrinsics: &str) -> Result<IntResult> {
-    let bytes = std::fs::read(model_path).with_context(|| format!("reading {}", model_path.display()))?;
-    let blob = AlignedBytes::copy_from(&bytes);
-    let model = Model::parse(blob.as_slice()).map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
+pub fn run_int(model_path: &Path, frames: &[String], intrinsics: &str) -> Result<IntResult> {
+    let blob = validate::read_blob(model_path)?;
+    let model = validate::parse_blob(model_path, &blob)?;
     let (h, w) = model.input_size();
     let (frames, k) = load_frames(frames, intrinsics, w, h)?;
-    let u8_frames: Vec<(i32, Vec<u8>)> = frames.iter().map(|(o, f)| (*o, validate::to_u8(f))).collect();
-    let refs: Vec<(i32, &[u8])> = u8_frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
-    let mut storage = validate::arena_storage(model.arena_bytes());
-    let arena = validate::arena_bytes(&mut storage);
-    let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
-    let mut out = Output::new(&mut inv, &mut depth);
-    Engine::run(&model, arena, &refs, k, &mut out).map_err(|e| anyhow::anyhow!("engine: {e}"))?;
-    let poses = (0..out.pose_count)
-        .map(|i| (out.pose_offsets[i], out.poses[i]))
-        .collect();
-    let _ = out;
-    Ok((ndarray::Array2::from_shape_vec((h, w), depth)?, poses))
+    let mut arena = HostArena::new(model.arena_bytes());
+    let run = validate::run_engine(&model, &mut arena, &frames, k)?;
+    Ok((ndarray::Array2::from_shape_vec((h, w), run.depth)?, run.poses))
 }

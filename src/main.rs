@@ -245,7 +245,7 @@ fn inspect(weights: &Path) -> Result<()> {
 
 fn run_model(model: &Path, args: &RunArgs) -> Result<()> {
     let start = Instant::now();
-    let (depth, poses) = convert::run_int(&model.to_path_buf(), &args.frames, &args.intrinsics)?;
+    let (depth, poses) = convert::run_int(model, &args.frames, &args.intrinsics)?;
     println!("integer inference: {:.3} s", start.elapsed().as_secs_f64());
     let valid = depth.iter().filter(|d| **d > 0.0).count();
     println!("depth: {valid} of {} pixels valid", depth.len());

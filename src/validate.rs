@@ -6,14 +6,15 @@ use anyhow::{anyhow, Context, Result};
 use clap::Parser;
 use ctadepth_converter::blob::AlignedBytes;
 use ctadepth_converter::calibrate::sqnr_db;
+use ctadepth_converter::host::{dequantize, frame_to_u8, HostArena};
 use ctadepth_converter::{graph, Checkpoint, FloatInputs, FloatModel};
 use ctadepth_runtime::engine::{Engine, Output};
 use ctadepth_runtime::model::Model;
-use ctadepth_runtime::program::{DType, TensorDesc};
+use ctadepth_runtime::program::TensorDesc;
 use ndarray::Array3;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Arguments of `validate`.
 #[derive(Parser)]
@@ -62,45 +63,6 @@ pub struct Comparison {
     pub invdepth_mean_rel_error: f64,
 }
 
-/// Dequantizes an NHWC tensor into `[C, H, W]`.
-pub fn dequantize(d: &TensorDesc, bytes: &[u8]) -> Array3<f32> {
-    let (h, w, c) = (d.h as usize, d.w as usize, d.c as usize);
-    let get = |i: usize| -> f32 {
-        match d.dtype {
-            DType::I8 => d.scale * (bytes[i] as i8 as i32 - d.zero_point) as f32,
-            DType::I16 => d.scale * i16::from_le_bytes([bytes[2 * i], bytes[2 * i + 1]]) as f32,
-            DType::U16 => u16::from_le_bytes([bytes[2 * i], bytes[2 * i + 1]]) as f32 / 65535.0,
-            DType::F32 => f32::from_le_bytes([bytes[4 * i], bytes[4 * i + 1], bytes[4 * i + 2], bytes[4 * i + 3]]),
-        }
-    };
-    Array3::from_shape_fn((c, h, w), |(ci, y, x)| get((y * w + x) * c + ci))
-}
-
-/// A float CHW frame in [0, 1] as the engine's interleaved RGB u8.
-pub fn to_u8(f: &Array3<f32>) -> Vec<u8> {
-    let (_, h, w) = f.dim();
-    let mut v = Vec::with_capacity(3 * h * w);
-    for y in 0..h {
-        for x in 0..w {
-            for c in 0..3 {
-                v.push((255.0 * f[[c, y, x]]).round().clamp(0.0, 255.0) as u8);
-            }
-        }
-    }
-    v
-}
-
-/// A 16-aligned zeroed arena of at least `bytes` bytes.
-pub fn arena_storage(bytes: usize) -> Vec<u128> {
-    vec![0u128; bytes.div_ceil(16).max(1)]
-}
-
-/// The storage of [`arena_storage`] as bytes.
-pub fn arena_bytes(storage: &mut [u128]) -> &mut [u8] {
-    // SAFETY: u128 storage viewed as bytes (16-aligned, fully initialised, exclusively borrowed).
-    unsafe { std::slice::from_raw_parts_mut(storage.as_mut_ptr().cast::<u8>(), storage.len() * 16) }
-}
-
 /// SQNR, max abs error and cosine of `t` against `r`.
 fn row(name: &str, r: &Array3<f32>, t: &Array3<f32>) -> Row {
     let (mut dot, mut nr, mut nt, mut max_abs) = (0f64, 0f64, 0f64, 0f64);
@@ -145,11 +107,11 @@ pub fn compare(
         .map(|o| o.map(|o| o.output()))
         .collect::<Result<_, _>>()
         .map_err(|e| anyhow!("engine: {e}"))?;
-    let u8_frames: Vec<(i32, Vec<u8>)> = frames.iter().map(|(o, f)| (*o, to_u8(f))).collect();
+    let u8_frames: Vec<(i32, Vec<u8>)> = frames.iter().map(|(o, f)| (*o, frame_to_u8(f))).collect();
     let refs: Vec<(i32, &[u8])> = u8_frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
     let (h, w) = model.input_size();
-    let mut storage = arena_storage(model.arena_bytes());
-    let arena = arena_bytes(&mut storage);
+    let mut storage = HostArena::new(model.arena_bytes());
+    let arena = storage.bytes_mut();
     let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
     let mut got: Vec<(u32, String, Array3<f32>)> = Vec::new();
     {
@@ -198,12 +160,49 @@ pub fn compare(
     })
 }
 
-/// Reads and parses a blob (kept alive by the returned storage).
-pub fn read_blob(path: &PathBuf) -> Result<AlignedBytes> {
+/// Reads a blob file into aligned memory (the engine's [`Model`] borrows it from there).
+pub fn read_blob(path: &Path) -> Result<AlignedBytes> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let blob = AlignedBytes::copy_from(&bytes);
-    Model::parse(blob.as_slice()).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    Ok(blob)
+    Ok(AlignedBytes::copy_from(&bytes))
+}
+
+/// Parses and validates a blob from [`read_blob`]; errors name the file.
+pub fn parse_blob<'a>(path: &Path, blob: &'a AlignedBytes) -> Result<Model<'a>> {
+    Model::parse(blob.as_slice()).map_err(|e| anyhow!("{}: {e}", path.display()))
+}
+
+/// What [`run_engine`] returns: inverse depth and depth (`H·W`) and the poses by offset.
+pub struct EngineRun {
+    /// Final inverse depth.
+    pub inverse_depth: Vec<f32>,
+    /// Final depth (the output rule).
+    pub depth: Vec<f32>,
+    /// Refined pose of each neighbour.
+    pub poses: Vec<(i32, [f32; 6])>,
+}
+
+/// Runs the engine once on float CHW frames in [0, 1] at the network size (intrinsics at that
+/// size) inside `arena`.
+pub fn run_engine(
+    model: &Model,
+    arena: &mut HostArena,
+    frames: &BTreeMap<i32, Array3<f32>>,
+    intrinsics: [f32; 4],
+) -> Result<EngineRun> {
+    let (h, w) = model.input_size();
+    let u8_frames: Vec<(i32, Vec<u8>)> = frames.iter().map(|(o, f)| (*o, frame_to_u8(f))).collect();
+    let refs: Vec<(i32, &[u8])> = u8_frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
+    let (mut inverse_depth, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
+    let mut out = Output::new(&mut inverse_depth, &mut depth);
+    Engine::run(model, arena.bytes_mut(), &refs, intrinsics, &mut out).map_err(|e| anyhow!("int8 engine: {e}"))?;
+    let poses = (0..out.pose_count)
+        .map(|i| (out.pose_offsets[i], out.poses[i]))
+        .collect();
+    Ok(EngineRun {
+        inverse_depth,
+        depth,
+        poses,
+    })
 }
 
 /// Prints the table of `c`.
@@ -223,7 +222,7 @@ pub fn print_table(rows: &[Row]) {
 /// `ctadepth validate`.
 pub fn validate(args: &ValidateArgs) -> Result<()> {
     let blob = read_blob(&args.model)?;
-    let model = Model::parse(blob.as_slice()).map_err(|e| anyhow!("{}: {e}", args.model.display()))?;
+    let model = parse_blob(&args.model, &blob)?;
     let ckpt = Checkpoint::from_path(&args.weights)
         .with_context(|| format!("reading checkpoint {}", args.weights.display()))?;
     let cfg = ckpt.config.clone();

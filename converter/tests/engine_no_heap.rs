@@ -5,6 +5,7 @@
 mod common;
 
 use ctadepth_converter::blob::AlignedBytes;
+use ctadepth_converter::host::HostArena;
 use ctadepth_runtime::engine::{Engine, Output};
 use ctadepth_runtime::model::Model;
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -42,8 +43,8 @@ fn parse_and_run_do_not_allocate() {
     let (_, u8_frames) = common::camera_frames();
     let frames: Vec<(i32, &[u8])> = u8_frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
     let k = common::intrinsics();
-    let mut storage = common::arena(fx.lowered.report.arena_bytes);
-    let arena = common::arena_bytes(&mut storage);
+    let mut storage = HostArena::new(fx.lowered.report.arena_bytes);
+    let arena = storage.bytes_mut();
     let (h, w) = (
         fx.model.graph().tensors[0].shape[1],
         fx.model.graph().tensors[0].shape[2],

@@ -5,26 +5,13 @@ mod common;
 
 use ctadepth_converter::blob::AlignedBytes;
 use ctadepth_converter::calibrate::sqnr_db;
+use ctadepth_converter::host::{dequantize, HostArena};
 use ctadepth_converter::FloatInputs;
 use ctadepth_runtime::engine::{Engine, Output};
 use ctadepth_runtime::model::Model;
-use ctadepth_runtime::program::{DType, TensorDesc};
+use ctadepth_runtime::program::TensorDesc;
 use ndarray::Array3;
 use std::collections::HashMap;
-
-/// Dequantizes an NHWC tensor into `[C, H, W]`.
-pub fn dequantize(d: &TensorDesc, bytes: &[u8]) -> Array3<f32> {
-    let (h, w, c) = (d.h as usize, d.w as usize, d.c as usize);
-    let get = |i: usize| -> f32 {
-        match d.dtype {
-            DType::I8 => d.scale * (bytes[i] as i8 as i32 - d.zero_point) as f32,
-            DType::I16 => d.scale * i16::from_le_bytes([bytes[2 * i], bytes[2 * i + 1]]) as f32,
-            DType::U16 => u16::from_le_bytes([bytes[2 * i], bytes[2 * i + 1]]) as f32 / 65535.0,
-            DType::F32 => f32::from_le_bytes(bytes[4 * i..4 * i + 4].try_into().unwrap()),
-        }
-    };
-    Array3::from_shape_fn((c, h, w), |(ci, y, x)| get((y * w + x) * c + ci))
-}
 
 #[test]
 fn int8_engine_matches_float_on_tiny() {
@@ -51,8 +38,8 @@ fn int8_engine_matches_float_on_tiny() {
     let (h, w) = model.input_size();
     let op_out: Vec<Option<u32>> = model.ops().map(|o| o.unwrap().output()).collect();
     let run = |observe: bool| {
-        let mut storage = common::arena(model.arena_bytes());
-        let arena = common::arena_bytes(&mut storage);
+        let mut storage = HostArena::new(model.arena_bytes());
+        let arena = storage.bytes_mut();
         let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
         let mut out = Output::new(&mut inv, &mut depth);
         let mut got: Vec<(String, Array3<f32>)> = Vec::new();

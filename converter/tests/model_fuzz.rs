@@ -5,6 +5,7 @@
 mod common;
 
 use ctadepth_converter::blob::{AlignedBytes, BlobWriter};
+use ctadepth_converter::host::HostArena;
 use ctadepth_runtime::engine::{Engine, Output};
 use ctadepth_runtime::format::{checksum, Header, HEADER_LEN};
 use ctadepth_runtime::model::{Error, Model};
@@ -32,8 +33,8 @@ fn corrupted_models_never_panic() {
     let (_, u8_frames) = common::camera_frames();
     let frames: Vec<(i32, &[u8])> = u8_frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
     let k = common::intrinsics();
-    let mut storage = common::arena(fx.lowered.report.arena_bytes * 2);
-    let arena = common::arena_bytes(&mut storage);
+    let mut storage = HostArena::new(fx.lowered.report.arena_bytes * 2);
+    let arena = storage.bytes_mut();
     let (h, w) = (
         fx.model.graph().tensors[0].shape[1],
         fx.model.graph().tensors[0].shape[2],

@@ -33,7 +33,7 @@ use data::{Calib, Dataset, Layout, Sample};
 use indicatif::{ProgressBar, ProgressStyle};
 use metrics::{Accumulator, Crop, CropBox, EvalParams, Metrics, Protocol, Region};
 use ndarray::{s, Array2};
-use predict::{Predictors, Source, INT8_FINAL};
+use predict::{FloatPredictor, Int8Blob, Predictors, Source, INT8_FINAL};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -180,7 +180,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             params.max_depth
         );
     }
-    let mut predictors = Predictors::open(args.weights.as_deref(), args.model.as_deref())?;
+    let float = args.weights.as_deref().map(FloatPredictor::open).transpose()?;
+    let blob = args.model.as_deref().map(crate::validate::read_blob).transpose()?;
+    let int8 = match (args.model.as_deref(), &blob) {
+        (Some(path), Some(bytes)) => Some(Int8Blob::parse(path, bytes)?),
+        _ => None,
+    };
+    let mut predictors = Predictors::new(float, int8)?;
     let offsets = predictors.offsets();
     let net_size = predictors.size();
 

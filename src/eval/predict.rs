@@ -2,10 +2,10 @@
 //! prediction, every stage and the final one) and/or the integer engine (`--model`: its final
 //! inverse depth, the only depth the engine hands to its caller).
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 use ctadepth_converter::blob::AlignedBytes;
+use ctadepth_converter::host::HostArena;
 use ctadepth_converter::{graph, Checkpoint, FloatInputs, FloatModel};
-use ctadepth_runtime::engine::{Engine, Output};
 use ctadepth_runtime::model::Model;
 use ctadepth_runtime::ModelConfig;
 use ndarray::{Array2, Array3};
@@ -42,63 +42,58 @@ impl FloatPredictor {
     }
 }
 
-/// A validated integer blob (the bytes stay owned here; [`Model`] borrows them per call).
-pub struct Int8Blob {
-    bytes: AlignedBytes,
-    /// Network input size `(height, width)`.
-    pub size: (usize, usize),
-    /// The frame offsets the program reads, in program order.
-    pub offsets: Vec<i32>,
-    arena_bytes: usize,
+/// A validated integer blob, borrowed from the bytes the caller read with
+/// [`crate::validate::read_blob`] (parsed once, run on every sample).
+pub struct Int8Blob<'a> {
+    model: Model<'a>,
+    arena: HostArena,
 }
 
-impl Int8Blob {
-    /// Reads and validates a blob.
-    pub fn open(path: &Path) -> Result<Self> {
-        let raw = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-        let bytes = AlignedBytes::copy_from(&raw);
-        let model = Model::parse(bytes.as_slice()).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-        let size = model.input_size();
-        let offsets = model.header().frames.iter().map(|(o, _)| *o).collect();
-        let arena_bytes = model.arena_bytes();
-        Ok(Self {
-            bytes,
-            size,
-            offsets,
-            arena_bytes,
-        })
+impl<'a> Int8Blob<'a> {
+    /// Parses and validates `blob` (read from `path`, which errors name).
+    pub fn parse(path: &Path, blob: &'a AlignedBytes) -> Result<Self> {
+        let model = crate::validate::parse_blob(path, blob)?;
+        let arena = HostArena::new(model.arena_bytes());
+        Ok(Self { model, arena })
+    }
+
+    /// Network input size `(height, width)`.
+    pub fn size(&self) -> (usize, usize) {
+        self.model.input_size()
+    }
+
+    /// The frame offsets the program reads, in program order.
+    pub fn offsets(&self) -> Vec<i32> {
+        self.model.header().frames.iter().map(|(o, _)| *o).collect()
     }
 }
 
-/// Both predictors (at least one present) and the integer engine's arena, allocated once.
-pub struct Predictors {
+/// Both predictors (at least one present).
+pub struct Predictors<'a> {
     /// The float network, from `--weights`.
     pub float: Option<FloatPredictor>,
     /// The integer blob, from `--model`.
-    pub int8: Option<Int8Blob>,
-    arena: Vec<u128>,
+    pub int8: Option<Int8Blob<'a>>,
 }
 
-impl Predictors {
-    /// Opens what was given and checks that both read the same frames at the same size.
-    pub fn open(weights: Option<&Path>, model: Option<&Path>) -> Result<Self> {
-        let float = weights.map(FloatPredictor::open).transpose()?;
-        let int8 = model.map(Int8Blob::open).transpose()?;
+impl<'a> Predictors<'a> {
+    /// Checks that at least one is given and that both read the same frames at the same size.
+    pub fn new(float: Option<FloatPredictor>, int8: Option<Int8Blob<'a>>) -> Result<Self> {
         match (&float, &int8) {
             (None, None) => bail!("give --weights (float network), --model (int8 blob) or both"),
             (Some(f), Some(i)) => {
                 let fsize = (f.config.height as usize, f.config.width as usize);
-                if fsize != i.size {
+                if fsize != i.size() {
                     bail!(
                         "the blob's input is {}x{} but the checkpoint's is {}x{}: not the checkpoint it was converted from",
-                        i.size.0,
-                        i.size.1,
+                        i.size().0,
+                        i.size().1,
                         fsize.0,
                         fsize.1
                     );
                 }
                 let mut a: Vec<i32> = f.config.frame_offsets().iter().copied().collect();
-                let mut b = i.offsets.clone();
+                let mut b = i.offsets();
                 a.sort_unstable();
                 b.sort_unstable();
                 if a != b {
@@ -107,15 +102,14 @@ impl Predictors {
             }
             _ => {}
         }
-        let arena = crate::validate::arena_storage(int8.as_ref().map_or(0, |i| i.arena_bytes));
-        Ok(Self { float, int8, arena })
+        Ok(Self { float, int8 })
     }
 
     /// Network input size `(height, width)`.
     pub fn size(&self) -> (usize, usize) {
         match (&self.float, &self.int8) {
             (Some(f), _) => (f.config.height as usize, f.config.width as usize),
-            (None, Some(i)) => i.size,
+            (None, Some(i)) => i.size(),
             (None, None) => (0, 0),
         }
     }
@@ -124,7 +118,7 @@ impl Predictors {
     pub fn offsets(&self) -> Vec<i32> {
         match (&self.float, &self.int8) {
             (Some(f), _) => f.config.frame_offsets().iter().copied().collect(),
-            (None, Some(i)) => i.offsets.clone(),
+            (None, Some(i)) => i.offsets(),
             (None, None) => Vec::new(),
         }
     }
@@ -153,17 +147,9 @@ impl Predictors {
         intrinsics: [f32; 4],
     ) -> Result<Vec<(Source, Array2<f32>)>> {
         let mut out = Vec::new();
-        if let Some(i) = &self.int8 {
-            let model = Model::parse(i.bytes.as_slice()).map_err(|e| anyhow!("blob: {e}"))?;
-            let (h, w) = i.size;
-            // Frames from 8-bit files are k/255, so this round trip is exact.
-            let u8_frames: Vec<(i32, Vec<u8>)> = frames.iter().map(|(o, f)| (*o, crate::validate::to_u8(f))).collect();
-            let refs: Vec<(i32, &[u8])> = u8_frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
-            let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
-            let arena = crate::validate::arena_bytes(&mut self.arena);
-            Engine::run(&model, arena, &refs, intrinsics, &mut Output::new(&mut inv, &mut depth))
-                .map_err(|e| anyhow!("int8 engine: {e}"))?;
-            out.push((Source::Int8Final, Array2::from_shape_vec((h, w), inv)?));
+        if let Some(i) = &mut self.int8 {
+            let run = crate::validate::run_engine(&i.model, &mut i.arena, &frames, intrinsics)?;
+            out.push((Source::Int8Final, Array2::from_shape_vec(i.size(), run.inverse_depth)?));
         }
         if let Some(f) = &self.float {
             let mut outputs = f.model.run(&FloatInputs { frames, intrinsics })?;

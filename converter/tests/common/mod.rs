@@ -3,6 +3,7 @@
 
 use ctadepth_converter::calibrate::{Calibration, ClipMethod};
 use ctadepth_converter::graph;
+use ctadepth_converter::host::frame_to_u8;
 use ctadepth_converter::lower::{lower, Lowered};
 use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
 use ndarray::{Array3, ArrayD};
@@ -38,21 +39,7 @@ pub fn intrinsics() -> [f32; 4] {
 /// The fixture frames on the camera grid: float `[3, H, W]` (u8 / 255) and u8 HWC.
 pub fn camera_frames() -> (BTreeMap<i32, Array3<f32>>, BTreeMap<i32, Vec<u8>>) {
     let f = frames(|v| (v * 255.0).round().clamp(0.0, 255.0) / 255.0);
-    let u = f
-        .iter()
-        .map(|(o, a)| {
-            let (_, h, w) = a.dim();
-            let mut v = Vec::with_capacity(3 * h * w);
-            for y in 0..h {
-                for x in 0..w {
-                    for c in 0..3 {
-                        v.push((a[[c, y, x]] * 255.0).round() as u8);
-                    }
-                }
-            }
-            (*o, v)
-        })
-        .collect();
+    let u = f.iter().map(|(o, a)| (*o, frame_to_u8(a))).collect();
     (f, u)
 }
 
@@ -75,15 +62,4 @@ pub fn convert() -> Fixture {
     let cal = Calibration::collect(&model, &calib).unwrap();
     let lowered = lower(model.graph(), &ckpt, &cal, ClipMethod::MinMax).unwrap();
     Fixture { model, lowered }
-}
-
-/// A 64-aligned zeroed arena.
-pub fn arena(bytes: usize) -> Vec<u128> {
-    vec![0u128; bytes.div_ceil(16) + 4]
-}
-
-pub fn arena_bytes(a: &mut [u128]) -> &mut [u8] {
-    // 16-aligned storage viewed as bytes.
-    let len = a.len() * 16;
-    unsafe { std::slice::from_raw_parts_mut(a.as_mut_ptr().cast::<u8>(), len) }
 }

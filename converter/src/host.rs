@@ -1,0 +1,77 @@
+//! Host-side glue for running the integer engine from `std` code (the CLI and the tests): an
+//! aligned arena, frames on the engine's u8 camera grid, and observed tensors back to float.
+
+use ctadepth_runtime::program::{DType, TensorDesc};
+use ndarray::Array3;
+
+/// A zeroed, 16-byte aligned arena of at least the requested size.
+pub struct HostArena {
+    storage: Vec<u128>,
+}
+
+impl HostArena {
+    /// An arena of at least `bytes` bytes (never empty).
+    pub fn new(bytes: usize) -> Self {
+        Self {
+            storage: vec![0u128; bytes.div_ceil(16).max(1)],
+        }
+    }
+
+    /// The arena as bytes.
+    pub fn bytes_mut(&mut self) -> &mut [u8] {
+        let len = self.storage.len() * 16;
+        // SAFETY: u128 storage viewed as bytes: fully initialised, 16-aligned, exclusively borrowed
+        // for the lifetime of the returned slice.
+        unsafe { std::slice::from_raw_parts_mut(self.storage.as_mut_ptr().cast::<u8>(), len) }
+    }
+}
+
+/// A float CHW frame in [0, 1] as the engine's interleaved RGB u8 (exact for frames read from
+/// 8-bit files, whose values are k / 255).
+pub fn frame_to_u8(f: &Array3<f32>) -> Vec<u8> {
+    let (_, h, w) = f.dim();
+    let mut v = Vec::with_capacity(3 * h * w);
+    for y in 0..h {
+        for x in 0..w {
+            for c in 0..3 {
+                v.push((255.0 * f[[c, y, x]]).round().clamp(0.0, 255.0) as u8);
+            }
+        }
+    }
+    v
+}
+
+/// Dequantizes an NHWC tensor observed in the arena into `[C, H, W]`.
+pub fn dequantize(d: &TensorDesc, bytes: &[u8]) -> Array3<f32> {
+    let (h, w, c) = (d.h as usize, d.w as usize, d.c as usize);
+    let get = |i: usize| -> f32 {
+        match d.dtype {
+            DType::I8 => d.scale * (bytes[i] as i8 as i32 - d.zero_point) as f32,
+            DType::I16 => d.scale * i16::from_le_bytes([bytes[2 * i], bytes[2 * i + 1]]) as f32,
+            DType::U16 => u16::from_le_bytes([bytes[2 * i], bytes[2 * i + 1]]) as f32 / 65535.0,
+            DType::F32 => f32::from_le_bytes([bytes[4 * i], bytes[4 * i + 1], bytes[4 * i + 2], bytes[4 * i + 3]]),
+        }
+    };
+    Array3::from_shape_fn((c, h, w), |(ci, y, x)| get((y * w + x) * c + ci))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn arena_is_aligned_zeroed_and_large_enough() {
+        let mut a = HostArena::new(33);
+        let b = a.bytes_mut();
+        assert!(b.len() >= 33 && (b.as_ptr() as usize).is_multiple_of(16) && b.iter().all(|x| *x == 0));
+        assert!(!HostArena::new(0).bytes_mut().is_empty());
+    }
+
+    #[test]
+    fn u8_grid_round_trips() {
+        let f = Array3::from_shape_fn((3, 2, 2), |(c, y, x)| (c * 4 + y * 2 + x) as f32 * 20.0 / 255.0);
+        let v = frame_to_u8(&f);
+        assert_eq!(v.len(), 12);
+        assert_eq!(&v[..3], &[0, 80, 160]); // pixel (0, 0): channels 0, 1, 2
+    }
+}
