@@ -18,9 +18,9 @@ use crate::kernels::reference::warp::{squared_diff_mean_s8, warp_s8, SquaredDiff
 use crate::kernels::reference::{
     adaptive_avg_pool_s8, add_s8, concat_channels_s8, conv2d_s8, crop_s8, group_norm_s8, layer_norm_s8, lut_s8,
     max_pool_s8, pad_bottom_right_s8, pixel_shuffle_s8, requantize_s16_s8, requantize_s8_s8, resize_bilinear_s8,
-    slice_channels_s8, AddParams, ConcatInput, ConcatShape, Conv2dParams, Conv2dShape, CropShape, GroupNormShape,
-    LayerNormShape, MaxPoolShape, NormChannel, NormParams, PadShape, PixelShuffleShape, RequantS16S8Params,
-    RequantS8Params, ResampleShape, SliceShape,
+    slice_channels_s8, AddParams, ConcatInput, ConcatShape, Conv2dParams, CropShape, GroupNormShape, LayerNormShape,
+    MaxPoolShape, NormChannel, NormParams, PadShape, PixelShuffleShape, RequantS16S8Params, RequantS8Params,
+    ResampleShape, SliceShape,
 };
 use crate::kernels::{ElementwiseShape, KernelError, OutputRange, Padding};
 use crate::model::{Error, Model};
@@ -284,10 +284,7 @@ impl Engine {
                 relu,
             } => {
                 let (i, y) = (desc(*input)?, desc(*output)?);
-                let (ih, iw, ic) = hh(&i);
-                let shape = Conv2dShape::new(ih, iw, ic, y.c as usize, kernel.0 as usize, kernel.1 as usize)
-                    .with_stride(stride.0 as usize, stride.1 as usize)
-                    .with_padding(Padding::hw(pad.0 as usize, pad.1 as usize));
+                let shape = crate::model::conv_shape(&i, &y, *kernel, *stride, *pad);
                 let m = view.item_i32(*multipliers).map_err(item)?;
                 let mults = stage(staging, m.len() / 2, |c| Multiplier {
                     mantissa: m[2 * c],

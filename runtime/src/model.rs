@@ -486,16 +486,7 @@ impl<'a> Model<'a> {
                 ..
             } => {
                 let (i, y) = (t(*input, I8)?, t(*output, I8)?);
-                let s = Conv2dShape::new(
-                    i.h as usize,
-                    i.w as usize,
-                    i.c as usize,
-                    y.c as usize,
-                    kernel.0 as usize,
-                    kernel.1 as usize,
-                )
-                .with_stride(stride.0 as usize, stride.1 as usize)
-                .with_padding(Padding::hw(pad.0 as usize, pad.1 as usize));
+                let s = conv_shape(&i, &y, *kernel, *stride, *pad);
                 let dims = s.output_dims().map_err(|_| Error::Param(op))?;
                 shape(dims == (y.h as usize, y.w as usize), *output)?;
                 let wl = s.weights_len().map_err(|_| Error::Param(op))?;
@@ -827,4 +818,25 @@ impl<'a> Model<'a> {
         }
         Ok(())
     }
+}
+
+/// The kernel shape of an [`Op::Conv`] from its tensors and parameters (the validator checks it,
+/// the engine runs it).
+pub(crate) fn conv_shape(
+    input: &TensorDesc,
+    output: &TensorDesc,
+    kernel: (u32, u32),
+    stride: (u32, u32),
+    pad: (u32, u32),
+) -> Conv2dShape {
+    Conv2dShape::new(
+        input.h as usize,
+        input.w as usize,
+        input.c as usize,
+        output.c as usize,
+        kernel.0 as usize,
+        kernel.1 as usize,
+    )
+    .with_stride(stride.0 as usize, stride.1 as usize)
+    .with_padding(Padding::hw(pad.0 as usize, pad.1 as usize))
 }
