@@ -20,6 +20,7 @@
 use core::fmt;
 
 pub mod reference;
+pub mod x86;
 
 pub use reference::{
     add_s8, build_lut_s16_interp, build_lut_s8, conv2d_s8, lut_s16_interp, lut_s8, max_pool_s8, AddParams,

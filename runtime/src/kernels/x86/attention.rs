@@ -1,0 +1,1 @@
+//! AVX2 attention kernels (filled in by the attention work).

@@ -1,0 +1,1 @@
+//! AVX2 int8 convolution as a tiled GEMM.
