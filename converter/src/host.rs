@@ -1,7 +1,10 @@
 //! Host-side glue for running the integer engine from `std` code (the CLI and the tests): an
 //! aligned arena, frames on the engine's u8 camera grid, and observed tensors back to float.
 
+use ctadepth_runtime::engine::RunOptions;
+use ctadepth_runtime::kernels::path::{KernelChoice, Kernels, PathError};
 use ctadepth_runtime::program::{DType, TensorDesc};
+use ctadepth_runtime::workers::{SingleCore, ThreadPool, Workers, WorkersError};
 use ndarray::Array3;
 
 /// A zeroed, 16-byte aligned arena of at least the requested size.
@@ -73,5 +76,65 @@ mod tests {
         let v = frame_to_u8(&f);
         assert_eq!(v.len(), 12);
         assert_eq!(&v[..3], &[0, 80, 160]); // pixel (0, 0): channels 0, 1, 2
+    }
+}
+
+/// How the host runs the engine: a kernel path and a persistent pool of worker threads (made
+/// once, reused by every run).
+pub struct HostExec {
+    kernels: Kernels,
+    pool: Option<ThreadPool>,
+}
+
+/// Why a [`HostExec`] could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum HostExecError {
+    /// The kernel path is not available.
+    #[error("{0}")]
+    Path(PathError),
+    /// The thread pool could not be made.
+    #[error("worker threads: {0}")]
+    Workers(WorkersError),
+}
+
+impl HostExec {
+    /// `threads` workers (1 = the caller's thread only) on the path `choice`.
+    pub fn new(choice: KernelChoice, threads: usize) -> Result<Self, HostExecError> {
+        let kernels = Kernels::select(choice).map_err(HostExecError::Path)?;
+        let pool = if threads == 1 {
+            None
+        } else {
+            Some(ThreadPool::new(threads).map_err(HostExecError::Workers)?)
+        };
+        Ok(Self { kernels, pool })
+    }
+
+    /// The reference kernels on one thread.
+    pub fn reference() -> Self {
+        Self {
+            kernels: Kernels::REFERENCE,
+            pool: None,
+        }
+    }
+
+    /// The selected path.
+    pub fn kernels(&self) -> Kernels {
+        self.kernels
+    }
+
+    /// Worker count.
+    pub fn threads(&self) -> usize {
+        self.pool.as_ref().map_or(1, |p| p.count())
+    }
+
+    /// The engine's run options.
+    pub fn options(&self) -> RunOptions<'_> {
+        RunOptions {
+            kernels: self.kernels,
+            workers: match &self.pool {
+                Some(p) => p as &dyn Workers,
+                None => &SingleCore,
+            },
+        }
     }
 }

@@ -23,6 +23,7 @@ use crate::checkpoint::{fold_batchnorm, Checkpoint, CheckpointError};
 use crate::graph::{Act, Graph, GraphInput, Op as GOp};
 use crate::plan::{self, Buffer};
 use ctadepth_runtime::format::ItemRef;
+use ctadepth_runtime::kernels::packed::{conv_scratch_bytes, pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::reference::attention::{
     attention_matrix_scratch_bytes, build_convex_exp_table, window_attention_scratch_bytes, AttentionShape,
     WindowAttentionShape,
@@ -34,6 +35,7 @@ use ctadepth_runtime::kernels::reference::warp::SquaredDiffMeanParams;
 use ctadepth_runtime::kernels::reference::{
     build_lut_s8, build_lut_s8_to_s16, AddParams, AddS16Params, NormChannel, NormParams,
 };
+use ctadepth_runtime::kernels::{Conv2dShape, Padding};
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
 use ctadepth_runtime::program::{ConcatIn, DType, Op, ProgramHeader, TensorDesc, TENSOR_RECORD_LEN};
 use ctadepth_runtime::quant::Multiplier;
@@ -231,6 +233,10 @@ fn preact(st: &TensorStats, act: Act) -> QuantParams {
     sanitize(QuantParams::asymmetric_i8(inv(st.min), inv(st.max)))
 }
 
+/// Scratch slots the plan reserves: one per worker an op may be split over (the target ECU has
+/// two cores; the engine refuses more workers than slots).
+pub const SCRATCH_SLOTS: usize = 2;
+
 /// Lowers `graph` with the weights of `ckpt` and the ranges of `cal` (clipped by `method`).
 pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMethod) -> Result<Lowered, LowerError> {
     let n = graph.tensors.len();
@@ -393,7 +399,16 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
                 mults.push(mm.mantissa);
                 mults.push(mm.shift);
             }
-            let weights = l.item(wq.iter().map(|&v| v as u8).collect())?;
+            // The blob carries the weights in the kernels' packed layout (runtime kernels::packed).
+            let xs = l.q[x as usize].shape;
+            let kshape = Conv2dShape::new(xs[1], xs[2], ci, co, kh, kw)
+                .with_stride(spec.stride.0, spec.stride.1)
+                .with_padding(Padding::hw(spec.pad.0, spec.pad.1));
+            let layout = PackedLayout::of(&kshape).map_err(|e| perr(&name, e))?;
+            let mut packed = vec![0i8; layout.len().map_err(|e| perr(&name, e))?];
+            pack_weights(&layout, &wq, &mut packed).map_err(|e| perr(&name, e))?;
+            l.scratch = l.scratch.max(conv_scratch_bytes(&kshape));
+            let weights = l.item(packed.iter().map(|&v| v as u8).collect())?;
             let bias = l.item_i32(&bias)?;
             let multipliers = l.item_i32(&mults)?;
             l.staging_channels = l.staging_channels.max(co);
@@ -829,7 +844,7 @@ fn finish(l: L<'_>, graph: &Graph, ckpt: &Checkpoint) -> Result<Lowered, LowerEr
     let up = |x: usize| x.div_ceil(ARENA_ALIGN) * ARENA_ALIGN;
     let scratch_offset = up(arena_plan.arena_bytes);
     let scratch_bytes = up(l.scratch);
-    let staging_offset = scratch_offset + scratch_bytes;
+    let staging_offset = scratch_offset + scratch_bytes * SCRATCH_SLOTS;
     let staging_bytes = up((l.staging_channels + 1) * STAGING_ENTRY_BYTES);
     let arena_bytes = staging_offset + staging_bytes;
 
@@ -863,6 +878,7 @@ fn finish(l: L<'_>, graph: &Graph, ckpt: &Checkpoint) -> Result<Lowered, LowerEr
         op_count: l.ops.len() as u32,
         scratch_offset: scratch_offset as u32,
         scratch_bytes: scratch_bytes as u32,
+        scratch_slots: SCRATCH_SLOTS as u32,
         staging_offset: staging_offset as u32,
         staging_bytes: staging_bytes as u32,
         frames,

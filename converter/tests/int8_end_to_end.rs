@@ -7,7 +7,7 @@ use ctadepth_converter::blob::AlignedBytes;
 use ctadepth_converter::calibrate::sqnr_db;
 use ctadepth_converter::host::{dequantize, HostArena};
 use ctadepth_converter::FloatInputs;
-use ctadepth_runtime::engine::{Engine, Output};
+use ctadepth_runtime::engine::{Engine, Output, RunOptions};
 use ctadepth_runtime::model::Model;
 use ctadepth_runtime::program::TensorDesc;
 use ndarray::Array3;
@@ -51,7 +51,7 @@ fn int8_engine_matches_float_on_tiny() {
                 got.push((name.clone(), dequantize(d, bytes)));
             }
         };
-        Engine::run_observed(&model, arena, &frames, k, &mut out, &mut hook).unwrap();
+        Engine::run_observed(&model, arena, &frames, k, &mut out, &RunOptions::REFERENCE, &mut hook).unwrap();
         let poses = out.poses;
         let n = out.pose_count;
         (inv, depth, poses, n, got, arena.to_vec())

@@ -4,7 +4,9 @@
 //! slice of structs), and the ops are decoded one at a time from the program bytes.
 
 use crate::config::MAX_OFFSETS;
+use crate::dispatch::{self, ScratchSlots};
 use crate::geometry::Intrinsics;
+use crate::kernels::path::Kernels;
 use crate::kernels::reference::attention::{
     attention_apply_s8, attention_matrix_s8, convex_upsample_s16, window_attention_s8, AttentionApplyParams,
     AttentionMatrixParams, AttentionShape, ConvexUpsampleParams, ConvexUpsampleShape, WindowAttentionParams,
@@ -15,17 +17,18 @@ use crate::kernels::reference::pose::{
     add_pose, inverse_depth_to_output, pose_mean_s8, pose_to_map_s8, GridShape, InverseDepthParams, PoseMapParams,
 };
 use crate::kernels::reference::warp::{squared_diff_mean_s8, warp_s8, SquaredDiffMeanParams, WarpParams, WarpShape};
+use crate::kernels::reference::PackedConv2dParams;
 use crate::kernels::reference::{
-    adaptive_avg_pool_s8, add_s8, concat_channels_s8, conv2d_s8, crop_s8, group_norm_s8, layer_norm_s8, lut_s8,
-    max_pool_s8, pad_bottom_right_s8, pixel_shuffle_s8, requantize_s16_s8, requantize_s8_s8, resize_bilinear_s8,
-    slice_channels_s8, AddParams, ConcatInput, ConcatShape, Conv2dParams, CropShape, GroupNormShape, LayerNormShape,
-    MaxPoolShape, NormChannel, NormParams, PadShape, PixelShuffleShape, RequantS16S8Params, RequantS8Params,
-    ResampleShape, SliceShape,
+    adaptive_avg_pool_s8, add_s8, concat_channels_s8, crop_s8, group_norm_s8, layer_norm_s8, lut_s8, max_pool_s8,
+    pad_bottom_right_s8, pixel_shuffle_s8, requantize_s16_s8, requantize_s8_s8, resize_bilinear_s8, slice_channels_s8,
+    AddParams, ConcatInput, ConcatShape, CropShape, GroupNormShape, LayerNormShape, MaxPoolShape, NormChannel,
+    NormParams, PadShape, PixelShuffleShape, RequantS16S8Params, RequantS8Params, ResampleShape, SliceShape,
 };
 use crate::kernels::{ElementwiseShape, KernelError, OutputRange, Padding};
 use crate::model::{Error, Model};
 use crate::program::{DType, Op, TensorDesc, MAX_CONCAT_INPUTS};
 use crate::quant::Multiplier;
+use crate::workers::{SingleCore, Workers};
 
 /// Where a run's results go: caller slices for the f32 inverse depth and depth (`H·W` each, the
 /// network input size) and the refined poses.
@@ -57,6 +60,24 @@ impl<'o> Output<'o> {
 
 /// The interpreter (stateless: all state is in the arena).
 pub struct Engine;
+
+/// How a run executes: the kernel path (chosen once, [`Kernels::select`]) and the workers each
+/// op is split over. Every choice gives the same output bytes.
+#[derive(Clone, Copy)]
+pub struct RunOptions<'w> {
+    /// The kernel path.
+    pub kernels: Kernels,
+    /// The workers (at most the blob's scratch slots).
+    pub workers: &'w dyn Workers,
+}
+
+impl RunOptions<'static> {
+    /// The reference kernels on the caller's core.
+    pub const REFERENCE: Self = Self {
+        kernels: Kernels::REFERENCE,
+        workers: &SingleCore,
+    };
+}
 
 /// Element types the arena can be viewed as: every bit pattern is a valid value.
 trait Pod: Copy {}
@@ -137,17 +158,39 @@ impl Engine {
         intrinsics: [f32; 4],
         out: &mut Output<'_>,
     ) -> Result<(), Error> {
-        Self::run_observed(model, arena, frames, intrinsics, out, |_, _, _| {})
+        Self::run_observed(
+            model,
+            arena,
+            frames,
+            intrinsics,
+            out,
+            &RunOptions::REFERENCE,
+            |_, _, _| {},
+        )
     }
 
-    /// As [`Engine::run`], calling `observe(op index, tensor, bytes)` after every op with the
-    /// tensor it has just written (for host-side validation of intermediate tensors).
+    /// As [`Engine::run`], on the kernel path and workers of `options`.
+    pub fn run_with(
+        model: &Model<'_>,
+        arena: &mut [u8],
+        frames: &[(i32, &[u8])],
+        intrinsics: [f32; 4],
+        out: &mut Output<'_>,
+        options: &RunOptions<'_>,
+    ) -> Result<(), Error> {
+        Self::run_observed(model, arena, frames, intrinsics, out, options, |_, _, _| {})
+    }
+
+    /// As [`Engine::run_with`], calling `observe(op index, tensor, bytes)` after every op with
+    /// the tensor it has just written (for host-side validation of intermediate tensors and for
+    /// per-op profiles).
     pub fn run_observed(
         model: &Model<'_>,
         arena: &mut [u8],
         frames: &[(i32, &[u8])],
         intrinsics: [f32; 4],
         out: &mut Output<'_>,
+        options: &RunOptions<'_>,
         mut observe: impl FnMut(u32, &TensorDesc, &[u8]),
     ) -> Result<(), Error> {
         let needed = model.arena_bytes();
@@ -174,6 +217,13 @@ impl Engine {
             return Err(Error::BadIntrinsics);
         }
         let header = model.header();
+        let workers = options.workers.count();
+        if workers == 0 || workers > header.scratch_slots as usize {
+            return Err(Error::TooManyWorkers {
+                requested: workers,
+                slots: header.scratch_slots as usize,
+            });
+        }
         if frames.len() != header.frames.len() {
             return Err(Error::Frames);
         }
@@ -211,15 +261,20 @@ impl Engine {
         }
         // SAFETY: the scratch and staging regions are inside the arena and disjoint from every
         // tensor and from each other (parse), so these are the only slices of their bytes.
-        let scratch: &mut [u8] =
-            unsafe { arena.slice_mut(header.scratch_offset as usize, header.scratch_bytes as usize) };
+        let slots = unsafe {
+            ScratchSlots::new(
+                arena.ptr.add(header.scratch_offset as usize),
+                header.scratch_bytes as usize,
+                header.scratch_slots as usize,
+            )
+        };
         let staging: &mut [u8] =
             unsafe { arena.slice_mut(header.staging_offset as usize, header.staging_bytes as usize) };
 
         for (index, op) in model.ops().enumerate() {
             let op = op?;
             let index = index as u32;
-            Self::exec(model, &arena, index, &op, scratch, staging, out)?;
+            Self::exec(model, &arena, index, &op, options, &slots, staging, out)?;
             if let Some(o) = op.output() {
                 let d = model.tensor(o)?;
                 // SAFETY: validated tensor; the op's mutable output slice is dead by now.
@@ -244,10 +299,14 @@ impl Engine {
         arena: &Arena,
         op: u32,
         o: &Op,
-        scratch: &mut [u8],
+        options: &RunOptions<'_>,
+        slots: &ScratchSlots,
         staging: &mut [u8],
         out: &mut Output<'_>,
     ) -> Result<(), Error> {
+        // SAFETY: slot 0 is borrowed only here and by the dispatch functions below, which take
+        // `slots` themselves and run after this borrow's last use in their arm.
+        let scratch = unsafe { slots.slot(0) };
         let view = model.view();
         let desc = |t: u32| model.tensor(t);
         // SAFETY (for `inp` and `outp` below): `Model::parse` checked that every operand is inside
@@ -291,7 +350,7 @@ impl Engine {
                     shift: m[2 * c + 1],
                 })
                 .ok_or(Error::StagingTooSmall(op))?;
-                let params = Conv2dParams {
+                let params = PackedConv2dParams {
                     weights: view.item_i8(*weights).map_err(item)?,
                     bias: view.item_i32(*bias).map_err(item)?,
                     multipliers: mults,
@@ -299,7 +358,17 @@ impl Engine {
                     output_zero_point: y.zero_point,
                     range: range_of(*relu, y.zero_point),
                 };
-                conv2d_s8(&shape, &params, inp(&i), out8(&y), scratch).map_err(kerr)?;
+                let _ = scratch;
+                dispatch::conv(
+                    &options.kernels,
+                    options.workers,
+                    slots,
+                    &shape,
+                    &params,
+                    inp(&i),
+                    out8(&y),
+                )
+                .map_err(kerr)?;
             }
             Op::MaxPool {
                 input,

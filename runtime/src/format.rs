@@ -29,7 +29,7 @@ use crate::config::{ConfigError, ModelConfig};
 pub const MAGIC: [u8; 8] = *b"CTADEPTH";
 
 /// The format version this runtime reads (and the converter writes).
-pub const FORMAT_VERSION: u16 = 1;
+pub const FORMAT_VERSION: u16 = 2;
 
 /// Length of the fixed header; the meta section starts right after it.
 pub const HEADER_LEN: usize = 64;

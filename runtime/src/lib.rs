@@ -11,7 +11,9 @@
 //! - [`kernels`]: the integer kernels, starting with the scalar reference kernels that define
 //!   every output bit (conv2d, add, lookup tables, max pool);
 //! - [`program`], [`model`], [`engine`]: the static integer program of a blob, its validation
-//!   and the arena interpreter that runs it without allocating.
+//!   and the arena interpreter that runs it without allocating;
+//! - [`workers`]: intra-op parallelism, the `Workers` trait with `SingleCore` and (feature
+//!   `std`) the persistent, allocation-free `ThreadPool`.
 //!
 //! The crate needs neither `std` nor `alloc` (features `alloc` and `std` are off by default).
 #![no_std]
@@ -21,6 +23,7 @@
 extern crate std;
 
 pub mod config;
+mod dispatch;
 pub mod engine;
 pub mod format;
 pub mod geometry;
@@ -28,6 +31,7 @@ pub mod kernels;
 pub mod model;
 pub mod program;
 pub mod quant;
+pub mod workers;
 
 pub use config::{ConfigError, ModelConfig, Offsets, MAX_OFFSETS};
 pub use geometry::{Intrinsics, RigidTransform};

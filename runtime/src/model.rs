@@ -2,7 +2,9 @@
 //! [`crate::engine::Engine::run`]. [`Model::parse`] never panics and never allocates.
 
 use crate::format::{BlobView, FormatError, ItemRef};
+use crate::kernels::packed::PackedLayout;
 use crate::kernels::reference::attention::CONVEX_EXP_LEN;
+use crate::kernels::reference::{check_packed_weights, PackedConv2dParams};
 use crate::kernels::{Conv2dShape, KernelError, Padding, LUT_S16_LEN, LUT_S8_LEN};
 use crate::program::{DType, Op, ProgramHeader, TensorDesc, TENSOR_RECORD_LEN};
 use crate::quant::Multiplier;
@@ -19,6 +21,13 @@ pub const STAGING_ENTRY_BYTES: usize = 32;
 pub enum Error {
     /// The blob container is invalid.
     Format(FormatError),
+    /// A run asked for more workers than the blob planned scratch slots for (or for none).
+    TooManyWorkers {
+        /// Workers of the run.
+        requested: usize,
+        /// Scratch slots of the blob.
+        slots: usize,
+    },
     /// The program header does not decode.
     HeaderDecode,
     /// More tensors than [`MAX_TENSORS`].
@@ -155,6 +164,11 @@ impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Error::Format(e) => write!(f, "blob: {e}"),
+            Error::TooManyWorkers { requested, slots } => write!(
+                f,
+                "the run has {requested} workers, the blob plans scratch for 1 to {slots}: use fewer \
+                 threads (or convert for more)"
+            ),
             Error::Kernel { op, error } => write!(f, "op {op}: kernel refused: {error}"),
             other => write!(f, "{other:?}"),
         }
@@ -322,9 +336,13 @@ impl<'a> Model<'a> {
             }
         }
         // Regions: inside the arena, disjoint from every tensor and from each other.
+        if h.scratch_slots == 0 {
+            return Err(Error::Region);
+        }
         let scratch = (
             h.scratch_offset as usize,
-            h.scratch_offset as usize + h.scratch_bytes as usize,
+            (h.scratch_offset as usize)
+                .saturating_add((h.scratch_bytes as usize).saturating_mul(h.scratch_slots as usize)),
         );
         let staging = (
             h.staging_offset as usize,
@@ -489,9 +507,21 @@ impl<'a> Model<'a> {
                 let s = conv_shape(&i, &y, *kernel, *stride, *pad);
                 let dims = s.output_dims().map_err(|_| Error::Param(op))?;
                 shape(dims == (y.h as usize, y.w as usize), *output)?;
-                let wl = s.weights_len().map_err(|_| Error::Param(op))?;
+                let layout = PackedLayout::of(&s).map_err(|_| Error::Param(op))?;
+                let wl = layout.len().map_err(|_| Error::Param(op))?;
                 self.item(op, *weights, wl)?;
                 self.item(op, *bias, 4 * y.c as usize)?;
+                // The O(weights) checks, once here instead of in every run (the kernels rely on
+                // them; see `check_packed_weights`).
+                let params = PackedConv2dParams {
+                    weights: self.view.item_i8(*weights).map_err(|error| Error::Item { op, error })?,
+                    bias: self.view.item_i32(*bias).map_err(|error| Error::Item { op, error })?,
+                    multipliers: &[],
+                    input_zero_point: i.zero_point,
+                    output_zero_point: y.zero_point,
+                    range: crate::kernels::OutputRange::FULL,
+                };
+                check_packed_weights(&s, &params).map_err(|error| Error::Kernel { op, error })?;
                 self.item(op, *multipliers, 8 * y.c as usize)?;
                 let m = self
                     .view

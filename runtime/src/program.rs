@@ -148,8 +148,11 @@ pub struct ProgramHeader {
     pub op_count: u32,
     /// Arena offset of the kernels' scratch region.
     pub scratch_offset: u32,
-    /// Its bytes (the largest `scratch_bytes` over the ops).
+    /// Bytes of one worker's scratch slot (the largest scratch need of any op on any kernel
+    /// path); the region holds `scratch_slots` slots one after the other.
     pub scratch_bytes: u32,
+    /// Scratch slots, i.e. the most workers one op may be split over (the engine refuses more).
+    pub scratch_slots: u32,
     /// Arena offset of the staging region (per-channel multipliers and norm constants copied out
     /// of the data section into the kernels' struct types).
     pub staging_offset: u32,

@@ -19,6 +19,8 @@
 
 use core::fmt;
 
+pub mod packed;
+pub mod path;
 pub mod reference;
 pub mod x86;
 
@@ -173,6 +175,16 @@ pub enum KernelError {
         /// The length passed.
         actual: usize,
     },
+    /// A part of an op (rows or pixels `start..end`) is empty-reversed or runs past the `total`
+    /// rows or pixels of the output.
+    PartRange {
+        /// First row or pixel of the part.
+        start: usize,
+        /// One past its last.
+        end: usize,
+        /// Rows or pixels of the whole output.
+        total: usize,
+    },
     /// The scratch slice is shorter than `scratch_bytes(&shape)`.
     ScratchTooSmall {
         /// `scratch_bytes(&shape)`.
@@ -276,6 +288,12 @@ impl fmt::Display for KernelError {
                 expected,
                 actual,
             } => write!(f, "{} has length {actual}, the shape needs {expected}", buffer.name()),
+            Self::PartRange { start, end, total } => {
+                write!(
+                    f,
+                    "part {start}..{end} is not inside the output's {total} rows or pixels"
+                )
+            }
             Self::ScratchTooSmall { required, actual } => {
                 write!(f, "scratch has {actual} bytes, the kernel needs {required}")
             }

@@ -31,7 +31,9 @@ pub mod softmax;
 pub mod warp;
 
 pub use add::{add_s8, AddParams};
-pub use conv2d::{conv2d_s8, Conv2dParams, Conv2dShape};
+pub use conv2d::{
+    check_packed, check_packed_weights, conv2d_s8, conv2d_s8_packed_rows, Conv2dParams, Conv2dShape, PackedConv2dParams,
+};
 pub use gru::{add_s16, build_lut_s8_to_s16, gru_update_q15, lut_s8_to_s16, mul_q15, AddS16Params};
 pub use lut::{build_lut_s16_interp, build_lut_s8, lut_s16_interp, lut_s8, LUT_S16_LEN, LUT_S8_LEN};
 pub use movement::{

@@ -1,1 +1,335 @@
-//! AVX2 int8 convolution as a tiled GEMM.
+//! AVX2 int8 convolution: an implicit GEMM over an i16 im2col panel, micro-kernel `6x8c4`
+//! (6 output pixels × 8 output channels, the reduction in groups of 4 taps), bit-identical to
+//! [`conv2d_s8_packed_rows`](crate::kernels::reference::conv2d_s8_packed_rows).
+//!
+//! # Why it is exact
+//!
+//! The panel holds `x_q − z_in` as i16 (in `[-255, 255]`) for every tap of every pixel, and 0 for
+//! padded taps and the padding of `K` to a multiple of 4: exactly the reference's terms, padded
+//! taps contributing 0 as there. Weights are sign-extended to i16. `vpmaddwd` multiplies i16
+//! pairs into i32 and adds the two products without saturation (`|w · x| ≤ 127 · 255`), and
+//! `vpaddd` adds in i32: the same integers as the reference's sum in another order, and no
+//! partial sum of any order overflows once the weights passed `check_packed_weights` (the
+//! reference module documentation). AVX2 has no `vpmaddubsw`-free u8×s8 route that is exact (its
+//! i16 pair sums saturate), hence i16 on both sides.
+//!
+//! The epilogue is the reference's `requantize` in vector form: `acc · M` in 64 bits
+//! (`vpmuldq` on even and odd lanes), plus `2^(t−1)`, an arithmetic shift right by `t`
+//! emulated with a logical one (`sra(x, t) = srl(x ⊕ 2^63, t) − 2^(63−t)`, exact for every x and
+//! `t ∈ [1, 62]`), plus the zero point and the clamp in 64 bits, then narrowed to i8.
+//!
+//! # Register use of the micro-kernel (16 ymm)
+//!
+//! 12 accumulators (6 pixels × 2 registers of 4 channels × 2 tap pairs), 2 weight registers
+//! (8 channels × 4 taps, sign-extended from one 32-byte half of a packed 64-byte line) and 1
+//! broadcast of a pixel's 4 taps (one 64-bit load). Per group of 4 taps: 2 weight loads, 6
+//! broadcasts, 12 `vpmaddwd` (192 MACs), 12 `vpaddd`.
+
+use core::arch::x86_64::*;
+use core::ops::Range;
+
+use super::Avx2;
+use crate::kernels::packed::{conv_scratch_bytes, panel_pixels, PackedLayout, PACK_KR, PACK_NR, PANEL_MR};
+use crate::kernels::reference::conv2d::check_packed;
+use crate::kernels::reference::PackedConv2dParams;
+use crate::kernels::{Conv2dShape, KernelError};
+
+/// Output channels of one micro-kernel tile.
+const NR: usize = 8;
+
+/// AVX2 convolution with packed weights: output pixels `pixels` (flat `oy · out_w + ox`) into
+/// `output` (`pixels.len() · out_c` codes), with at least
+/// [`conv_scratch_bytes`](crate::kernels::packed::conv_scratch_bytes) bytes of `scratch`. The
+/// same contract and the same bytes as the reference `conv2d_s8_packed_rows`.
+pub fn conv2d_s8_packed_rows_avx2(
+    _cpu: Avx2,
+    shape: &Conv2dShape,
+    params: &PackedConv2dParams<'_>,
+    input: &[i8],
+    pixels: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let need = conv_scratch_bytes(shape);
+    let (_, out_w) = check_packed(shape, params, input, &pixels, output, (need, scratch.len()))?;
+    // SAFETY: `_cpu` proves AVX2; `check_packed` proved every length the kernel indexes by
+    // (input, packed weights, bias, multipliers, the output part, the scratch panel).
+    unsafe { conv_avx2(shape, params, input, out_w, pixels, output, scratch) };
+    Ok(())
+}
+
+/// The epilogue constants of 8 output channels (channels past `out_c` get multiplier 0).
+struct Epilogue {
+    bias: __m256i,
+    mantissa: __m256i,
+    /// `t = 31 − shift` of the even channels (0, 2, 4, 6) in 64-bit lanes, and of the odd ones.
+    t_even: __m256i,
+    t_odd: __m256i,
+    /// `2^(t−1)`.
+    round_even: __m256i,
+    round_odd: __m256i,
+    /// `2^(63−t)`, the correction of the emulated arithmetic shift.
+    corr_even: __m256i,
+    corr_odd: __m256i,
+}
+
+impl Epilogue {
+    #[target_feature(enable = "avx2")]
+    unsafe fn load(params: &PackedConv2dParams<'_>, first: usize, out_c: usize) -> Self {
+        let mut bias = [0i32; NR];
+        let mut mant = [0i32; NR];
+        let mut t = [31i64; NR];
+        for j in 0..NR.min(out_c - first) {
+            let m = params.multipliers[first + j];
+            bias[j] = params.bias[first + j];
+            mant[j] = m.mantissa;
+            t[j] = 31 - m.shift as i64; // in [1, 62]: `Multiplier::is_valid`, checked
+        }
+        let lanes = |par: usize, f: &dyn Fn(i64) -> i64| {
+            _mm256_set_epi64x(f(t[6 + par]), f(t[4 + par]), f(t[2 + par]), f(t[par]))
+        };
+        // SAFETY (loads): the arrays are NR = 8 i32s, 32 bytes, read unaligned.
+        unsafe {
+            Self {
+                bias: _mm256_loadu_si256(bias.as_ptr().cast()),
+                mantissa: _mm256_loadu_si256(mant.as_ptr().cast()),
+                t_even: lanes(0, &|t| t),
+                t_odd: lanes(1, &|t| t),
+                round_even: lanes(0, &|t| 1i64 << (t - 1)),
+                round_odd: lanes(1, &|t| 1i64 << (t - 1)),
+                corr_even: lanes(0, &|t| ((1u64 << 63) >> t) as i64),
+                corr_odd: lanes(1, &|t| ((1u64 << 63) >> t) as i64),
+            }
+        }
+    }
+
+    /// Requantizes 8 channel sums (channel order) to 8 i32 codes in `[lo, hi]`.
+    #[target_feature(enable = "avx2")]
+    fn apply(&self, acc: __m256i, z_out: __m256i, lo: __m256i, hi: __m256i) -> __m256i {
+        let acc = _mm256_add_epi32(acc, self.bias);
+        let sign = _mm256_set1_epi64x(i64::MIN);
+        let shift = |prod: __m256i, round: __m256i, t: __m256i, corr: __m256i| {
+            // |acc · M| < 2^62 and 2^(t−1) ≤ 2^61: the sum fits in i64.
+            let x = _mm256_add_epi64(prod, round);
+            let y = _mm256_sub_epi64(_mm256_srlv_epi64(_mm256_xor_si256(x, sign), t), corr);
+            let y = _mm256_add_epi64(y, z_out);
+            // clamp in 64 bits: y = max(lo, min(hi, y))
+            let y = _mm256_blendv_epi8(y, hi, _mm256_cmpgt_epi64(y, hi));
+            _mm256_blendv_epi8(y, lo, _mm256_cmpgt_epi64(lo, y))
+        };
+        let even = shift(
+            _mm256_mul_epi32(acc, self.mantissa),
+            self.round_even,
+            self.t_even,
+            self.corr_even,
+        );
+        let odd = shift(
+            _mm256_mul_epi32(_mm256_srli_epi64(acc, 32), _mm256_srli_epi64(self.mantissa, 32)),
+            self.round_odd,
+            self.t_odd,
+            self.corr_odd,
+        );
+        let low32 = _mm256_set1_epi64x(0xffff_ffff);
+        _mm256_or_si256(_mm256_and_si256(even, low32), _mm256_slli_epi64(odd, 32))
+    }
+}
+
+/// The codes of 8 i32 lanes in `[-128, 127]` as 8 bytes, lane 0 first.
+#[target_feature(enable = "avx2")]
+fn narrow8(v: __m256i) -> u64 {
+    let w = _mm256_packs_epi32(v, v); // per 128-bit half: c0..c3 c0..c3 | c4..c7 c4..c7
+    let b = _mm256_packs_epi16(w, w);
+    let lo = _mm_cvtsi128_si32(_mm256_castsi256_si128(b)) as u32 as u64;
+    let hi = _mm_cvtsi128_si32(_mm256_extracti128_si256::<1>(b)) as u32 as u64;
+    lo | (hi << 32)
+}
+
+/// `dst[i] = src[i] − z` as i16.
+///
+/// # Safety
+/// AVX2; `src` and `dst` valid for `n` elements.
+#[target_feature(enable = "avx2")]
+unsafe fn widen_centered(src: *const i8, z: i32, dst: *mut i16, n: usize) {
+    let zv = _mm256_set1_epi16(z as i16);
+    let mut i = 0;
+    while i + 16 <= n {
+        // SAFETY: i + 16 ≤ n, both valid for n elements.
+        unsafe {
+            let x = _mm256_cvtepi8_epi16(_mm_loadu_si128(src.add(i).cast()));
+            _mm256_storeu_si256(dst.add(i).cast(), _mm256_sub_epi16(x, zv));
+        }
+        i += 16;
+    }
+    while i < n {
+        // SAFETY: i < n.
+        unsafe { *dst.add(i) = (*src.add(i) as i32 - z) as i16 };
+        i += 1;
+    }
+}
+
+/// The 6x8 tile: 6 panel rows (`a`, row stride `kp` i16) times 8 channels of packed weights
+/// (`w`: the half line of the channel group, line stride 64 bytes) over `kq` groups of 4 taps.
+/// Returns the 6 pixels' 8 channel sums in channel order.
+///
+/// # Safety
+/// AVX2; `a` valid for `6 · kp` i16, `w` for `kq` lines of 64 bytes (reading 32 of each).
+#[target_feature(enable = "avx2")]
+unsafe fn tile_6x8(a: *const i16, kp: usize, w: *const i8, kq: usize) -> [__m256i; PANEL_MR] {
+    let mut lo = [_mm256_setzero_si256(); PANEL_MR];
+    let mut hi = [_mm256_setzero_si256(); PANEL_MR];
+    for q in 0..kq {
+        // SAFETY: q < kq lines of 64 bytes; the row reads are `r · kp + 4q + 4 ≤ 6 · kp` i16.
+        unsafe {
+            let wq = w.add(q * PACK_NR * PACK_KR);
+            let w0 = _mm256_cvtepi8_epi16(_mm_loadu_si128(wq.cast()));
+            let w1 = _mm256_cvtepi8_epi16(_mm_loadu_si128(wq.add(16).cast()));
+            for r in 0..PANEL_MR {
+                let x = _mm256_set1_epi64x(core::ptr::read_unaligned(a.add(r * kp + q * PACK_KR).cast::<i64>()));
+                lo[r] = _mm256_add_epi32(lo[r], _mm256_madd_epi16(w0, x));
+                hi[r] = _mm256_add_epi32(hi[r], _mm256_madd_epi16(w1, x));
+            }
+        }
+    }
+    let mut out = [_mm256_setzero_si256(); PANEL_MR];
+    for r in 0..PANEL_MR {
+        // lo lanes: c0(k01) c0(k23) c1 c1 | c2 c2 c3 c3; hi the same for c4..c7.
+        // hadd: c0 c1 c4 c5 | c2 c3 c6 c7; the qword permute (0, 2, 1, 3) restores c0..c7.
+        out[r] = _mm256_permute4x64_epi64::<0xD8>(_mm256_hadd_epi32(lo[r], hi[r]));
+    }
+    out
+}
+
+/// Fills `rows` panel rows for pixels `p0..p0 + n` (rows `n..rows` are zero).
+///
+/// # Safety
+/// AVX2; `panel` valid for `rows · kp` i16; the shape's input valid (checked lengths).
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn fill_panel(
+    shape: &Conv2dShape,
+    out_w: usize,
+    z_in: i32,
+    input: &[i8],
+    p0: usize,
+    n: usize,
+    rows: usize,
+    kp: usize,
+    panel: *mut i16,
+) {
+    let &Conv2dShape {
+        in_h,
+        in_w,
+        in_c,
+        kernel_h,
+        kernel_w,
+        stride_h,
+        stride_w,
+        dilation_h,
+        dilation_w,
+        padding,
+        ..
+    } = shape;
+    let k = kernel_h * kernel_w * in_c;
+    for r in 0..rows {
+        // SAFETY: row r < rows of kp i16.
+        let dst = unsafe { panel.add(r * kp) };
+        if r >= n {
+            // SAFETY: as above.
+            unsafe { core::ptr::write_bytes(dst, 0, kp) };
+            continue;
+        }
+        let p = p0 + r;
+        let (oy, ox) = (p / out_w, p % out_w);
+        for ky in 0..kernel_h {
+            let py = oy * stride_h + ky * dilation_h;
+            let row_in = py >= padding.top && py - padding.top < in_h;
+            for kx in 0..kernel_w {
+                let px = ox * stride_w + kx * dilation_w;
+                // SAFETY: the tap's in_c entries are inside row r (k ≤ kp).
+                let d = unsafe { dst.add((ky * kernel_w + kx) * in_c) };
+                if row_in && px >= padding.left && px - padding.left < in_w {
+                    let (iy, ix) = (py - padding.top, px - padding.left);
+                    let src = &input[(iy * in_w + ix) * in_c..][..in_c];
+                    // SAFETY: `src` is in_c bytes; d has in_c i16 left in the row.
+                    unsafe { widen_centered(src.as_ptr(), z_in, d, in_c) };
+                } else {
+                    // SAFETY: as above. A padded tap is real 0: x − z_in = 0.
+                    unsafe { core::ptr::write_bytes(d, 0, in_c) };
+                }
+            }
+        }
+        // SAFETY: k..kp lie inside row r.
+        unsafe { core::ptr::write_bytes(dst.add(k), 0, kp - k) };
+    }
+}
+
+/// # Safety
+/// AVX2, and every length checked by `check_packed` with the scratch of `conv_scratch_bytes`.
+#[target_feature(enable = "avx2")]
+unsafe fn conv_avx2(
+    shape: &Conv2dShape,
+    params: &PackedConv2dParams<'_>,
+    input: &[i8],
+    out_w: usize,
+    pixels: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [u8],
+) {
+    let Ok(layout) = PackedLayout::of(shape) else {
+        return; // unreachable: checked
+    };
+    let (kp, kq, out_c) = (layout.k_padded(), layout.k_groups(), shape.out_c);
+    let panel_px = panel_pixels(kp);
+    let align = scratch.as_ptr().align_offset(32).min(32);
+    // SAFETY: conv_scratch_bytes = panel_px · kp · 2 + 32 bytes, so the 32-aligned panel fits.
+    let panel = unsafe { scratch.as_mut_ptr().add(align).cast::<i16>() };
+    let z_out = _mm256_set1_epi64x(params.output_zero_point as i64);
+    let lo = _mm256_set1_epi64x(params.range.lo as i64);
+    let hi = _mm256_set1_epi64x(params.range.hi as i64);
+    let groups = out_c.div_ceil(NR);
+    let mut p0 = pixels.start;
+    while p0 < pixels.end {
+        let n = panel_px.min(pixels.end - p0);
+        let tiles = n.div_ceil(PANEL_MR);
+        // SAFETY: tiles · MR ≤ panel_px rows of kp i16 inside the scratch.
+        unsafe {
+            fill_panel(
+                shape,
+                out_w,
+                params.input_zero_point,
+                input,
+                p0,
+                n,
+                tiles * PANEL_MR,
+                kp,
+                panel,
+            )
+        };
+        for g in 0..groups {
+            let first = g * NR;
+            let width = NR.min(out_c - first);
+            // SAFETY: AVX2; first < out_c.
+            let epi = unsafe { Epilogue::load(params, first, out_c) };
+            // Half `g % 2` of block `g / 2`: lines of 64 bytes, 32 bytes per half.
+            // SAFETY: block g / 2 < blocks, its kq lines are inside the packed weights (checked).
+            let w = unsafe {
+                params
+                    .weights
+                    .as_ptr()
+                    .add((g / 2) * kq * PACK_NR * PACK_KR + (g % 2) * NR * PACK_KR)
+            };
+            for t in 0..tiles {
+                // SAFETY: rows t·MR..t·MR + 6 of the panel, kq lines of weights.
+                let acc = unsafe { tile_6x8(panel.add(t * PANEL_MR * kp), kp, w, kq) };
+                for (r, &a) in acc.iter().enumerate().take(n - t * PANEL_MR) {
+                    let codes = narrow8(epi.apply(a, z_out, lo, hi)).to_le_bytes();
+                    let at = (p0 - pixels.start + t * PANEL_MR + r) * out_c + first;
+                    for (o, &c) in output[at..at + width].iter_mut().zip(&codes) {
+                        *o = c as i8;
+                    }
+                }
+            }
+        }
+        p0 += n;
+    }
+}

@@ -1,0 +1,219 @@
+//! Binds each op family to its kernel for the selected path and splits it over the workers.
+//!
+//! One function per op family: a new ISA adds one match arm in each (and its kernel module), and
+//! the engine stays an interpreter of the plan. Splitting follows one rule: a part is a
+//! contiguous range of output rows (pixels, tokens, window bands), every output byte belongs to
+//! exactly one part and is computed with the same arithmetic whichever worker runs it, so any
+//! worker count gives the same bytes.
+
+use core::cell::UnsafeCell;
+use core::ops::Range;
+use core::sync::atomic::{AtomicU8, Ordering};
+
+use crate::kernels::packed::panel_pixels;
+use crate::kernels::path::{Isa, Kernels};
+use crate::kernels::reference::{check_packed, conv2d_s8_packed_rows, PackedConv2dParams};
+use crate::kernels::{Conv2dShape, KernelError};
+use crate::workers::Workers;
+
+/// Below this many MACs an op runs as one part: waking a second core costs more than it saves.
+const MIN_SPLIT_MACS: usize = 200_000;
+
+/// The scratch region: one slot of `slot_bytes` per worker.
+pub(crate) struct ScratchSlots {
+    ptr: *mut u8,
+    slot_bytes: usize,
+    slots: usize,
+}
+
+// SAFETY: slots are disjoint byte ranges and a slot is only handed to the worker of its index,
+// which `Workers::run` guarantees is never running two parts at once.
+unsafe impl Sync for ScratchSlots {}
+
+impl ScratchSlots {
+    /// The region `[ptr, ptr + slot_bytes · slots)`.
+    ///
+    /// # Safety
+    /// The region must be valid, writable and not otherwise borrowed for as long as this lives.
+    pub(crate) unsafe fn new(ptr: *mut u8, slot_bytes: usize, slots: usize) -> Self {
+        Self { ptr, slot_bytes, slots }
+    }
+
+    /// Slot `worker` (slot 0 for single-part ops).
+    ///
+    /// # Safety
+    /// No other borrow of slot `worker` may be alive while the result is.
+    #[allow(clippy::mut_from_ref)]
+    pub(crate) unsafe fn slot(&self, worker: usize) -> &mut [u8] {
+        let w = worker.min(self.slots.saturating_sub(1));
+        // SAFETY: w < slots, so the slot lies in the region (constructor contract); exclusivity
+        // is the caller's contract.
+        unsafe { core::slice::from_raw_parts_mut(self.ptr.add(w * self.slot_bytes), self.slot_bytes) }
+    }
+}
+
+/// An output slice that parts write disjoint sub-ranges of.
+struct SharedOut<T> {
+    ptr: *mut T,
+    len: usize,
+}
+
+// SAFETY: parts only ever take disjoint ranges (`part` below), so no element is aliased.
+unsafe impl<T: Send> Sync for SharedOut<T> {}
+
+impl<T> SharedOut<T> {
+    fn new(s: &mut [T]) -> Self {
+        Self {
+            ptr: s.as_mut_ptr(),
+            len: s.len(),
+        }
+    }
+
+    /// Elements `range`.
+    ///
+    /// # Safety
+    /// `range` inside the slice, and disjoint from every other range alive at the same time.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn part(&self, range: Range<usize>) -> &mut [T] {
+        debug_assert!(range.start <= range.end && range.end <= self.len);
+        // SAFETY: the caller's contract.
+        unsafe { core::slice::from_raw_parts_mut(self.ptr.add(range.start), range.end - range.start) }
+    }
+}
+
+/// The first error any part reported (no heap, no lock: first writer wins).
+struct FirstError {
+    state: AtomicU8,
+    error: UnsafeCell<Option<KernelError>>,
+}
+
+// SAFETY: `error` is written only by the one thread that moved `state` from 0 to 1, and read
+// only after `Workers::run` returned (every part done).
+unsafe impl Sync for FirstError {}
+
+impl FirstError {
+    const fn new() -> Self {
+        Self {
+            state: AtomicU8::new(0),
+            error: UnsafeCell::new(None),
+        }
+    }
+
+    fn record(&self, r: Result<(), KernelError>) {
+        if let Err(e) = r {
+            if self
+                .state
+                .compare_exchange(0, 1, Ordering::AcqRel, Ordering::Acquire)
+                .is_ok()
+            {
+                // SAFETY: only this thread won the exchange; readers wait for `run` to return.
+                unsafe { *self.error.get() = Some(e) };
+                self.state.store(2, Ordering::Release);
+            }
+        }
+    }
+
+    fn into_result(self) -> Result<(), KernelError> {
+        match self.error.into_inner() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+}
+
+/// `n` items split into `parts` contiguous ranges, each a multiple of `unit` but the last.
+fn part_range(n: usize, parts: usize, unit: usize, part: usize) -> Range<usize> {
+    let units = n.div_ceil(unit);
+    let per = units.div_ceil(parts);
+    let start = (part * per * unit).min(n);
+    let end = ((part + 1) * per * unit).min(n);
+    start..end
+}
+
+/// How many parts an op of `macs` MACs over `rows` output rows is split into.
+fn parts_for(workers: &dyn Workers, macs: usize, rows: usize) -> usize {
+    if macs < MIN_SPLIT_MACS {
+        1
+    } else {
+        workers.count().min(rows).max(1)
+    }
+}
+
+/// One part of an op: its output rows, their output slice and the worker's scratch slot.
+type PartTask<'a, T> = &'a (dyn Fn(Range<usize>, &mut [T], &mut [u8]) -> Result<(), KernelError> + Sync);
+
+/// How an op's output is cut: `rows` rows of `row_len` elements into `parts` contiguous ranges,
+/// each a multiple of `unit` rows but the last.
+struct Cut {
+    rows: usize,
+    row_len: usize,
+    parts: usize,
+    unit: usize,
+}
+
+/// Runs `task(range, out_part, scratch)` over the parts of `cut` and returns the first error.
+fn split<T: Send>(
+    workers: &dyn Workers,
+    scratch: &ScratchSlots,
+    cut: Cut,
+    output: &mut [T],
+    task: PartTask<'_, T>,
+) -> Result<(), KernelError> {
+    let Cut {
+        rows,
+        row_len,
+        parts,
+        unit,
+    } = cut;
+    if parts <= 1 {
+        // SAFETY: slot 0, no other borrow alive (single part on the caller's thread).
+        return task(0..rows, output, unsafe { scratch.slot(0) });
+    }
+    let out = SharedOut::new(output);
+    let first = FirstError::new();
+    workers.run(parts, &|part, worker| {
+        let r = part_range(rows, parts, unit, part);
+        // SAFETY: part ranges are disjoint and inside `rows · row_len` (the kernel checks the
+        // output's length before this runs: see the callers); slot `worker` is this worker's.
+        let (o, s) = unsafe { (out.part(r.start * row_len..r.end * row_len), scratch.slot(worker)) };
+        first.record(task(r, o, s));
+    });
+    first.into_result()
+}
+
+/// A convolution with packed weights on the selected path.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv(
+    kernels: &Kernels,
+    workers: &dyn Workers,
+    scratch: &ScratchSlots,
+    shape: &Conv2dShape,
+    params: &PackedConv2dParams<'_>,
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), KernelError> {
+    let (oh, ow) = shape.output_dims()?;
+    let pixels = oh * ow;
+    // Everything but the scratch is checked once here, so the parts below cannot fail on their
+    // own and `split` may hand out sub-slices of `output`.
+    check_packed(shape, params, input, &(0..pixels), output, (0, 0))?;
+    let k = shape.kernel_h * shape.kernel_w * shape.in_c;
+    let macs = pixels.saturating_mul(shape.out_c).saturating_mul(k);
+    let unit = panel_pixels(k.div_ceil(4) * 4);
+    let parts = parts_for(workers, macs, pixels.div_ceil(unit));
+    let cut = Cut {
+        rows: pixels,
+        row_len: shape.out_c,
+        parts,
+        unit,
+    };
+    match kernels.isa() {
+        Isa::Reference => split(workers, scratch, cut, output, &|r, o, s| {
+            conv2d_s8_packed_rows(shape, params, input, r, o, s)
+        }),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
+            crate::kernels::x86::conv::conv2d_s8_packed_rows_avx2(cpu, shape, params, input, r, o, s)
+        }),
+    }
+}
