@@ -8,10 +8,11 @@ use clap::Parser;
 use ctadepth_converter::blob::AlignedBytes;
 use ctadepth_converter::calibrate::{Calibration, ClipMethod};
 use ctadepth_converter::graph;
-use ctadepth_converter::host::HostArena;
+use ctadepth_converter::host::{HostArena, HostExec};
 use ctadepth_converter::lower::lower;
 use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
 use ctadepth_runtime::config::ModelConfig;
+use ctadepth_runtime::kernels::path::KernelChoice;
 use ctadepth_runtime::model::Model;
 use ctadepth_runtime::Intrinsics;
 use ctadepth_sim::render::{Camera, RenderOptions};
@@ -219,7 +220,13 @@ pub fn convert(args: &ConvertArgs) -> Result<()> {
     let blob = AlignedBytes::copy_from(&lowered.blob);
     let int = Model::parse(blob.as_slice()).map_err(|e| anyhow::anyhow!("the written blob: {e}"))?;
     let first = &samples[0];
-    let mut c = validate::compare(&model, &int, &first.frames, first.intrinsics)?;
+    let mut c = validate::compare(
+        &model,
+        &int,
+        &first.frames,
+        first.intrinsics,
+        &HostExec::new(KernelChoice::Auto, 1)?,
+    )?;
     c.rows.sort_by(|a, b| a.sqnr_db.total_cmp(&b.sqnr_db));
     c.rows.truncate(10);
     println!("worst SQNR (int8 vs float, first calibration sample):");
@@ -235,12 +242,12 @@ pub fn convert(args: &ConvertArgs) -> Result<()> {
 }
 
 /// `ctadepth run --model`: the integer engine; returns the depth `[H, W]` and the poses.
-pub fn run_int(model_path: &Path, frames: &[String], intrinsics: &str) -> Result<IntResult> {
+pub fn run_int(model_path: &Path, frames: &[String], intrinsics: &str, exec: &HostExec) -> Result<IntResult> {
     let blob = validate::read_blob(model_path)?;
     let model = validate::parse_blob(model_path, &blob)?;
     let (h, w) = model.input_size();
     let (frames, k) = load_frames(frames, intrinsics, w, h)?;
     let mut arena = HostArena::new(model.arena_bytes());
-    let run = validate::run_engine(&model, &mut arena, &frames, k)?;
+    let run = validate::run_engine(&model, &mut arena, &frames, k, exec)?;
     Ok((ndarray::Array2::from_shape_vec((h, w), run.depth)?, run.poses))
 }

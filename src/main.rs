@@ -3,8 +3,10 @@
 //! It wires the crates together and holds no maths of its own: `inspect` describes a checkpoint,
 //! `run` runs the float executor of `ctadepth-converter` on frames.
 
+mod bench;
 mod convert;
 mod eval;
+mod exec;
 mod io;
 mod validate;
 
@@ -43,12 +45,16 @@ enum Command {
     Convert(convert::ConvertArgs),
     /// Compare the int8 engine with the float executor tensor by tensor (SQNR, max error, cosine).
     Validate(validate::ValidateArgs),
+    /// Time an int8 blob on the engine: latency (min / median / p90) and a per-op-kind profile.
+    Bench(bench::BenchArgs),
     /// Evaluate the float network and/or an int8 blob on a dataset split (KITTI Eigen protocol, spec section 6).
     Eval(eval::EvalArgs),
 }
 
 #[derive(Parser)]
 struct RunArgs {
+    #[command(flatten)]
+    exec: exec::ExecArgs,
     /// Checkpoint (safetensors) to run in float.
     #[arg(long, required_unless_present = "model")]
     weights: Option<PathBuf>,
@@ -90,6 +96,7 @@ fn main() -> Result<()> {
         Command::Convert(args) => convert::convert(&args),
         Command::Validate(args) => validate::validate(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Bench(args) => bench::bench(&args),
     }
 }
 
@@ -245,8 +252,14 @@ fn inspect(weights: &Path) -> Result<()> {
 
 fn run_model(model: &Path, args: &RunArgs) -> Result<()> {
     let start = Instant::now();
-    let (depth, poses) = convert::run_int(model, &args.frames, &args.intrinsics)?;
-    println!("integer inference: {:.3} s", start.elapsed().as_secs_f64());
+    let exec = args.exec.exec()?;
+    let (depth, poses) = convert::run_int(model, &args.frames, &args.intrinsics, &exec)?;
+    println!(
+        "integer inference: {:.3} s (load and run; kernels {}, {} threads)",
+        start.elapsed().as_secs_f64(),
+        exec.kernels().name(),
+        exec.threads()
+    );
     let valid = depth.iter().filter(|d| **d > 0.0).count();
     println!("depth: {valid} of {} pixels valid", depth.len());
     for (o, p) in poses {

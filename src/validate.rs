@@ -6,7 +6,7 @@ use anyhow::{anyhow, Context, Result};
 use clap::Parser;
 use ctadepth_converter::blob::AlignedBytes;
 use ctadepth_converter::calibrate::sqnr_db;
-use ctadepth_converter::host::{dequantize, frame_to_u8, HostArena};
+use ctadepth_converter::host::{dequantize, frame_to_u8, HostArena, HostExec};
 use ctadepth_converter::{graph, Checkpoint, FloatInputs, FloatModel};
 use ctadepth_runtime::engine::{Engine, Output};
 use ctadepth_runtime::model::Model;
@@ -19,6 +19,8 @@ use std::path::{Path, PathBuf};
 /// Arguments of `validate`.
 #[derive(Parser)]
 pub struct ValidateArgs {
+    #[command(flatten)]
+    exec: crate::exec::ExecArgs,
     /// Checkpoint (safetensors) the blob was converted from; runs the float reference.
     #[arg(long)]
     weights: PathBuf,
@@ -95,6 +97,7 @@ pub fn compare(
     model: &Model,
     frames: &BTreeMap<i32, Array3<f32>>,
     intrinsics: [f32; 4],
+    exec: &HostExec,
 ) -> Result<Comparison> {
     let reference = float.run(&FloatInputs {
         frames: frames.clone(),
@@ -126,7 +129,7 @@ pub fn compare(
                 got.push((t, name.clone(), dequantize(d, bytes)));
             }
         };
-        Engine::run_observed(model, arena, &refs, intrinsics, &mut out, &mut hook)
+        Engine::run_observed(model, arena, &refs, intrinsics, &mut out, &exec.options(), &mut hook)
             .map_err(|e| anyhow!("engine: {e}"))?;
     }
     got.sort_by_key(|(t, _, _)| *t);
@@ -188,13 +191,15 @@ pub fn run_engine(
     arena: &mut HostArena,
     frames: &BTreeMap<i32, Array3<f32>>,
     intrinsics: [f32; 4],
+    exec: &HostExec,
 ) -> Result<EngineRun> {
     let (h, w) = model.input_size();
     let u8_frames: Vec<(i32, Vec<u8>)> = frames.iter().map(|(o, f)| (*o, frame_to_u8(f))).collect();
     let refs: Vec<(i32, &[u8])> = u8_frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
     let (mut inverse_depth, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
     let mut out = Output::new(&mut inverse_depth, &mut depth);
-    Engine::run(model, arena.bytes_mut(), &refs, intrinsics, &mut out).map_err(|e| anyhow!("int8 engine: {e}"))?;
+    Engine::run_with(model, arena.bytes_mut(), &refs, intrinsics, &mut out, &exec.options())
+        .map_err(|e| anyhow!("int8 engine: {e}"))?;
     let poses = (0..out.pose_count)
         .map(|i| (out.pose_offsets[i], out.poses[i]))
         .collect();
@@ -241,7 +246,7 @@ pub fn validate(args: &ValidateArgs) -> Result<()> {
         );
     }
     let (frames, k) = load_frames(&args.frames, &args.intrinsics, w, h)?;
-    let c = compare(&float, &model, &frames, k)?;
+    let c = compare(&float, &model, &frames, k, &args.exec.exec()?)?;
     print_table(&c.rows);
     println!(
         "final inverse depth mean relative error {:.3} %",

@@ -42,6 +42,8 @@ use std::time::Instant;
 /// Arguments of `ctadepth eval`.
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {
+    #[command(flatten)]
+    exec: crate::exec::ExecArgs,
     /// Checkpoint (safetensors): scores the float network's initial prediction, every stage and
     /// the final one.
     #[arg(long, required_unless_present = "model")]
@@ -183,7 +185,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let float = args.weights.as_deref().map(FloatPredictor::open).transpose()?;
     let blob = args.model.as_deref().map(crate::validate::read_blob).transpose()?;
     let int8 = match (args.model.as_deref(), &blob) {
-        (Some(path), Some(bytes)) => Some(Int8Blob::parse(path, bytes)?),
+        (Some(path), Some(bytes)) => Some(Int8Blob::parse(path, bytes, args.exec.exec()?)?),
         _ => None,
     };
     let mut predictors = Predictors::new(float, int8)?;

@@ -4,7 +4,7 @@
 
 use anyhow::{bail, Context, Result};
 use ctadepth_converter::blob::AlignedBytes;
-use ctadepth_converter::host::HostArena;
+use ctadepth_converter::host::{HostArena, HostExec};
 use ctadepth_converter::{graph, Checkpoint, FloatInputs, FloatModel};
 use ctadepth_runtime::model::Model;
 use ctadepth_runtime::ModelConfig;
@@ -47,14 +47,15 @@ impl FloatPredictor {
 pub struct Int8Blob<'a> {
     model: Model<'a>,
     arena: HostArena,
+    exec: HostExec,
 }
 
 impl<'a> Int8Blob<'a> {
     /// Parses and validates `blob` (read from `path`, which errors name).
-    pub fn parse(path: &Path, blob: &'a AlignedBytes) -> Result<Self> {
+    pub fn parse(path: &Path, blob: &'a AlignedBytes, exec: HostExec) -> Result<Self> {
         let model = crate::validate::parse_blob(path, blob)?;
         let arena = HostArena::new(model.arena_bytes());
-        Ok(Self { model, arena })
+        Ok(Self { model, arena, exec })
     }
 
     /// Network input size `(height, width)`.
@@ -148,7 +149,7 @@ impl<'a> Predictors<'a> {
     ) -> Result<Vec<(Source, Array2<f32>)>> {
         let mut out = Vec::new();
         if let Some(i) = &mut self.int8 {
-            let run = crate::validate::run_engine(&i.model, &mut i.arena, &frames, intrinsics)?;
+            let run = crate::validate::run_engine(&i.model, &mut i.arena, &frames, intrinsics, &i.exec)?;
             out.push((Source::Int8Final, Array2::from_shape_vec(i.size(), run.inverse_depth)?));
         }
         if let Some(f) = &self.float {

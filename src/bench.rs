@@ -1,0 +1,243 @@
+//! `ctadepth bench`: whole-network latency of an int8 blob (min / median / p90 over runs) and a
+//! per-op-kind profile (time, share, MACs, GMAC/s, share of this machine's int8 peak).
+//!
+//! The timed runs call `Engine::run_with` and nothing else; the profile comes from one extra run
+//! through `Engine::run_observed`, timing the gaps between consecutive op callbacks.
+
+use anyhow::{anyhow, Context, Result};
+use clap::Args;
+use ctadepth_converter::host::HostArena;
+use ctadepth_runtime::engine::{Engine, Output};
+use ctadepth_runtime::model::Model;
+use ctadepth_runtime::program::{Op, TensorDesc};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Arguments of `ctadepth bench`.
+#[derive(Args)]
+pub struct BenchArgs {
+    /// Integer blob (from `convert`) to time.
+    #[arg(long, value_name = "M.ctd")]
+    model: PathBuf,
+    #[command(flatten)]
+    exec: crate::exec::ExecArgs,
+    /// Timed runs (after one warm-up run).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
+    runs: u32,
+    /// Write the latencies and the profile as JSON to this file.
+    #[arg(long, value_name = "F")]
+    json: Option<PathBuf>,
+    /// Int8 peak of ONE core in GMAC/s that the profile's "% peak" column divides by (times the
+    /// thread count). Default: this machine's AVX2 `vpmaddwd` rate (the exact i16 route the AVX2
+    /// kernels take), half of the 145 GMAC/s `vpmaddubsw` figure of shared/spec/targets.md.
+    #[arg(long, default_value_t = 72.5)]
+    peak_gmacs: f64,
+}
+
+/// One row of the profile.
+#[derive(Serialize)]
+struct KindRow {
+    kind: &'static str,
+    ops: usize,
+    ms: f64,
+    share: f64,
+    macs: u64,
+    gmacs: f64,
+    peak_share: f64,
+}
+
+/// What `--json` writes.
+#[derive(Serialize)]
+struct Report {
+    model: String,
+    kernels: &'static str,
+    threads: usize,
+    runs_ms: Vec<f64>,
+    min_ms: f64,
+    median_ms: f64,
+    p90_ms: f64,
+    macs: u64,
+    profile: Vec<KindRow>,
+}
+
+/// Multiply-accumulates of one op (0 for ops that are not products).
+fn macs(model: &Model<'_>, op: &Op) -> u64 {
+    let d = |t: u32| model.tensor(t).ok();
+    let n = |d: &TensorDesc| d.h as u64 * d.w as u64;
+    match *op {
+        Op::Conv {
+            input, output, kernel, ..
+        } => match (d(input), d(output)) {
+            (Some(i), Some(y)) => n(&y) * y.c as u64 * kernel.0 as u64 * kernel.1 as u64 * i.c as u64,
+            _ => 0,
+        },
+        Op::AttentionMatrix { q, .. } => d(q).map_or(0, |q| n(&q) * n(&q) * q.c as u64),
+        Op::AttentionApply { v, .. } => d(v).map_or(0, |v| n(&v) * n(&v) * v.c as u64),
+        Op::WindowAttention { output, window, .. } => {
+            d(output).map_or(0, |y| 2 * n(&y) * (window as u64 * window as u64) * y.c as u64)
+        }
+        _ => 0,
+    }
+}
+
+/// Deterministic frames with texture (the engine's time does not depend on content but for the
+/// warp's in-bounds share).
+fn synthetic_frames(model: &Model<'_>) -> Vec<(i32, Vec<u8>)> {
+    let (h, w) = model.input_size();
+    model
+        .header()
+        .frames
+        .iter()
+        .map(|&(o, _)| {
+            let mut v = Vec::with_capacity(h * w * 3);
+            for y in 0..h {
+                for x in 0..w {
+                    for c in 0..3 {
+                        let t = (x as i64 * 7 + y as i64 * 3 + o as i64 * 5 + c * 50) as u64;
+                        v.push(((t * 2654435761) >> 7) as u8 / 2 + (x * 128 / w) as u8);
+                    }
+                }
+            }
+            (o, v)
+        })
+        .collect()
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
+    sorted[i]
+}
+
+/// `ctadepth bench`.
+pub fn bench(args: &BenchArgs) -> Result<()> {
+    let blob = crate::validate::read_blob(&args.model)?;
+    let model = crate::validate::parse_blob(&args.model, &blob)?;
+    let exec = args.exec.exec()?;
+    let options = exec.options();
+    let (h, w) = model.input_size();
+    let frames = synthetic_frames(&model);
+    let refs: Vec<(i32, &[u8])> = frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
+    let k = [0.58 * w as f32, 1.92 * h as f32, 0.5 * w as f32, 0.5 * h as f32];
+    let mut arena = HostArena::new(model.arena_bytes());
+    let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
+    let mut run = |observe: Option<&mut dyn FnMut(u32)>| -> Result<f64> {
+        let mut out = Output::new(&mut inv, &mut depth);
+        let t = Instant::now();
+        match observe {
+            None => Engine::run_with(&model, arena.bytes_mut(), &refs, k, &mut out, &options),
+            Some(f) => Engine::run_observed(&model, arena.bytes_mut(), &refs, k, &mut out, &options, |i, _, _| f(i)),
+        }
+        .map_err(|e| anyhow!("int8 engine: {e}"))?;
+        Ok(t.elapsed().as_secs_f64() * 1e3)
+    };
+    run(None)?; // warm-up: page in the blob and the arena, wake the pool
+    let mut times: Vec<f64> = (0..args.runs).map(|_| run(None)).collect::<Result<_>>()?;
+    let runs_ms = times.clone();
+    times.sort_by(f64::total_cmp);
+
+    // Profile: one observed run; an op's time is the gap since the previous callback.
+    let ops: Vec<Op> = model
+        .ops()
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow!("program: {e}"))?;
+    let mut per_op = vec![0f64; ops.len()];
+    let mut last = Instant::now();
+    let mut hook = |i: u32| {
+        let now = Instant::now();
+        per_op[i as usize] += (now - last).as_secs_f64() * 1e3;
+        last = now;
+    };
+    run(Some(&mut hook))?;
+    let total: f64 = per_op.iter().sum();
+    let mut kinds: BTreeMap<&'static str, (usize, f64, u64)> = BTreeMap::new();
+    for (op, t) in ops.iter().zip(&per_op) {
+        let e = kinds.entry(op.kind()).or_default();
+        e.0 += 1;
+        e.1 += t;
+        e.2 += macs(&model, op);
+    }
+    let peak = args.peak_gmacs * exec.threads() as f64;
+    let mut profile: Vec<KindRow> = kinds
+        .into_iter()
+        .map(|(kind, (n, ms, m))| {
+            let gmacs = if ms > 0.0 { m as f64 / (ms * 1e6) } else { 0.0 };
+            KindRow {
+                kind,
+                ops: n,
+                ms,
+                share: ms / total.max(1e-12),
+                macs: m,
+                gmacs,
+                peak_share: gmacs / peak,
+            }
+        })
+        .collect();
+    profile.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+    let all_macs: u64 = profile.iter().map(|r| r.macs).sum();
+
+    println!(
+        "{}: {}x{}, kernels {}, {} threads, {} runs",
+        args.model.display(),
+        h,
+        w,
+        exec.kernels().name(),
+        exec.threads(),
+        args.runs
+    );
+    let (min, med, p90) = (times[0], percentile(&times, 0.5), percentile(&times, 0.9));
+    println!("latency ms: min {min:.2}  median {med:.2}  p90 {p90:.2}");
+    println!(
+        "{:.3} GMAC per inference, {:.1} GMAC/s at the median",
+        all_macs as f64 / 1e9,
+        all_macs as f64 / (med * 1e6)
+    );
+    println!(
+        "\nprofile (one observed run, {total:.2} ms; % peak of {peak:.1} GMAC/s = {} x {} GMAC/s)",
+        exec.threads(),
+        args.peak_gmacs
+    );
+    println!(
+        "{:<20} {:>5} {:>10} {:>7} {:>10} {:>8} {:>7}",
+        "op kind", "ops", "ms", "share", "GMAC", "GMAC/s", "% peak"
+    );
+    for r in &profile {
+        let (g, gs, pk) = if r.macs > 0 {
+            (
+                format!("{:.3}", r.macs as f64 / 1e9),
+                format!("{:.1}", r.gmacs),
+                format!("{:.1}", 100.0 * r.peak_share),
+            )
+        } else {
+            ("-".into(), "-".into(), "-".into())
+        };
+        println!(
+            "{:<20} {:>5} {:>10.3} {:>6.1}% {:>10} {:>8} {:>7}",
+            r.kind,
+            r.ops,
+            r.ms,
+            100.0 * r.share,
+            g,
+            gs,
+            pk
+        );
+    }
+    if let Some(path) = &args.json {
+        let report = Report {
+            model: args.model.display().to_string(),
+            kernels: exec.kernels().name(),
+            threads: exec.threads(),
+            runs_ms,
+            min_ms: min,
+            median_ms: med,
+            p90_ms: p90,
+            macs: all_macs,
+            profile,
+        };
+        let text = serde_json::to_string_pretty(&report)? + "\n";
+        std::fs::write(path, text).with_context(|| format!("{}: cannot write file", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
