@@ -3,6 +3,11 @@
 //! op), for {reference, avx2} × {1, 2, 3 workers}. A path this CPU lacks is skipped and says so.
 //! Also: more workers than the blob's scratch slots is a typed error, and an unavailable path is
 //! refused by `Kernels::select`, not by a crash.
+//!
+//! `CTADEPTH_EXACT_BLOB=path.ctd` runs the same comparison on another blob instead (synthetic
+//! frames), e.g. a random `paper`-preset network at a small input size, too big to commit:
+//! `reference/export.py --preset paper --seed 1 --height 64 --width 192 --out P.safetensors`,
+//! `ctadepth convert --weights P.safetensors --calib-synthetic 1 --out P.ctd`.
 
 mod common;
 
@@ -40,14 +45,43 @@ fn run(model: &Model<'_>, frames: &[(i32, &[u8])], k: [f32; 4], exec: &HostExec)
     (ops, last)
 }
 
+/// Textured frames for a blob without fixture frames.
+fn synthetic_frames(model: &Model<'_>) -> Vec<(i32, Vec<u8>)> {
+    let (h, w) = model.input_size();
+    let frames = model.header().frames.iter();
+    frames
+        .map(|&(o, _)| {
+            let px = (0..h * w * 3).map(|i| {
+                let (y, x) = (i / (3 * w), (i / 3) % w);
+                (((x as i64 + 2 * o as i64) * 37 + y as i64 * 11 + (i % 3) as i64 * 80) % 251) as u8
+            });
+            (o, px.collect())
+        })
+        .collect()
+}
+
 #[test]
 fn every_path_and_worker_count_gives_the_same_bytes() {
-    let fx = common::convert();
-    let blob = AlignedBytes::copy_from(&fx.lowered.blob);
+    let (blob, u8_frames, k) = match std::env::var_os("CTADEPTH_EXACT_BLOB") {
+        Some(path) => {
+            let bytes = AlignedBytes::copy_from(&std::fs::read(path).unwrap());
+            let model = Model::parse(bytes.as_slice()).unwrap();
+            let (h, w) = model.input_size();
+            let frames = synthetic_frames(&model).into_iter().collect();
+            let k = [0.58 * w as f32, 1.92 * h as f32, 0.5 * w as f32, 0.5 * h as f32];
+            (bytes, frames, k)
+        }
+        None => {
+            let fx = common::convert();
+            (
+                AlignedBytes::copy_from(&fx.lowered.blob),
+                common::camera_frames().1,
+                common::intrinsics(),
+            )
+        }
+    };
     let model = Model::parse(blob.as_slice()).unwrap();
-    let (_, u8_frames) = common::camera_frames();
     let frames: Vec<(i32, &[u8])> = u8_frames.iter().map(|(o, v)| (*o, v.as_slice())).collect();
-    let k = common::intrinsics();
     let (want_ops, want_out) = run(&model, &frames, k, &HostExec::reference());
     assert_eq!(
         want_ops.len(),
