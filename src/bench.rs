@@ -96,7 +96,7 @@ fn synthetic_frames(model: &Model<'_>) -> Vec<(i32, Vec<u8>)> {
                 for x in 0..w {
                     for c in 0..3 {
                         let t = (x as i64 * 7 + y as i64 * 3 + o as i64 * 5 + c * 50) as u64;
-                        v.push(((t * 2654435761) >> 7) as u8 / 2 + (x * 128 / w) as u8);
+                        v.push((t.wrapping_mul(2654435761) >> 7) as u8 / 2 + (x * 128 / w) as u8);
                     }
                 }
             }

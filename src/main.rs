@@ -174,6 +174,15 @@ fn inspect_blob(path: &Path, bytes: &[u8]) -> Result<()> {
         mib(model.arena_bytes() as f64),
         mib(peak as f64)
     );
+    let h = model.header();
+    println!(
+        "scratch      {} slots x {} bytes (one per worker; the largest op scratch of any kernel path, e.g. the conv im2col panel)",
+        h.scratch_slots, h.scratch_bytes
+    );
+    println!(
+        "weights      conv weights packed 16x4 (blob format {}; docs/format.md)",
+        ctadepth_runtime::format::FORMAT_VERSION
+    );
     println!("program      {n} tensors, {ops} ops");
     for (kind, count) in kinds {
         println!("  {kind:<24} {count:>5}");

@@ -233,7 +233,72 @@ fn inspect_prints_a_blobs_arena_and_largest_live_set() {
         "largest live set",
         "window_attention",
         "warp",
+        "scratch      2 slots",
+        "packed 16x4",
     ] {
         assert!(text.contains(needle), "missing {needle}:\n{text}");
+    }
+
+    // bench on the same blob: latency line, profile with conv MACs, JSON written.
+    let json = tmp.path().join("bench.json");
+    let o = ctadepth(&[
+        "bench",
+        "--model",
+        blob.to_str().unwrap(),
+        "--runs",
+        "2",
+        "--threads",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    for needle in ["latency ms: min", "median", "p90", "conv", "GMAC/s", "% peak"] {
+        assert!(text.contains(needle), "missing {needle}:\n{text}");
+    }
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["runs_ms"].as_array().unwrap().len(), 2);
+    assert!(report["profile"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|r| r["kind"] == "conv" && r["macs"].as_u64().unwrap() > 0));
+
+    // Every path and thread count writes the same depth bytes; impossible requests are refused.
+    let k = intrinsics();
+    let frames = frame_args(&[0, -1, 1, -2]);
+    let mut outputs = Vec::new();
+    for (kernels, threads) in [("reference", "1"), ("auto", "2"), ("auto", "1")] {
+        let out = tmp.path().join(format!("d_{kernels}_{threads}.npy"));
+        let mut args = vec![
+            "run",
+            "--model",
+            blob.to_str().unwrap(),
+            "--kernels",
+            kernels,
+            "--threads",
+            threads,
+            "--intrinsics",
+            &k,
+        ];
+        args.extend(frames.iter().map(|s| s.as_str()));
+        args.extend(["--out", out.to_str().unwrap()]);
+        let o = ctadepth(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        outputs.push(std::fs::read(&out).unwrap());
+    }
+    assert!(
+        outputs.windows(2).all(|w| w[0] == w[1]),
+        "depth differs between kernel paths / thread counts"
+    );
+    for (flag, value, needle) in [
+        ("--threads", "3", "scratch for 1 to 2"),
+        ("--kernels", "avx512", "avx512"),
+    ] {
+        let o = ctadepth(&["bench", "--model", blob.to_str().unwrap(), "--runs", "1", flag, value]);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(needle) && !err.contains("panicked"), "{err}");
     }
 }
