@@ -35,6 +35,9 @@ use ctadepth_runtime::kernels::reference::warp::SquaredDiffMeanParams;
 use ctadepth_runtime::kernels::reference::{
     build_lut_s8, build_lut_s8_to_s16, AddParams, AddS16Params, NormChannel, NormParams,
 };
+use ctadepth_runtime::kernels::x86::attention_layout::{
+    attention_apply_avx2_scratch_bytes, attention_matrix_avx2_scratch_bytes, window_attention_avx2_scratch_bytes,
+};
 use ctadepth_runtime::kernels::{Conv2dShape, Padding};
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
 use ctadepth_runtime::program::{ConcatIn, DType, Op, ProgramHeader, TensorDesc, TENSOR_RECORD_LEN};
@@ -682,7 +685,10 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
                 window: *window,
                 shift: *shift,
             };
-            l.scratch = l.scratch.max(window_attention_scratch_bytes(&shape));
+            l.scratch = l
+                .scratch
+                .max(window_attention_scratch_bytes(&shape))
+                .max(window_attention_avx2_scratch_bytes(&shape));
             l.ops.push(Op::WindowAttention {
                 qk,
                 v,
@@ -746,7 +752,10 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
             let (qa, qb) = (l.q[a as usize], l.q[b as usize]);
             let m = logit_multiplier(*scale as f64, qa.scale as f64, qb.scale as f64).map_err(|e| perr(&name, e))?;
             let shape = AttentionShape::new(qa.shape[1], qa.shape[2], qa.shape[0]);
-            l.scratch = l.scratch.max(attention_matrix_scratch_bytes(&shape));
+            l.scratch = l
+                .scratch
+                .max(attention_matrix_scratch_bytes(&shape))
+                .max(attention_matrix_avx2_scratch_bytes(&shape));
             l.ops.push(Op::AttentionMatrix {
                 q: a,
                 k: b,
@@ -758,6 +767,9 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
             let v = l.src8(ins[1], None)?;
             let m = prob_output_multiplier(l.q[v as usize].scale as f64, l.q[out].scale as f64)
                 .map_err(|e| perr(&name, e))?;
+            let vs = l.q[v as usize].shape;
+            let shape = AttentionShape::new(vs[1], vs[2], vs[0]);
+            l.scratch = l.scratch.max(attention_apply_avx2_scratch_bytes(&shape));
             l.ops.push(Op::AttentionApply {
                 a: ins[0] as u32,
                 v,

@@ -12,8 +12,12 @@ use core::sync::atomic::{AtomicU8, Ordering};
 
 use crate::kernels::packed::panel_pixels;
 use crate::kernels::path::{Isa, Kernels};
+use crate::kernels::reference::attention::{
+    attention_apply_s8_rows, attention_matrix_s8_rows, window_attention_s8_rows, AttentionApplyParams,
+    AttentionMatrixParams, AttentionShape, WindowAttentionParams, WindowAttentionShape,
+};
 use crate::kernels::reference::{check_packed, conv2d_s8_packed_rows, PackedConv2dParams};
-use crate::kernels::{Conv2dShape, KernelError};
+use crate::kernels::{Buffer, Conv2dShape, KernelError};
 use crate::workers::Workers;
 
 /// Below this many MACs an op runs as one part: waking a second core costs more than it saves.
@@ -165,6 +169,16 @@ fn split<T: Send>(
         parts,
         unit,
     } = cut;
+    let total = rows
+        .checked_mul(row_len)
+        .ok_or(KernelError::LengthOverflow(Buffer::Output))?;
+    if output.len() != total {
+        return Err(KernelError::BufferLength {
+            buffer: Buffer::Output,
+            expected: total,
+            actual: output.len(),
+        });
+    }
     if parts <= 1 {
         // SAFETY: slot 0, no other borrow alive (single part on the caller's thread).
         return task(0..rows, output, unsafe { scratch.slot(0) });
@@ -173,8 +187,8 @@ fn split<T: Send>(
     let first = FirstError::new();
     workers.run(parts, &|part, worker| {
         let r = part_range(rows, parts, unit, part);
-        // SAFETY: part ranges are disjoint and inside `rows · row_len` (the kernel checks the
-        // output's length before this runs: see the callers); slot `worker` is this worker's.
+        // SAFETY: part ranges are disjoint and inside `rows · row_len` = `output.len()` (checked
+        // above); slot `worker` is this worker's.
         let (o, s) = unsafe { (out.part(r.start * row_len..r.end * row_len), scratch.slot(worker)) };
         first.record(task(r, o, s));
     });
@@ -214,6 +228,104 @@ pub(crate) fn conv(
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
             crate::kernels::x86::conv::conv2d_s8_packed_rows_avx2(cpu, shape, params, input, r, o, s)
+        }),
+    }
+}
+
+/// `A = softmax(Q Kᵀ)` (CTA), split by query rows.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn attention_matrix(
+    kernels: &Kernels,
+    workers: &dyn Workers,
+    scratch: &ScratchSlots,
+    shape: &AttentionShape,
+    params: &AttentionMatrixParams,
+    q: &[i8],
+    k: &[i8],
+    a: &mut [u16],
+) -> Result<(), KernelError> {
+    let n = shape.tokens()?;
+    let macs = n.saturating_mul(n).saturating_mul(shape.channels);
+    let cut = Cut {
+        rows: n,
+        row_len: n,
+        parts: parts_for(workers, macs, n),
+        unit: 1,
+    };
+    match kernels.isa() {
+        Isa::Reference => split(workers, scratch, cut, a, &|r, o, s| {
+            attention_matrix_s8_rows(shape, params, q, k, r, o, s)
+        }),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2(cpu) => split(workers, scratch, cut, a, &|r, o, s| {
+            crate::kernels::x86::attention::attention_matrix_s8_rows_avx2(cpu, shape, params, q, k, r, o, s)
+        }),
+    }
+}
+
+/// `out = A · V` (CTA), split by query rows.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn attention_apply(
+    kernels: &Kernels,
+    workers: &dyn Workers,
+    scratch: &ScratchSlots,
+    shape: &AttentionShape,
+    params: &AttentionApplyParams,
+    a: &[u16],
+    v: &[i8],
+    output: &mut [i8],
+) -> Result<(), KernelError> {
+    let n = shape.tokens()?;
+    let macs = n.saturating_mul(n).saturating_mul(shape.channels);
+    let cut = Cut {
+        rows: n,
+        row_len: shape.channels,
+        parts: parts_for(workers, macs, n),
+        unit: 1,
+    };
+    match kernels.isa() {
+        Isa::Reference => split(workers, scratch, cut, output, &|r, o, s| {
+            attention_apply_s8_rows(shape, params, a, v, r, o, s)
+        }),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
+            crate::kernels::x86::attention::attention_apply_s8_rows_avx2(cpu, shape, params, a, v, r, o, s)
+        }),
+    }
+}
+
+/// Window attention (MAE), split by pixel rows of the padded map.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn window_attention(
+    kernels: &Kernels,
+    workers: &dyn Workers,
+    scratch: &ScratchSlots,
+    shape: &WindowAttentionShape,
+    params: &WindowAttentionParams<'_>,
+    qk: &[i8],
+    v: &[i8],
+    output: &mut [i8],
+) -> Result<(), KernelError> {
+    let window = shape.window.saturating_mul(shape.window);
+    let macs = shape
+        .height
+        .saturating_mul(shape.width)
+        .saturating_mul(window)
+        .saturating_mul(shape.channels)
+        .saturating_mul(2);
+    let cut = Cut {
+        rows: shape.height,
+        row_len: shape.width.saturating_mul(shape.channels),
+        parts: parts_for(workers, macs, shape.height),
+        unit: 1,
+    };
+    match kernels.isa() {
+        Isa::Reference => split(workers, scratch, cut, output, &|r, o, s| {
+            window_attention_s8_rows(shape, params, qk, v, r, o, s)
+        }),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
+            crate::kernels::x86::attention::window_attention_s8_rows_avx2(cpu, shape, params, qk, v, r, o, s)
         }),
     }
 }

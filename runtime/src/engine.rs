@@ -8,9 +8,8 @@ use crate::dispatch::{self, ScratchSlots};
 use crate::geometry::Intrinsics;
 use crate::kernels::path::Kernels;
 use crate::kernels::reference::attention::{
-    attention_apply_s8, attention_matrix_s8, convex_upsample_s16, window_attention_s8, AttentionApplyParams,
-    AttentionMatrixParams, AttentionShape, ConvexUpsampleParams, ConvexUpsampleShape, WindowAttentionParams,
-    WindowAttentionShape, CONVEX_EXP_LEN,
+    convex_upsample_s16, AttentionApplyParams, AttentionMatrixParams, AttentionShape, ConvexUpsampleParams,
+    ConvexUpsampleShape, WindowAttentionParams, WindowAttentionShape, CONVEX_EXP_LEN,
 };
 use crate::kernels::reference::gru::{add_s16, gru_update_q15, lut_s8_to_s16, mul_q15, AddS16Params};
 use crate::kernels::reference::pose::{
@@ -669,7 +668,17 @@ impl Engine {
                     mask_logit: *mask_logit,
                     range: OutputRange::FULL,
                 };
-                window_attention_s8(&shape, &p, inp(&q), inp(&vv), out8(&y), scratch).map_err(kerr)?;
+                dispatch::window_attention(
+                    &options.kernels,
+                    options.workers,
+                    slots,
+                    &shape,
+                    &p,
+                    inp(&q),
+                    inp(&vv),
+                    out8(&y),
+                )
+                .map_err(kerr)?;
             }
             Op::PoseMean { input, output, scale } => {
                 let (i, y) = (desc(*input)?, desc(*output)?);
@@ -747,7 +756,17 @@ impl Engine {
                 };
                 // SAFETY: as above (validated U16 output).
                 let dst: &mut [u16] = unsafe { arena.slice_mut(y.offset as usize, y.bytes as usize) };
-                attention_matrix_s8(&shape, &p, inp(&a), inp(&b), dst, scratch).map_err(kerr)?;
+                dispatch::attention_matrix(
+                    &options.kernels,
+                    options.workers,
+                    slots,
+                    &shape,
+                    &p,
+                    inp(&a),
+                    inp(&b),
+                    dst,
+                )
+                .map_err(kerr)?;
             }
             Op::AttentionApply {
                 a,
@@ -765,7 +784,17 @@ impl Engine {
                 };
                 // SAFETY: as above (validated U16 input).
                 let am: &[u16] = unsafe { arena.slice(m.offset as usize, m.bytes as usize) };
-                attention_apply_s8(&shape, &p, am, inp(&vv), out8(&y), scratch).map_err(kerr)?;
+                dispatch::attention_apply(
+                    &options.kernels,
+                    options.workers,
+                    slots,
+                    &shape,
+                    &p,
+                    am,
+                    inp(&vv),
+                    out8(&y),
+                )
+                .map_err(kerr)?;
             }
             Op::ConvexUpsample {
                 inverse_depth,

@@ -8,7 +8,7 @@
 
 use ctadepth_runtime::format::{
     AlignedBlob, BlobMeta, BlobView, FormatError, ItemRef, MetaError, Producer, RoundingMode, Section, BLOB_ALIGN,
-    HEADER_LEN,
+    FORMAT_VERSION, HEADER_LEN,
 };
 use ctadepth_runtime::ModelConfig;
 use proptest::prelude::*;
@@ -79,7 +79,7 @@ fn build_raw(meta_section: &[u8], data: &[u8]) -> Vec<u8> {
     let total = data_off + data.len();
     let mut b = vec![0u8; total];
     b[..8].copy_from_slice(b"CTADEPTH");
-    put_u16(&mut b, 8, 1);
+    put_u16(&mut b, 8, FORMAT_VERSION);
     b[10] = 1;
     b[11] = 0;
     put_u32(&mut b, 12, 64);
@@ -193,7 +193,7 @@ fn valid_blob_parses_with_every_field() {
     assert_eq!(h.data_offset + h.data_len, blob.len() as u64);
 }
 
-/// Pins the postcard encoding of the meta record of format version 1: a change in `BlobMeta` or
+/// Pins the postcard encoding of the meta record (unchanged since format version 1): a change in `BlobMeta` or
 /// `ModelConfig` (a new field, a reordering) changes the wire format and must bump
 /// `FORMAT_VERSION` and docs/format.md.
 #[test]
@@ -354,7 +354,7 @@ proptest! {
     fn random_bytes_fail(mut bytes in prop::collection::vec(any::<u8>(), 0..4096), plausible in any::<bool>()) {
         if plausible && bytes.len() >= 16 {
             bytes[..8].copy_from_slice(b"CTADEPTH");
-            bytes[8..16].copy_from_slice(&[1, 0, 1, 0, 64, 0, 0, 0]);
+            bytes[8..16].copy_from_slice(&[FORMAT_VERSION as u8, 0, 1, 0, 64, 0, 0, 0]);
         }
         prop_assert!(parse(&bytes).is_err());
     }
@@ -521,8 +521,16 @@ fn err_bad_magic() {
 #[test]
 fn err_unsupported_version() {
     let mut b = valid_blob();
-    put_u16(&mut b, 8, 2);
-    assert_eq!(parse_err(&b), FormatError::UnsupportedVersion { found: 2 });
+    put_u16(&mut b, 8, FORMAT_VERSION + 1);
+    assert_eq!(
+        parse_err(&b),
+        FormatError::UnsupportedVersion {
+            found: FORMAT_VERSION + 1
+        }
+    );
+    // Version 1 (OHWI conv weights, one scratch slot) is refused: the program it holds differs.
+    put_u16(&mut b, 8, 1);
+    assert_eq!(parse_err(&b), FormatError::UnsupportedVersion { found: 1 });
     put_u16(&mut b, 8, 0);
     assert_eq!(parse_err(&b), FormatError::UnsupportedVersion { found: 0 });
 }

@@ -102,6 +102,7 @@ use crate::kernels::{
     check_len, check_scratch, check_zero_point, checked_len, nonzero, Buffer, Dim, KernelError, Operand, OutputRange,
 };
 use crate::quant::{requantize, scale_rounded, Multiplier, MultiplierError};
+use core::ops::Range;
 
 /// Longest dot product (`hd` of window attention, `d` of the CTA matrix): `len · 255² ≤ i32::MAX`.
 pub const MAX_DOT_LEN: usize = 33_025;
@@ -120,12 +121,12 @@ pub const CONVEX_EXP_LEN: usize = 256;
 pub const CONVEX_EXP_ONE: u32 = 1 << 30;
 
 /// Largest `|code − z|` of an int8 code for zero point `z` (at most 255).
-fn max_centered(z: i32) -> i64 {
+pub(crate) fn max_centered(z: i32) -> i64 {
     (z as i64 + 128).max(127 - z as i64)
 }
 
 /// `v` saturated to the i32 range.
-fn sat_i32(v: i64) -> i32 {
+pub(crate) fn sat_i32(v: i64) -> i32 {
     v.clamp(i32::MIN as i64, i32::MAX as i64) as i32
 }
 
@@ -153,6 +154,19 @@ fn check_multiplier(m: Multiplier, operand: Operand) -> Result<(), KernelError> 
         Ok(())
     } else {
         Err(KernelError::InvalidMultiplier { operand, index: 0 })
+    }
+}
+
+/// Checks that the part `rows` lies inside `0..total` (an empty part is accepted).
+pub(crate) fn check_part(rows: &Range<usize>, total: usize) -> Result<(), KernelError> {
+    if rows.start > rows.end || rows.end > total {
+        Err(KernelError::PartRange {
+            start: rows.start,
+            end: rows.end,
+            total,
+        })
+    } else {
+        Ok(())
     }
 }
 
@@ -299,6 +313,8 @@ pub fn window_attention_scratch_bytes(shape: &WindowAttentionShape) -> usize {
 /// arithmetic. `qk` is `[Hp][Wp][2E]`, `v` and `output` are `[Hp][Wp][E]`, `scratch` holds at
 /// least [`window_attention_scratch_bytes`] bytes. All arguments are checked before any output is
 /// written.
+///
+/// The same as [`window_attention_s8_rows`] on all `Hp` rows.
 pub fn window_attention_s8(
     shape: &WindowAttentionShape,
     params: &WindowAttentionParams<'_>,
@@ -307,18 +323,73 @@ pub fn window_attention_s8(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
+    window_attention_s8_rows(shape, params, qk, v, 0..shape.height, output, scratch)
+}
+
+/// Checks every argument of a window attention writing the output rows `rows` into a part of
+/// `out_len` codes, with `scratch = (required, passed)` bytes: the checks of
+/// [`window_attention_s8_rows`], in its order, shared by every implementation so that all reject
+/// the same calls with the same error.
+pub(crate) fn check_window_attention(
+    shape: &WindowAttentionShape,
+    params: &WindowAttentionParams<'_>,
+    qk: &[i8],
+    v: &[i8],
+    rows: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
     shape.check()?;
     check_len(Buffer::Input, shape.qk_len()?, qk.len())?;
     check_len(Buffer::InputB, shape.v_len()?, v.len())?;
     check_len(Buffer::Bias, shape.bias_len()?, params.bias.len())?;
-    check_len(Buffer::Output, shape.v_len()?, output.len())?;
-    check_scratch(window_attention_scratch_bytes(shape), scratch.len())?;
+    check_part(rows, shape.height)?;
+    // rows.len() ≤ Hp, so this product is at most `v_len`, which fits.
+    check_len(Buffer::Output, rows.len() * shape.width * shape.channels, out_len)?;
+    check_scratch(scratch.0, scratch.1)?;
     check_zero_point(Operand::Input, params.qk_zero_point)?;
     check_zero_point(Operand::InputB, params.v_zero_point)?;
     check_zero_point(Operand::Output, params.output_zero_point)?;
     check_multiplier(params.logit_multiplier, Operand::Input)?;
     check_multiplier(params.output_multiplier, Operand::Output)?;
-    params.range.check()?;
+    params.range.check()
+}
+
+/// Window attention of the output pixel rows `rows` (rows of the padded map in the **original**,
+/// un-rolled frame, `rows.end ≤ Hp`): the bytes [`window_attention_s8`] writes to
+/// `output[rows.start · Wp · E .. rows.end · Wp · E]`, written to `out_rows` (exactly
+/// `rows.len() · Wp · E` codes). `qk` and `v` are the whole `[Hp][Wp][2E]` and `[Hp][Wp][E]`
+/// maps, `scratch` holds at least [`window_attention_scratch_bytes`] bytes. All arguments are
+/// checked before any output is written; an empty part is accepted and writes nothing; a part
+/// outside `0..Hp` is [`KernelError::PartRange`].
+///
+/// **Why the split is by original rows.** With a shift, one window's tokens come from original rows
+/// `(wy·w + s .. wy·w + s + w) mod Hp`, which wraps around the map for the last window row, so the
+/// outputs of a band of windows are not one contiguous slice. Every query token's output depends
+/// only on the inputs (its window's keys and values), not on other outputs, so a part may
+/// compute any subset of the queries of a window: a part here computes the queries whose original
+/// position lies in `rows`, whatever window they belong to, with the per-query arithmetic of the
+/// module documentation. The parts of a split of `0..Hp` into consecutive ranges thus own
+/// consecutive, disjoint subslices of the output (`split_at_mut`), and their concatenation is the
+/// full output.
+pub fn window_attention_s8_rows(
+    shape: &WindowAttentionShape,
+    params: &WindowAttentionParams<'_>,
+    qk: &[i8],
+    v: &[i8],
+    rows: Range<usize>,
+    out_rows: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_window_attention(
+        shape,
+        params,
+        qk,
+        v,
+        &rows,
+        out_rows.len(),
+        (window_attention_scratch_bytes(shape), scratch.len()),
+    )?;
 
     let &WindowAttentionShape {
         height,
@@ -331,7 +402,7 @@ pub fn window_attention_s8(
     let hd = e / heads;
     let n = w * w;
     let span = 2 * w - 1;
-    let (logit_buf, prob_buf) = scratch.split_at_mut(4 * n);
+    let (logit_buf, prob_buf) = scratch[..6 * n].split_at_mut(4 * n);
     let (zq, zv) = (params.qk_zero_point, params.v_zero_point);
     let (z_out, lo, hi) = (params.output_zero_point, params.range.lo, params.range.hi);
     let region = |p: usize, size: usize| -> usize {
@@ -343,49 +414,53 @@ pub fn window_attention_s8(
             2
         }
     };
-    for wy in 0..height / w {
-        for wx in 0..width / w {
-            // Token t: (original pixel index, region id).
+    for (y, out_row) in rows.zip(out_rows.chunks_exact_mut(width * e)) {
+        // Rolled row of original row y (shift < w ≤ Hp): its window row and token row.
+        let ry = (y + height - shift) % height;
+        let wy = ry / w;
+        for (x, out_px) in out_row.chunks_exact_mut(e).enumerate() {
+            let rx = (x + width - shift) % width;
+            let wx = rx / w;
+            let i = (ry % w) * w + rx % w;
+            // Token t of window (wy, wx): (original pixel index, region id).
             let token = |t: usize| -> (usize, usize) {
                 let (ry, rx) = (wy * w + t / w, wx * w + t % w);
                 let (y, x) = ((ry + shift) % height, (rx + shift) % width);
                 (y * width + x, region(ry, height) * 3 + region(rx, width))
             };
+            let (pi, ri) = token(i);
             for h in 0..heads {
-                for i in 0..n {
-                    let (pi, ri) = token(i);
-                    let qi = &qk[pi * 2 * e + h * hd..][..hd];
+                let qi = &qk[pi * 2 * e + h * hd..][..hd];
+                for j in 0..n {
+                    let (pj, rj) = token(j);
+                    let kj = &qk[pj * 2 * e + e + h * hd..][..hd];
+                    // |acc| ≤ hd · 255² ≤ i32::MAX (hd ≤ MAX_DOT_LEN, checked).
+                    let acc: i32 = qi
+                        .iter()
+                        .zip(kj)
+                        .map(|(&a, &b)| (a as i32 - zq) * (b as i32 - zq))
+                        .sum();
+                    let idx = (i / w + w - 1 - j / w) * span + (i % w + w - 1 - j % w);
+                    let mut l = scale_rounded(acc, params.logit_multiplier) + params.bias[idx * heads + h] as i64;
+                    if shift > 0 && ri != rj {
+                        l += params.mask_logit as i64;
+                    }
+                    write_i32(logit_buf, j, sat_i32(l));
+                }
+                softmax_row_by(
+                    n,
+                    |j| read_i32(logit_buf, j),
+                    |j, p| prob_buf[2 * j..2 * j + 2].copy_from_slice(&p.to_le_bytes()),
+                );
+                let out = &mut out_px[h * hd..][..hd];
+                for (c, o) in out.iter_mut().enumerate() {
+                    // |acc| ≤ (65535 + n/2) · 255 < 2^28 (n ≤ MAX_WINDOW², softmax row sum).
+                    let mut acc = 0i32;
                     for j in 0..n {
-                        let (pj, rj) = token(j);
-                        let kj = &qk[pj * 2 * e + e + h * hd..][..hd];
-                        // |acc| ≤ hd · 255² ≤ i32::MAX (hd ≤ MAX_DOT_LEN, checked).
-                        let acc: i32 = qi
-                            .iter()
-                            .zip(kj)
-                            .map(|(&a, &b)| (a as i32 - zq) * (b as i32 - zq))
-                            .sum();
-                        let idx = (i / w + w - 1 - j / w) * span + (i % w + w - 1 - j % w);
-                        let mut l = scale_rounded(acc, params.logit_multiplier) + params.bias[idx * heads + h] as i64;
-                        if shift > 0 && ri != rj {
-                            l += params.mask_logit as i64;
-                        }
-                        write_i32(logit_buf, j, sat_i32(l));
+                        let (pj, _) = token(j);
+                        acc += read_u16(prob_buf, j) as i32 * (v[pj * e + h * hd + c] as i32 - zv);
                     }
-                    softmax_row_by(
-                        n,
-                        |j| read_i32(logit_buf, j),
-                        |j, p| prob_buf[2 * j..2 * j + 2].copy_from_slice(&p.to_le_bytes()),
-                    );
-                    let out = &mut output[pi * e + h * hd..][..hd];
-                    for (c, o) in out.iter_mut().enumerate() {
-                        // |acc| ≤ (65535 + n/2) · 255 < 2^28 (n ≤ MAX_WINDOW², softmax row sum).
-                        let mut acc = 0i32;
-                        for j in 0..n {
-                            let (pj, _) = token(j);
-                            acc += read_u16(prob_buf, j) as i32 * (v[pj * e + h * hd + c] as i32 - zv);
-                        }
-                        *o = requantize(acc, params.output_multiplier, z_out, lo, hi) as i8;
-                    }
+                    *o = requantize(acc, params.output_multiplier, z_out, lo, hi) as i8;
                 }
             }
         }
@@ -462,6 +537,8 @@ pub fn attention_matrix_scratch_bytes(shape: &AttentionShape) -> usize {
 /// `A = softmax_rows((Q · s) Kᵀ)`: see the [module documentation](self). `q` and `k` are
 /// `[H][W][d]`, `a` is `[N][N]` (row = query), `scratch` holds at least
 /// [`attention_matrix_scratch_bytes`] bytes. All arguments are checked before `a` is written.
+///
+/// The same as [`attention_matrix_s8_rows`] on all `N` rows.
 pub fn attention_matrix_s8(
     shape: &AttentionShape,
     params: &AttentionMatrixParams,
@@ -470,6 +547,22 @@ pub fn attention_matrix_s8(
     a: &mut [u16],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
+    let n = shape.height.saturating_mul(shape.width);
+    attention_matrix_s8_rows(shape, params, q, k, 0..n, a, scratch)
+}
+
+/// Checks every argument of an attention matrix writing the rows `rows` into a part of `a_len`
+/// probabilities, with `scratch = (required, passed)` bytes: the checks of
+/// [`attention_matrix_s8_rows`], in its order, shared by every implementation. Returns `N`.
+pub(crate) fn check_attention_matrix(
+    shape: &AttentionShape,
+    params: &AttentionMatrixParams,
+    q: &[i8],
+    k: &[i8],
+    rows: &Range<usize>,
+    a_len: usize,
+    scratch: (usize, usize),
+) -> Result<usize, KernelError> {
     shape.check()?;
     if shape.channels > MAX_DOT_LEN {
         return Err(KernelError::DimensionTooLarge {
@@ -480,17 +573,48 @@ pub fn attention_matrix_s8(
     let len = shape.tensor_len()?;
     check_len(Buffer::Input, len, q.len())?;
     check_len(Buffer::InputB, len, k.len())?;
-    check_len(Buffer::Output, shape.matrix_len()?, a.len())?;
-    check_scratch(attention_matrix_scratch_bytes(shape), scratch.len())?;
+    // N² must fit a usize even for a part (the whole matrix is what the rows belong to).
+    shape.matrix_len()?;
+    let n = shape.tokens()?;
+    check_part(rows, n)?;
+    // rows.len() ≤ N, so this product is at most N², which fits.
+    check_len(Buffer::Output, rows.len() * n, a_len)?;
+    check_scratch(scratch.0, scratch.1)?;
     check_zero_point(Operand::Input, params.q_zero_point)?;
     check_zero_point(Operand::InputB, params.k_zero_point)?;
     check_multiplier(params.logit_multiplier, Operand::Input)?;
+    Ok(n)
+}
+
+/// Rows `rows` (query tokens, `rows.end ≤ N`) of `A = softmax_rows((Q · s) Kᵀ)`: the
+/// probabilities [`attention_matrix_s8`] writes to `a[rows.start · N .. rows.end · N]`, written
+/// to `a_rows` (exactly `rows.len() · N` entries). `q` and `k` are the whole `[H][W][d]` tensors,
+/// `scratch` holds at least [`attention_matrix_scratch_bytes`] bytes. All arguments are checked
+/// before `a_rows` is written (`N²` must fit a `usize`, as for the whole matrix); an empty part is
+/// accepted; a part outside `0..N` is [`KernelError::PartRange`].
+pub fn attention_matrix_s8_rows(
+    shape: &AttentionShape,
+    params: &AttentionMatrixParams,
+    q: &[i8],
+    k: &[i8],
+    rows: Range<usize>,
+    a_rows: &mut [u16],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let n = check_attention_matrix(
+        shape,
+        params,
+        q,
+        k,
+        &rows,
+        a_rows.len(),
+        (attention_matrix_scratch_bytes(shape), scratch.len()),
+    )?;
 
     let d = shape.channels;
-    let n = shape.tokens()?;
     let logit_buf = &mut scratch[..4 * n];
     let (zq, zk) = (params.q_zero_point, params.k_zero_point);
-    for (i, row) in a.chunks_exact_mut(n).enumerate() {
+    for (i, row) in rows.zip(a_rows.chunks_exact_mut(n)) {
         let qi = &q[i * d..][..d];
         for (j, kj) in k.chunks_exact(d).enumerate() {
             // |acc| ≤ d · 255² ≤ i32::MAX (d ≤ MAX_DOT_LEN, checked).
@@ -527,6 +651,8 @@ pub fn attention_apply_scratch_bytes(_shape: &AttentionShape) -> usize {
 /// `out = A · V`: see the [module documentation](self). `a` is `[N][N]`, `v` and `output` are
 /// `[H][W][C]`. Every row sum of `a` is checked against the int32 accumulator before `output` is
 /// written ([`KernelError::RowSumOverflow`]).
+///
+/// The same as [`attention_apply_s8_rows`] on all `N` rows (so every row of `a` is checked).
 pub fn attention_apply_s8(
     shape: &AttentionShape,
     params: &AttentionApplyParams,
@@ -535,29 +661,80 @@ pub fn attention_apply_s8(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
+    let n = shape.height.saturating_mul(shape.width);
+    attention_apply_s8_rows(shape, params, a, v, 0..n, output, scratch)
+}
+
+/// Checks every argument of an attention application writing the rows `rows` into a part of
+/// `out_len` codes, with `scratch = (required, passed)` bytes: the checks of
+/// [`attention_apply_s8_rows`], in its order (the row sums of the rows in `rows` last), shared by
+/// every implementation. Returns `N`.
+pub(crate) fn check_attention_apply(
+    shape: &AttentionShape,
+    params: &AttentionApplyParams,
+    a: &[u16],
+    v: &[i8],
+    rows: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<usize, KernelError> {
     shape.check()?;
     check_len(Buffer::Input, shape.matrix_len()?, a.len())?;
     let len = shape.tensor_len()?;
     check_len(Buffer::InputB, len, v.len())?;
-    check_len(Buffer::Output, len, output.len())?;
-    check_scratch(attention_apply_scratch_bytes(shape), scratch.len())?;
+    let n = shape.tokens()?;
+    check_part(rows, n)?;
+    // rows.len() ≤ N, so this product is at most N · C, which fits.
+    check_len(Buffer::Output, rows.len() * shape.channels, out_len)?;
+    check_scratch(scratch.0, scratch.1)?;
     check_zero_point(Operand::InputB, params.v_zero_point)?;
     check_zero_point(Operand::Output, params.output_zero_point)?;
     check_multiplier(params.output_multiplier, Operand::Output)?;
     params.range.check()?;
-    let n = shape.tokens()?;
     let v_max = max_centered(params.v_zero_point) as u64;
-    for (row, r) in a.chunks_exact(n).enumerate() {
-        let sum: u64 = r.iter().map(|&p| p as u64).sum();
+    for row in rows.clone() {
+        let sum: u64 = a[row * n..][..n].iter().map(|&p| p as u64).sum();
         if sum.saturating_mul(v_max) > i32::MAX as u64 {
             return Err(KernelError::RowSumOverflow { row });
         }
     }
+    Ok(n)
+}
+
+/// Rows `rows` (query tokens, `rows.end ≤ N`) of `out = A · V`: the codes [`attention_apply_s8`]
+/// writes to `output[rows.start · C .. rows.end · C]`, written to `out_rows` (exactly
+/// `rows.len() · C` codes). `a` is still the whole `[N][N]` matrix and `v` the whole `[H][W][C]`
+/// tensor. The row-sum check ([`KernelError::RowSumOverflow`], absolute row index) covers the rows
+/// of the part only: the rows this call computes. The full-range call
+/// ([`attention_apply_s8`]) checks every row, as before. All arguments are checked before
+/// `out_rows` is written; an empty part is accepted; a part outside `0..N` is
+/// [`KernelError::PartRange`]. `scratch` holds at least [`attention_apply_scratch_bytes`] (0) bytes.
+pub fn attention_apply_s8_rows(
+    shape: &AttentionShape,
+    params: &AttentionApplyParams,
+    a: &[u16],
+    v: &[i8],
+    rows: Range<usize>,
+    out_rows: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let n = check_attention_apply(
+        shape,
+        params,
+        a,
+        v,
+        &rows,
+        out_rows.len(),
+        (attention_apply_scratch_bytes(shape), scratch.len()),
+    )?;
 
     let c = shape.channels;
     let zv = params.v_zero_point;
     let (z_out, lo, hi) = (params.output_zero_point, params.range.lo, params.range.hi);
-    for (r, out) in a.chunks_exact(n).zip(output.chunks_exact_mut(c)) {
+    for (r, out) in a[rows.start * n..rows.end * n]
+        .chunks_exact(n)
+        .zip(out_rows.chunks_exact_mut(c))
+    {
         for (ch, o) in out.iter_mut().enumerate() {
             // |acc| ≤ v_max · Σ_m A[n][m] ≤ i32::MAX (checked above) for every partial sum.
             let mut acc = 0i32;

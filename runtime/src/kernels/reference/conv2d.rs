@@ -264,9 +264,17 @@ fn check(
     output: &[i8],
     scratch: &[u8],
 ) -> Result<(usize, usize), KernelError> {
+    // The order of the original checks: dims, input, weights, ..., output.
+    shape.output_dims()?;
+    shape.input_len()?;
+    let weights_len = shape.weights_len()?;
+    check_len(Buffer::Input, shape.input_len()?, input.len())?;
+    check_len(Buffer::Weights, weights_len, params.weights.len())?;
+    check_len(Buffer::Bias, shape.out_c, params.bias.len())?;
+    check_len(Buffer::Multipliers, shape.out_c, params.multipliers.len())?;
     let dims = check_conv_args(
         shape,
-        (params.weights, shape.weights_len()?),
+        (params.weights, weights_len),
         params.bias,
         params.multipliers,
         (params.input_zero_point, params.output_zero_point),

@@ -8,6 +8,7 @@
 
 #[cfg(target_arch = "x86_64")]
 pub mod attention;
+pub mod attention_layout;
 #[cfg(target_arch = "x86_64")]
 pub mod conv;
 
