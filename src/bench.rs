@@ -30,9 +30,10 @@ pub struct BenchArgs {
     #[arg(long, value_name = "F")]
     json: Option<PathBuf>,
     /// Int8 peak of ONE core in GMAC/s that the profile's "% peak" column divides by (times the
-    /// thread count). Default: this machine's AVX2 `vpmaddwd` rate (the exact i16 route the AVX2
-    /// kernels take), half of the 145 GMAC/s `vpmaddubsw` figure of shared/spec/targets.md.
-    #[arg(long, default_value_t = 72.5)]
+    /// thread count). Default: the AVX2 `vpmaddwd` + `vpaddd` ceiling (the exact int8 route the
+    /// AVX2 kernels take) measured on this machine's AMD EPYC (Zen 3) by `cargo bench --bench
+    /// peak`; give the figure of your CPU for others.
+    #[arg(long, default_value_t = 82.0)]
     peak_gmacs: f64,
 }
 

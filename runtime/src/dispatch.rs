@@ -10,7 +10,7 @@ use core::cell::UnsafeCell;
 use core::ops::Range;
 use core::sync::atomic::{AtomicU8, Ordering};
 
-use crate::kernels::packed::panel_pixels;
+use crate::kernels::packed::PANEL_MR;
 use crate::kernels::path::{Isa, Kernels};
 use crate::kernels::reference::attention::{
     attention_apply_s8_rows, attention_matrix_s8_rows, window_attention_s8_rows, AttentionApplyParams,
@@ -213,7 +213,9 @@ pub(crate) fn conv(
     check_packed(shape, params, input, &(0..pixels), output, (0, 0))?;
     let k = shape.kernel_h * shape.kernel_w * shape.in_c;
     let macs = pixels.saturating_mul(shape.out_c).saturating_mul(k);
-    let unit = panel_pixels(k.div_ceil(4) * 4);
+    // Parts are whole micro-tiles (6 pixels), so the split is even also on small maps (a part
+    // fills its own panels).
+    let unit = PANEL_MR;
     let parts = parts_for(workers, macs, pixels.div_ceil(unit));
     let cut = Cut {
         rows: pixels,
