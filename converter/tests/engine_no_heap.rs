@@ -1,12 +1,15 @@
-//! `Model::parse` and `Engine::run` allocate nothing: a counting global allocator around them.
+//! `Model::parse` and `Engine::run` allocate nothing: a counting global allocator around them,
+//! on the reference path on one core and on the fastest path with a 2-worker pool (made, and
+//! warmed up by one run, before counting: a firmware boot does the same).
 //! (In the converter's tests because building the blob needs the converter, and the runtime
 //! cannot dev-depend on it without two copies of its types.)
 
 mod common;
 
 use ctadepth_converter::blob::AlignedBytes;
-use ctadepth_converter::host::HostArena;
+use ctadepth_converter::host::{HostArena, HostExec};
 use ctadepth_runtime::engine::{Engine, Output};
+use ctadepth_runtime::kernels::path::KernelChoice;
 use ctadepth_runtime::model::Model;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -67,4 +70,23 @@ fn parse_and_run_do_not_allocate() {
         "allocations inside Model::parse / Engine::run"
     );
     assert!(inv.iter().all(|v| v.is_finite() && *v > 0.0));
+
+    // The fastest path on two workers: the pool exists and has run once before counting starts.
+    let model = Model::parse(blob.as_slice()).unwrap();
+    let exec = HostExec::new(KernelChoice::Auto, 2).unwrap();
+    let (mut inv2, mut depth2) = (vec![0f32; h * w], vec![0f32; h * w]);
+    let mut out = Output::new(&mut inv2, &mut depth2);
+    Engine::run_with(&model, arena, &frames, k, &mut out, &exec.options()).unwrap();
+    let before = ALLOCS.load(Ordering::SeqCst);
+    COUNTING.store(true, Ordering::SeqCst);
+    let r = Engine::run_with(&model, arena, &frames, k, &mut out, &exec.options());
+    COUNTING.store(false, Ordering::SeqCst);
+    r.unwrap();
+    assert_eq!(
+        ALLOCS.load(Ordering::SeqCst) - before,
+        0,
+        "allocations inside Engine::run_with on {} with 2 workers",
+        exec.kernels().name()
+    );
+    assert_eq!(inv2, inv, "the two runs differ");
 }
