@@ -195,6 +195,33 @@ fn split<T: Send>(
     first.into_result()
 }
 
+/// The one match per op family: the reference part kernel, or the part kernel of the selected
+/// ISA with its CPU token, run through [`split`]. A new ISA adds one arm here.
+macro_rules! bind {
+    ($k:expr, $workers:expr, $scratch:expr, $cut:expr, $out:expr,
+     |$r:ident, $o:ident, $s:ident| $reference:expr, |$cpu:ident| $avx2:expr) => {
+        match $k.isa() {
+            Isa::Reference => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $reference),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2($cpu) => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $avx2),
+        }
+    };
+}
+
+/// Work (in MAC equivalents) of one output element of a memory-bound op, for [`parts_for`]:
+/// such ops are only worth splitting from about 25 000 elements.
+const ELEMENT_WORK: usize = 8;
+
+/// The cut of an op with `rows` output rows of `row_len` elements and `work` MAC equivalents.
+fn cut(workers: &dyn Workers, rows: usize, row_len: usize, work: usize) -> Cut {
+    Cut {
+        rows,
+        row_len,
+        parts: parts_for(workers, work, rows),
+        unit: 1,
+    }
+}
+
 /// A convolution with packed weights on the selected path.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn conv(
@@ -329,5 +356,401 @@ pub(crate) fn window_attention(
         Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
             crate::kernels::x86::attention::window_attention_s8_rows_avx2(cpu, shape, params, qk, v, r, o, s)
         }),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Memory-bound families: elementwise ops split by element ranges, the others by pixels or rows.
+
+use crate::kernels::reference::add::add_s8_part;
+use crate::kernels::reference::attention::{convex_upsample_s16_part, ConvexUpsampleParams, ConvexUpsampleShape};
+use crate::kernels::reference::gru::{
+    add_s16_part, gru_update_q15_part, lut_s8_to_s16_part, mul_q15_part, AddS16Params,
+};
+use crate::kernels::reference::lut::lut_s8_part;
+use crate::kernels::reference::movement::{
+    concat_channels_s8_part, pixel_shuffle_s8_part, requantize_s16_s8_part, requantize_s8_s8_part,
+    resize_bilinear_s8_part, slice_channels_s8_part,
+};
+use crate::kernels::reference::norm::layer_norm_s8_part;
+use crate::kernels::reference::warp::{
+    squared_diff_mean_s8_part, warp_s8_part, SquaredDiffMeanParams, WarpParams, WarpShape,
+};
+use crate::kernels::reference::{
+    AddParams, ConcatInput, ConcatShape, LayerNormShape, NormParams, PixelShuffleShape, RequantS16S8Params,
+    RequantS8Params, ResampleShape, SliceShape,
+};
+#[cfg(target_arch = "x86_64")]
+use crate::kernels::x86::{elementwise as xe, norm_warp as xn};
+use crate::kernels::{ElementwiseShape, LUT_S8_LEN};
+
+/// The cut of an elementwise op over `shape`.
+fn elementwise_cut(workers: &dyn Workers, shape: &ElementwiseShape) -> Cut {
+    cut(workers, shape.len, 1, shape.len.saturating_mul(ELEMENT_WORK))
+}
+
+/// The memory-bound op families, one function each (see the module documentation).
+pub(crate) struct Memory<'a> {
+    /// The selected path.
+    pub kernels: &'a Kernels,
+    /// The workers.
+    pub workers: &'a dyn Workers,
+    /// Their scratch.
+    pub scratch: &'a ScratchSlots,
+}
+
+impl Memory<'_> {
+    pub(crate) fn add_s8(
+        &self,
+        shape: &ElementwiseShape,
+        p: &AddParams,
+        a: &[i8],
+        b: &[i8],
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        let c = elementwise_cut(self.workers, shape);
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| add_s8_part(shape, p, a, b, r, o, s),
+            |cpu| xe::add_s8_part_avx2(cpu, shape, p, a, b, r, o, s)
+        )
+    }
+
+    pub(crate) fn requant_s8(
+        &self,
+        shape: &ElementwiseShape,
+        p: &RequantS8Params,
+        x: &[i8],
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        let c = elementwise_cut(self.workers, shape);
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| requantize_s8_s8_part(shape, p, x, r, o, s),
+            |cpu| xe::requantize_s8_s8_part_avx2(cpu, shape, p, x, r, o, s)
+        )
+    }
+
+    pub(crate) fn requant_s16_s8(
+        &self,
+        shape: &ElementwiseShape,
+        p: &RequantS16S8Params,
+        x: &[i16],
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        let c = elementwise_cut(self.workers, shape);
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| requantize_s16_s8_part(shape, p, x, r, o, s),
+            |cpu| xe::requantize_s16_s8_part_avx2(cpu, shape, p, x, r, o, s)
+        )
+    }
+
+    pub(crate) fn lut_s8(
+        &self,
+        shape: &ElementwiseShape,
+        t: &[i8; LUT_S8_LEN],
+        x: &[i8],
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        let c = elementwise_cut(self.workers, shape);
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| lut_s8_part(shape, t, x, r, o, s),
+            |cpu| xe::lut_s8_part_avx2(cpu, shape, t, x, r, o, s)
+        )
+    }
+
+    pub(crate) fn lut_s8_to_s16(
+        &self,
+        shape: &ElementwiseShape,
+        t: &[i16; LUT_S8_LEN],
+        x: &[i8],
+        out: &mut [i16],
+    ) -> Result<(), KernelError> {
+        let c = elementwise_cut(self.workers, shape);
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| lut_s8_to_s16_part(shape, t, x, r, o, s),
+            |cpu| xe::lut_s8_to_s16_part_avx2(cpu, shape, t, x, r, o, s)
+        )
+    }
+
+    pub(crate) fn mul_q15(
+        &self,
+        shape: &ElementwiseShape,
+        a: &[i16],
+        b: &[i16],
+        out: &mut [i16],
+    ) -> Result<(), KernelError> {
+        let c = elementwise_cut(self.workers, shape);
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| mul_q15_part(shape, a, b, r, o, s),
+            |cpu| xe::mul_q15_part_avx2(cpu, shape, a, b, r, o, s)
+        )
+    }
+
+    pub(crate) fn add_s16(
+        &self,
+        shape: &ElementwiseShape,
+        p: &AddS16Params,
+        a: &[i16],
+        b: &[i16],
+        out: &mut [i16],
+    ) -> Result<(), KernelError> {
+        let c = elementwise_cut(self.workers, shape);
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| add_s16_part(shape, p, a, b, r, o, s),
+            |cpu| xe::add_s16_part_avx2(cpu, shape, p, a, b, r, o, s)
+        )
+    }
+
+    pub(crate) fn gru_update(
+        &self,
+        shape: &ElementwiseShape,
+        h: &[i16],
+        z: &[i16],
+        q: &[i16],
+        out: &mut [i16],
+    ) -> Result<(), KernelError> {
+        let c = elementwise_cut(self.workers, shape);
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| gru_update_q15_part(shape, h, z, q, r, o, s),
+            |cpu| xe::gru_update_q15_part_avx2(cpu, shape, h, z, q, r, o, s)
+        )
+    }
+
+    pub(crate) fn concat(
+        &self,
+        shape: &ConcatShape,
+        ins: &[ConcatInput<'_>],
+        out_c: usize,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        let pixels = shape.h.saturating_mul(shape.w);
+        let c = cut(
+            self.workers,
+            pixels,
+            out_c,
+            pixels.saturating_mul(out_c).saturating_mul(ELEMENT_WORK),
+        );
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| concat_channels_s8_part(shape, ins, r, o, s),
+            |cpu| xe::concat_channels_s8_part_avx2(cpu, shape, ins, r, o, s)
+        )
+    }
+
+    pub(crate) fn slice(
+        &self,
+        shape: &SliceShape,
+        rq: Option<&RequantS8Params>,
+        x: &[i8],
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        let pixels = shape.in_h.saturating_mul(shape.in_w);
+        let c = cut(
+            self.workers,
+            pixels,
+            shape.len,
+            pixels.saturating_mul(shape.len).saturating_mul(ELEMENT_WORK),
+        );
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| slice_channels_s8_part(shape, rq, x, r, o, s),
+            |cpu| xe::slice_channels_s8_part_avx2(cpu, shape, rq, x, r, o, s)
+        )
+    }
+
+    pub(crate) fn layer_norm(
+        &self,
+        shape: &LayerNormShape,
+        p: &NormParams<'_>,
+        x: &[i8],
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        let c = cut(
+            self.workers,
+            shape.tokens,
+            shape.channels,
+            shape
+                .tokens
+                .saturating_mul(shape.channels)
+                .saturating_mul(3 * ELEMENT_WORK),
+        );
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| layer_norm_s8_part(shape, p, x, r, o, s),
+            |cpu| xn::layer_norm_s8_part_avx2(cpu, shape, p, x, r, o, s)
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn warp(
+        &self,
+        shape: &WarpShape,
+        p: &WarpParams,
+        f: &[i8],
+        d: &[i16],
+        pose: &[f32; 6],
+        k: &[f32; 4],
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        let pixels = shape.height.saturating_mul(shape.width);
+        let c = cut(
+            self.workers,
+            pixels,
+            shape.channels,
+            pixels.saturating_mul(shape.channels).saturating_mul(4 * ELEMENT_WORK),
+        );
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| warp_s8_part(shape, p, f, d, pose, k, r, o, s),
+            |cpu| xn::warp_s8_part_avx2(cpu, shape, p, f, d, pose, k, r, o, s)
+        )
+    }
+
+    pub(crate) fn squared_diff_mean(
+        &self,
+        shape: &WarpShape,
+        p: &SquaredDiffMeanParams,
+        reference: &[i8],
+        warped: &[&[i8]],
+        out_c: usize,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        let pixels = shape.height.saturating_mul(shape.width);
+        let work = pixels
+            .saturating_mul(shape.channels)
+            .saturating_mul(warped.len())
+            .saturating_mul(ELEMENT_WORK);
+        let c = cut(self.workers, pixels, out_c, work);
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| squared_diff_mean_s8_part(shape, p, reference, warped, r, o, s),
+            |cpu| xn::squared_diff_mean_s8_part_avx2(cpu, shape, p, reference, warped, r, o, s)
+        )
+    }
+
+    pub(crate) fn resize_bilinear(&self, shape: &ResampleShape, x: &[i8], out: &mut [i8]) -> Result<(), KernelError> {
+        let row = shape.out_w.saturating_mul(shape.channels);
+        let c = cut(
+            self.workers,
+            shape.out_h,
+            row,
+            shape.out_h.saturating_mul(row).saturating_mul(4 * ELEMENT_WORK),
+        );
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| resize_bilinear_s8_part(shape, x, r, o, s),
+            |cpu| xn::resize_bilinear_s8_part_avx2(cpu, shape, x, r, o, s)
+        )
+    }
+
+    pub(crate) fn pixel_shuffle(&self, shape: &PixelShuffleShape, x: &[i8], out: &mut [i8]) -> Result<(), KernelError> {
+        let f = shape.factor;
+        let rows = shape.in_h.saturating_mul(f);
+        let row = shape.in_w.saturating_mul(f).saturating_mul(shape.in_c / (f * f).max(1));
+        let c = cut(
+            self.workers,
+            rows,
+            row,
+            rows.saturating_mul(row).saturating_mul(ELEMENT_WORK),
+        );
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| pixel_shuffle_s8_part(shape, x, r, o, s),
+            |cpu| xn::pixel_shuffle_s8_part_avx2(cpu, shape, x, r, o, s)
+        )
+    }
+
+    pub(crate) fn convex_upsample(
+        &self,
+        shape: &ConvexUpsampleShape,
+        p: &ConvexUpsampleParams<'_>,
+        mask: &[i8],
+        inv: &[i16],
+        out: &mut [i16],
+    ) -> Result<(), KernelError> {
+        let rows = shape.height.saturating_mul(shape.factor);
+        let row = shape.width.saturating_mul(shape.factor);
+        let c = cut(
+            self.workers,
+            rows,
+            row,
+            rows.saturating_mul(row).saturating_mul(9 * ELEMENT_WORK),
+        );
+        bind!(
+            self.kernels,
+            self.workers,
+            self.scratch,
+            c,
+            out,
+            |r, o, s| convex_upsample_s16_part(shape, p, mask, inv, r, o, s),
+            |cpu| xn::convex_upsample_s16_part_avx2(cpu, shape, p, mask, inv, r, o, s)
+        )
     }
 }

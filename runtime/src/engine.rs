@@ -8,20 +8,19 @@ use crate::dispatch::{self, ScratchSlots};
 use crate::geometry::Intrinsics;
 use crate::kernels::path::Kernels;
 use crate::kernels::reference::attention::{
-    convex_upsample_s16, AttentionApplyParams, AttentionMatrixParams, AttentionShape, ConvexUpsampleParams,
-    ConvexUpsampleShape, WindowAttentionParams, WindowAttentionShape, CONVEX_EXP_LEN,
+    AttentionApplyParams, AttentionMatrixParams, AttentionShape, ConvexUpsampleParams, ConvexUpsampleShape,
+    WindowAttentionParams, WindowAttentionShape, CONVEX_EXP_LEN,
 };
-use crate::kernels::reference::gru::{add_s16, gru_update_q15, lut_s8_to_s16, mul_q15, AddS16Params};
+use crate::kernels::reference::gru::AddS16Params;
 use crate::kernels::reference::pose::{
     add_pose, inverse_depth_to_output, pose_mean_s8, pose_to_map_s8, GridShape, InverseDepthParams, PoseMapParams,
 };
-use crate::kernels::reference::warp::{squared_diff_mean_s8, warp_s8, SquaredDiffMeanParams, WarpParams, WarpShape};
+use crate::kernels::reference::warp::{SquaredDiffMeanParams, WarpParams, WarpShape};
 use crate::kernels::reference::PackedConv2dParams;
 use crate::kernels::reference::{
-    adaptive_avg_pool_s8, add_s8, concat_channels_s8, crop_s8, group_norm_s8, layer_norm_s8, lut_s8, max_pool_s8,
-    pad_bottom_right_s8, pixel_shuffle_s8, requantize_s16_s8, requantize_s8_s8, resize_bilinear_s8, slice_channels_s8,
-    AddParams, ConcatInput, ConcatShape, CropShape, GroupNormShape, LayerNormShape, MaxPoolShape, NormChannel,
-    NormParams, PadShape, PixelShuffleShape, RequantS16S8Params, RequantS8Params, ResampleShape, SliceShape,
+    adaptive_avg_pool_s8, crop_s8, group_norm_s8, max_pool_s8, pad_bottom_right_s8, AddParams, ConcatInput,
+    ConcatShape, CropShape, GroupNormShape, LayerNormShape, MaxPoolShape, NormChannel, NormParams, PadShape,
+    PixelShuffleShape, RequantS16S8Params, RequantS8Params, ResampleShape, SliceShape,
 };
 use crate::kernels::{ElementwiseShape, KernelError, OutputRange, Padding};
 use crate::model::{Error, Model};
@@ -306,6 +305,11 @@ impl Engine {
         // SAFETY: slot 0 is borrowed only here and by the dispatch functions below, which take
         // `slots` themselves and run after this borrow's last use in their arm.
         let scratch = unsafe { slots.slot(0) };
+        let mem = dispatch::Memory {
+            kernels: &options.kernels,
+            workers: options.workers,
+            scratch: slots,
+        };
         let view = model.view();
         let desc = |t: u32| model.tensor(t);
         // SAFETY (for `inp` and `outp` below): `Model::parse` checked that every operand is inside
@@ -400,7 +404,7 @@ impl Engine {
                     out_w: y.w as usize,
                 };
                 if matches!(o, Op::ResizeBilinear { .. }) {
-                    resize_bilinear_s8(&shape, inp(&i), out8(&y), scratch).map_err(kerr)?;
+                    mem.resize_bilinear(&shape, inp(&i), out8(&y)).map_err(kerr)?;
                 } else {
                     adaptive_avg_pool_s8(&shape, inp(&i), out8(&y), scratch).map_err(kerr)?;
                 }
@@ -413,7 +417,7 @@ impl Engine {
                     in_c: i.c as usize,
                     factor: *factor as usize,
                 };
-                pixel_shuffle_s8(&shape, inp(&i), out8(&y), scratch).map_err(kerr)?;
+                mem.pixel_shuffle(&shape, inp(&i), out8(&y)).map_err(kerr)?;
             }
             Op::GroupNorm { .. } | Op::LayerNorm { .. } => {
                 let (input, output, eps, channels, relu) = match o {
@@ -464,7 +468,7 @@ impl Engine {
                         tokens: i.h as usize * i.w as usize,
                         channels: i.c as usize,
                     };
-                    layer_norm_s8(&shape, &params, inp(&i), out8(&y), scratch).map_err(kerr)?;
+                    mem.layer_norm(&shape, &params, inp(&i), out8(&y)).map_err(kerr)?;
                 }
             }
             Op::LutS8 { input, output, table } => {
@@ -474,7 +478,7 @@ impl Engine {
                     .map_err(item)?
                     .try_into()
                     .map_err(|_| Error::Param(op))?;
-                lut_s8(&ew(&i), t, inp(&i), out8(&y), scratch).map_err(kerr)?;
+                mem.lut_s8(&ew(&i), t, inp(&i), out8(&y)).map_err(kerr)?;
             }
             Op::LutS8ToS16 { input, output, table } => {
                 let (i, y) = (desc(*input)?, desc(*output)?);
@@ -483,7 +487,7 @@ impl Engine {
                     .map_err(item)?
                     .try_into()
                     .map_err(|_| Error::Param(op))?;
-                lut_s8_to_s16(&ew(&i), t, inp(&i), out16(&y), scratch).map_err(kerr)?;
+                mem.lut_s8_to_s16(&ew(&i), t, inp(&i), out16(&y)).map_err(kerr)?;
             }
             Op::RequantS8 {
                 input,
@@ -496,7 +500,7 @@ impl Engine {
                     output_zero_point: y.zero_point,
                     multiplier: *multiplier,
                 };
-                requantize_s8_s8(&ew(&i), &p, inp(&i), out8(&y), scratch).map_err(kerr)?;
+                mem.requant_s8(&ew(&i), &p, inp(&i), out8(&y)).map_err(kerr)?;
             }
             Op::RequantS16S8 {
                 input,
@@ -508,7 +512,7 @@ impl Engine {
                     output_zero_point: y.zero_point,
                     multiplier: *multiplier,
                 };
-                requantize_s16_s8(&ew(&i), &p, inp16(&i), out8(&y), scratch).map_err(kerr)?;
+                mem.requant_s16_s8(&ew(&i), &p, inp16(&i), out8(&y)).map_err(kerr)?;
             }
             Op::Pad { input, output } => {
                 let (i, y) = (desc(*input)?, desc(*output)?);
@@ -553,7 +557,7 @@ impl Engine {
                     output_zero_point: y.zero_point,
                     multiplier: m,
                 });
-                slice_channels_s8(&shape, rq.as_ref(), inp(&i), out8(&y), scratch).map_err(kerr)?;
+                mem.slice(&shape, rq.as_ref(), inp(&i), out8(&y)).map_err(kerr)?;
             }
             Op::Concat { output, inputs } => {
                 let y = desc(*output)?;
@@ -578,7 +582,8 @@ impl Engine {
                     h: y.h as usize,
                     w: y.w as usize,
                 };
-                concat_channels_s8(&shape, &ins[..inputs.len()], out8(&y), scratch).map_err(kerr)?;
+                mem.concat(&shape, &ins[..inputs.len()], y.c as usize, out8(&y))
+                    .map_err(kerr)?;
             }
             Op::AddS8 {
                 a,
@@ -601,7 +606,7 @@ impl Engine {
                     output_multiplier: *multiplier_out,
                     range: range_of(*relu, y.zero_point),
                 };
-                add_s8(&ew(&y), &p, inp(&x), inp(&z), out8(&y), scratch).map_err(kerr)?;
+                mem.add_s8(&ew(&y), &p, inp(&x), inp(&z), out8(&y)).map_err(kerr)?;
             }
             Op::AddS16 {
                 a,
@@ -615,7 +620,8 @@ impl Engine {
                     multiplier_a: *multiplier_a,
                     multiplier_b: *multiplier_b,
                 };
-                add_s16(&ew(&y), &p, inp16(&x), inp16(&z), out16(&y), scratch).map_err(kerr)?;
+                mem.add_s16(&ew(&y), &p, inp16(&x), inp16(&z), out16(&y))
+                    .map_err(kerr)?;
             }
             Op::AddPose { a, b, output } => {
                 let (x, z, y) = (desc(*a)?, desc(*b)?, desc(*output)?);
@@ -631,11 +637,12 @@ impl Engine {
             }
             Op::MulQ15 { a, b, output } => {
                 let (x, z, y) = (desc(*a)?, desc(*b)?, desc(*output)?);
-                mul_q15(&ew(&y), inp16(&x), inp16(&z), out16(&y), scratch).map_err(kerr)?;
+                mem.mul_q15(&ew(&y), inp16(&x), inp16(&z), out16(&y)).map_err(kerr)?;
             }
             Op::GruUpdate { h, z, q, output } => {
                 let (a, b, c, y) = (desc(*h)?, desc(*z)?, desc(*q)?, desc(*output)?);
-                gru_update_q15(&ew(&y), inp16(&a), inp16(&b), inp16(&c), out16(&y), scratch).map_err(kerr)?;
+                mem.gru_update(&ew(&y), inp16(&a), inp16(&b), inp16(&c), out16(&y))
+                    .map_err(kerr)?;
             }
             Op::WindowAttention {
                 qk,
@@ -721,7 +728,8 @@ impl Engine {
                 let ks: &[f32; 4] = ks.try_into().map_err(|_| Error::Param(op))?;
                 let shape = WarpShape::new(f.h as usize, f.w as usize, f.c as usize);
                 let params = WarpParams::new(f.zero_point, *inverse_depth_scale, *stride);
-                warp_s8(&shape, &params, inp(&f), inp16(&d), ps, ks, out8(&y), scratch).map_err(kerr)?;
+                mem.warp(&shape, &params, inp(&f), inp16(&d), ps, ks, out8(&y))
+                    .map_err(kerr)?;
             }
             Op::SquaredDiffMean {
                 reference,
@@ -739,7 +747,8 @@ impl Engine {
                     multiplier: *multiplier,
                     output_zero_point: y.zero_point,
                 };
-                squared_diff_mean_s8(&shape, &p, inp(&r), &ws[..warped.len()], out8(&y), scratch).map_err(kerr)?;
+                mem.squared_diff_mean(&shape, &p, inp(&r), &ws[..warped.len()], y.c as usize, out8(&y))
+                    .map_err(kerr)?;
             }
             Op::AttentionMatrix {
                 q,
@@ -811,7 +820,8 @@ impl Engine {
                 let exp_table: &[u32; CONVEX_EXP_LEN] = t.try_into().map_err(|_| Error::Param(op))?;
                 let shape = ConvexUpsampleShape::new(d.h as usize, d.w as usize, *factor as usize);
                 let p = ConvexUpsampleParams { exp_table };
-                convex_upsample_s16(&shape, &p, inp(&m), inp16(&d), out16(&y), scratch).map_err(kerr)?;
+                mem.convex_upsample(&shape, &p, inp(&m), inp16(&d), out16(&y))
+                    .map_err(kerr)?;
             }
             Op::DepthOutput { input, scale } => {
                 let d = desc(*input)?;

@@ -21,9 +21,10 @@
 //! are checked to be below 1 (a valid multiplier with `shift ≤ 0`), so rounding cannot increase the
 //! magnitude: `|a'| ≤ 255 · 2^22`, and `|a' + b'| ≤ 255 · 2^23 < 2^31` fits an i32.
 
-use crate::kernels::{
-    check_len, check_scratch, check_zero_point, Buffer, ElementwiseShape, KernelError, Operand, OutputRange,
-};
+use core::ops::Range;
+
+use crate::kernels::reference::lut::check_elementwise_part;
+use crate::kernels::{check_zero_point, Buffer, ElementwiseShape, KernelError, Operand, OutputRange};
 use crate::quant::{requantize, scale_rounded, Multiplier, MultiplierError};
 
 /// Largest accepted [`AddParams::left_shift`].
@@ -130,6 +131,8 @@ pub fn scratch_bytes(_shape: &ElementwiseShape) -> usize {
 
 /// Elementwise `out = a + b` in real terms: see the [module documentation](self) for the exact
 /// arithmetic. `a`, `b` and `output` hold `shape.len` elements each.
+///
+/// The same as [`add_s8_part`] on all elements (the part `0..shape.len`).
 pub fn add_s8(
     shape: &ElementwiseShape,
     params: &AddParams,
@@ -138,14 +141,54 @@ pub fn add_s8(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    shape.check()?;
-    check_len(Buffer::Input, shape.len, a.len())?;
-    check_len(Buffer::InputB, shape.len, b.len())?;
-    check_len(Buffer::Output, shape.len, output.len())?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    params.check()?;
+    add_s8_part(shape, params, a, b, 0..shape.len, output, scratch)
+}
+
+/// The checks of [`add_s8_part`] (and of every implementation of it), in its order: those of
+/// every elementwise part, then the parameters ([`AddParams::check`]).
+pub(crate) fn check_add_s8_part(
+    shape: &ElementwiseShape,
+    params: &AddParams,
+    a: &[i8],
+    b: &[i8],
+    range: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
+    check_elementwise_part(
+        shape,
+        &[(Buffer::Input, a.len()), (Buffer::InputB, b.len())],
+        range,
+        out_len,
+        scratch,
+    )?;
+    params.check()
+}
+
+/// Elements `range` of [`add_s8`]'s output into `out_part` (`range.len()` elements), `a` and `b`
+/// the whole inputs: the bytes `add_s8` writes to `output[range]`. All arguments are checked
+/// first ([`KernelError::PartRange`] for a part outside `0..shape.len`; an empty part writes
+/// nothing).
+pub fn add_s8_part(
+    shape: &ElementwiseShape,
+    params: &AddParams,
+    a: &[i8],
+    b: &[i8],
+    range: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_add_s8_part(
+        shape,
+        params,
+        a,
+        b,
+        &range,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
     let p = params;
-    for ((out, &x), &y) in output.iter_mut().zip(a).zip(b) {
+    for ((out, &x), &y) in out_part.iter_mut().zip(&a[range.clone()]).zip(&b[range]) {
         let xa = (x as i32 - p.input_zero_point) << p.left_shift;
         let yb = (y as i32 - p.input_b_zero_point) << p.left_shift;
         // Both fit i32 (module documentation): the casts are exact.

@@ -820,6 +820,8 @@ pub fn convex_upsample_scratch_bytes(_shape: &ConvexUpsampleShape) -> usize {
 /// Convex ×f upsampling of an int16 inverse depth: see the [module documentation](self). `mask` is
 /// `[h][w][9f²]`, `inv` is `[h][w]`, `output` is `[f·h][f·w]` (same scale as `inv`). All arguments
 /// are checked before any output is written.
+///
+/// The same as [`convex_upsample_s16_part`] on all `f · h` output rows.
 pub fn convex_upsample_s16(
     shape: &ConvexUpsampleShape,
     params: &ConvexUpsampleParams<'_>,
@@ -828,18 +830,63 @@ pub fn convex_upsample_s16(
     output: &mut [i16],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
+    let rows = shape.factor.saturating_mul(shape.height);
+    convex_upsample_s16_part(shape, params, mask, inv, 0..rows, output, scratch)
+}
+
+/// Checks every argument of a convex upsampling writing the output rows `rows` into a part of
+/// `out_len` values, with `scratch = (required, passed)` bytes: the checks of
+/// [`convex_upsample_s16_part`], in its order, shared by every implementation.
+pub(crate) fn check_convex_upsample(
+    shape: &ConvexUpsampleShape,
+    params: &ConvexUpsampleParams<'_>,
+    mask_len: usize,
+    inv_len: usize,
+    rows: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
     shape.check()?;
-    check_len(Buffer::Input, shape.mask_len()?, mask.len())?;
+    check_len(Buffer::Input, shape.mask_len()?, mask_len)?;
     check_len(
         Buffer::InputB,
         checked_len(Buffer::InputB, &[shape.height, shape.width])?,
-        inv.len(),
+        inv_len,
     )?;
-    check_len(Buffer::Output, shape.output_len()?, output.len())?;
-    check_scratch(convex_upsample_scratch_bytes(shape), scratch.len())?;
+    shape.output_len()?;
+    // f·h and f·w divide the output length (which fits), so they and the part's length fit.
+    check_part(rows, shape.factor * shape.height)?;
+    check_len(Buffer::Output, rows.len() * shape.factor * shape.width, out_len)?;
+    check_scratch(scratch.0, scratch.1)?;
     if params.exp_table[0] == 0 {
         return Err(KernelError::InvalidExpTable);
     }
+    Ok(())
+}
+
+/// Output rows `rows` (`rows.end ≤ f · h`) of [`convex_upsample_s16`]: the values it writes to
+/// `output[rows.start · f·w .. rows.end · f·w]`, written to `out_part` (exactly `rows.len() · f·w`
+/// values), with the same arithmetic per value. `mask` and `inv` are the whole inputs. All
+/// arguments are checked before `out_part` is written; an empty part is accepted; a part outside
+/// `0..f · h` is [`KernelError::PartRange`].
+pub fn convex_upsample_s16_part(
+    shape: &ConvexUpsampleShape,
+    params: &ConvexUpsampleParams<'_>,
+    mask: &[i8],
+    inv: &[i16],
+    rows: Range<usize>,
+    out_part: &mut [i16],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_convex_upsample(
+        shape,
+        params,
+        mask.len(),
+        inv.len(),
+        &rows,
+        out_part.len(),
+        (convex_upsample_scratch_bytes(shape), scratch.len()),
+    )?;
 
     let ConvexUpsampleShape {
         height,
@@ -849,7 +896,8 @@ pub fn convex_upsample_s16(
     let mc = CONVEX_TAPS * f * f;
     let table = params.exp_table;
     let out_w = f * width;
-    for y in 0..height {
+    for (oy, out_row) in rows.zip(out_part.chunks_exact_mut(out_w)) {
+        let (y, a) = (oy / f, oy % f);
         for x in 0..width {
             let mut taps = [0i64; CONVEX_TAPS];
             for (k, t) in taps.iter_mut().enumerate() {
@@ -859,20 +907,18 @@ pub fn convex_upsample_s16(
                 }
             }
             let m = &mask[(y * width + x) * mc..][..mc];
-            for a in 0..f {
-                for b in 0..f {
-                    let code = |k: usize| m[k * f * f + a * f + b] as i32;
-                    let max = (0..CONVEX_TAPS).map(code).fold(i32::MIN, i32::max);
-                    let (mut num, mut den) = (0i64, 0i64);
-                    for (k, &t) in taps.iter().enumerate() {
-                        let e = table[(max - code(k)) as usize] as i64;
-                        num += e * t;
-                        den += e;
-                    }
-                    // den ≥ E[0] > 0; the quotient lies between the smallest and largest tap.
-                    let val = (2 * num + den).div_euclid(2 * den);
-                    output[(f * y + a) * out_w + f * x + b] = val.clamp(i16::MIN as i64, i16::MAX as i64) as i16;
+            for b in 0..f {
+                let code = |k: usize| m[k * f * f + a * f + b] as i32;
+                let max = (0..CONVEX_TAPS).map(code).fold(i32::MIN, i32::max);
+                let (mut num, mut den) = (0i64, 0i64);
+                for (k, &t) in taps.iter().enumerate() {
+                    let e = table[(max - code(k)) as usize] as i64;
+                    num += e * t;
+                    den += e;
                 }
+                // den ≥ E[0] > 0; the quotient lies between the smallest and largest tap.
+                let val = (2 * num + den).div_euclid(2 * den);
+                out_row[f * x + b] = val.clamp(i16::MIN as i64, i16::MAX as i64) as i16;
             }
         }
     }

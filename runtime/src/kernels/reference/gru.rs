@@ -23,8 +23,10 @@
 //! `|z·(q − h)| + 2^14 ≤ 32768·65535 + 16384 = 2 147 467 264 < 2^31 − 1`. [`scale_rounded`] is exact
 //! for every int16 input and valid multiplier (`|a·m| < 2^46`), and the i64 sum cannot overflow.
 
-use crate::kernels::reference::lut::LUT_S8_LEN;
-use crate::kernels::{check_len, check_scratch, Buffer, ElementwiseShape, KernelError, Operand};
+use core::ops::Range;
+
+use crate::kernels::reference::lut::{check_elementwise_part, LUT_S8_LEN};
+use crate::kernels::{Buffer, ElementwiseShape, KernelError, Operand};
 use crate::quant::{scale_rounded, Multiplier, MultiplierError};
 
 /// The Q15 code of `real = 1.0` (one past `i16::MAX`).
@@ -58,6 +60,8 @@ pub fn gru_update_q15_one(h: i16, z: i16, q: i16) -> i16 {
 }
 
 /// Elementwise Q15 product `output[i] = mul_q15_one(a[i], b[i])` (e.g. the reset gate `r·h`).
+///
+/// The same as [`mul_q15_part`] on all elements (the part `0..shape.len`).
 pub fn mul_q15(
     shape: &ElementwiseShape,
     a: &[i16],
@@ -65,12 +69,48 @@ pub fn mul_q15(
     output: &mut [i16],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    shape.check()?;
-    check_len(Buffer::Input, shape.len, a.len())?;
-    check_len(Buffer::InputB, shape.len, b.len())?;
-    check_len(Buffer::Output, shape.len, output.len())?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    for ((o, &x), &y) in output.iter_mut().zip(a).zip(b) {
+    mul_q15_part(shape, a, b, 0..shape.len, output, scratch)
+}
+
+/// The checks of [`mul_q15_part`] (and of every implementation of it), in its order.
+pub(crate) fn check_mul_q15_part(
+    shape: &ElementwiseShape,
+    a: &[i16],
+    b: &[i16],
+    range: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
+    check_elementwise_part(
+        shape,
+        &[(Buffer::Input, a.len()), (Buffer::InputB, b.len())],
+        range,
+        out_len,
+        scratch,
+    )
+}
+
+/// Elements `range` of [`mul_q15`]'s output into `out_part` (`range.len()` elements), `a` and `b`
+/// the whole inputs: the values `mul_q15` writes to `output[range]`. All arguments are checked
+/// first ([`KernelError::PartRange`] for a part outside `0..shape.len`; an empty part writes
+/// nothing).
+pub fn mul_q15_part(
+    shape: &ElementwiseShape,
+    a: &[i16],
+    b: &[i16],
+    range: Range<usize>,
+    out_part: &mut [i16],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_mul_q15_part(
+        shape,
+        a,
+        b,
+        &range,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
+    for ((o, &x), &y) in out_part.iter_mut().zip(&a[range.clone()]).zip(&b[range]) {
         *o = mul_q15_one(x, y);
     }
     Ok(())
@@ -78,6 +118,8 @@ pub fn mul_q15(
 
 /// Elementwise GRU update `output[i] = gru_update_q15_one(h[i], z[i], q[i])`: state `h` (input),
 /// update gate `z` (second input), candidate `q` (third input), all Q15.
+///
+/// The same as [`gru_update_q15_part`] on all elements (the part `0..shape.len`).
 pub fn gru_update_q15(
     shape: &ElementwiseShape,
     h: &[i16],
@@ -86,13 +128,52 @@ pub fn gru_update_q15(
     output: &mut [i16],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    shape.check()?;
-    check_len(Buffer::Input, shape.len, h.len())?;
-    check_len(Buffer::InputB, shape.len, z.len())?;
-    check_len(Buffer::InputC, shape.len, q.len())?;
-    check_len(Buffer::Output, shape.len, output.len())?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    for (((o, &hv), &zv), &qv) in output.iter_mut().zip(h).zip(z).zip(q) {
+    gru_update_q15_part(shape, h, z, q, 0..shape.len, output, scratch)
+}
+
+/// The checks of [`gru_update_q15_part`] (and of every implementation of it), in its order.
+pub(crate) fn check_gru_update_q15_part(
+    shape: &ElementwiseShape,
+    (h, z, q): (&[i16], &[i16], &[i16]),
+    range: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
+    check_elementwise_part(
+        shape,
+        &[
+            (Buffer::Input, h.len()),
+            (Buffer::InputB, z.len()),
+            (Buffer::InputC, q.len()),
+        ],
+        range,
+        out_len,
+        scratch,
+    )
+}
+
+/// Elements `range` of [`gru_update_q15`]'s output into `out_part` (`range.len()` elements), `h`,
+/// `z` and `q` the whole inputs: the values `gru_update_q15` writes to `output[range]`. All
+/// arguments are checked first ([`KernelError::PartRange`] for a part outside `0..shape.len`; an
+/// empty part writes nothing).
+pub fn gru_update_q15_part(
+    shape: &ElementwiseShape,
+    h: &[i16],
+    z: &[i16],
+    q: &[i16],
+    range: Range<usize>,
+    out_part: &mut [i16],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_gru_update_q15_part(
+        shape,
+        (h, z, q),
+        &range,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
+    let (h, z, q) = (&h[range.clone()], &z[range.clone()], &q[range]);
+    for (((o, &hv), &zv), &qv) in out_part.iter_mut().zip(h).zip(z).zip(q) {
         *o = gru_update_q15_one(hv, zv, qv);
     }
     Ok(())
@@ -122,6 +203,8 @@ pub fn build_lut_s8_to_s16(f: impl Fn(f64) -> f64, s_in: f64, z_in: i32, s_out: 
 
 /// `output[i] = table[input[i] + 128]`: int8 → Q15 (or symmetric int16) through a 256-entry table
 /// ([`build_lut_s8_to_s16`]).
+///
+/// The same as [`lut_s8_to_s16_part`] on all elements (the part `0..shape.len`).
 pub fn lut_s8_to_s16(
     shape: &ElementwiseShape,
     table: &[i16; LUT_S8_LEN],
@@ -129,11 +212,40 @@ pub fn lut_s8_to_s16(
     output: &mut [i16],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    shape.check()?;
-    check_len(Buffer::Input, shape.len, input.len())?;
-    check_len(Buffer::Output, shape.len, output.len())?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    for (o, &x) in output.iter_mut().zip(input) {
+    lut_s8_to_s16_part(shape, table, input, 0..shape.len, output, scratch)
+}
+
+/// The checks of [`lut_s8_to_s16_part`] (and of every implementation of it), in its order.
+pub(crate) fn check_lut_s8_to_s16_part(
+    shape: &ElementwiseShape,
+    input: &[i8],
+    range: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
+    check_elementwise_part(shape, &[(Buffer::Input, input.len())], range, out_len, scratch)
+}
+
+/// Elements `range` of [`lut_s8_to_s16`]'s output into `out_part` (`range.len()` elements),
+/// `input` the whole input: the values `lut_s8_to_s16` writes to `output[range]`. All arguments
+/// are checked first ([`KernelError::PartRange`] for a part outside `0..shape.len`; an empty part
+/// writes nothing).
+pub fn lut_s8_to_s16_part(
+    shape: &ElementwiseShape,
+    table: &[i16; LUT_S8_LEN],
+    input: &[i8],
+    range: Range<usize>,
+    out_part: &mut [i16],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_lut_s8_to_s16_part(
+        shape,
+        input,
+        &range,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
+    for (o, &x) in out_part.iter_mut().zip(&input[range]) {
         *o = table[(x as i32 + 128) as usize];
     }
     Ok(())
@@ -186,6 +298,8 @@ impl AddS16Params {
 
 /// Elementwise int16 add with rescaling, `output[i] = params.apply(a[i], b[i])` (e.g. inverse
 /// depth += a tanh step).
+///
+/// The same as [`add_s16_part`] on all elements (the part `0..shape.len`).
 pub fn add_s16(
     shape: &ElementwiseShape,
     params: &AddS16Params,
@@ -194,13 +308,53 @@ pub fn add_s16(
     output: &mut [i16],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    shape.check()?;
-    check_len(Buffer::Input, shape.len, a.len())?;
-    check_len(Buffer::InputB, shape.len, b.len())?;
-    check_len(Buffer::Output, shape.len, output.len())?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    params.check()?;
-    for ((o, &x), &y) in output.iter_mut().zip(a).zip(b) {
+    add_s16_part(shape, params, a, b, 0..shape.len, output, scratch)
+}
+
+/// The checks of [`add_s16_part`] (and of every implementation of it), in its order: those of
+/// every elementwise part, then the parameters.
+pub(crate) fn check_add_s16_part(
+    shape: &ElementwiseShape,
+    params: &AddS16Params,
+    a: &[i16],
+    b: &[i16],
+    range: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
+    check_elementwise_part(
+        shape,
+        &[(Buffer::Input, a.len()), (Buffer::InputB, b.len())],
+        range,
+        out_len,
+        scratch,
+    )?;
+    params.check()
+}
+
+/// Elements `range` of [`add_s16`]'s output into `out_part` (`range.len()` elements), `a` and `b`
+/// the whole inputs: the values `add_s16` writes to `output[range]`. All arguments are checked
+/// first ([`KernelError::PartRange`] for a part outside `0..shape.len`; an empty part writes
+/// nothing).
+pub fn add_s16_part(
+    shape: &ElementwiseShape,
+    params: &AddS16Params,
+    a: &[i16],
+    b: &[i16],
+    range: Range<usize>,
+    out_part: &mut [i16],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_add_s16_part(
+        shape,
+        params,
+        a,
+        b,
+        &range,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
+    for ((o, &x), &y) in out_part.iter_mut().zip(&a[range.clone()]).zip(&b[range]) {
         *o = params.apply(x, y);
     }
     Ok(())

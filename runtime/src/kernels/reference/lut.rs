@@ -33,6 +33,9 @@
 //! `1/2 (node rounding) + 1/2 (interpolation rounding) + h² · max|f''| / (8 · s_out)` with
 //! `h = 128 · s_in` the node spacing in real units, plus the clamp where `f` leaves the int16 range.
 
+use core::ops::Range;
+
+use crate::kernels::reference::attention::check_part;
 use crate::kernels::{check_len, check_scratch, Buffer, ElementwiseShape, KernelError};
 
 /// Entries of an int8 table: one per input code.
@@ -47,6 +50,8 @@ pub fn scratch_bytes(_shape: &ElementwiseShape) -> usize {
 }
 
 /// `output[i] = table[input[i] + 128]`. `input` and `output` hold `shape.len` elements each.
+///
+/// The same as [`lut_s8_part`] on all elements (the part `0..shape.len`).
 pub fn lut_s8(
     shape: &ElementwiseShape,
     table: &[i8; LUT_S8_LEN],
@@ -54,11 +59,49 @@ pub fn lut_s8(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
+    lut_s8_part(shape, table, input, 0..shape.len, output, scratch)
+}
+
+/// The checks of every elementwise kernel computing the elements `range` of its output into a
+/// part of `out_len` elements, with `scratch = (required, passed)` bytes, in this order: the shape,
+/// the length of each input (`inputs`, in order), the part (inside `0..shape.len`, an empty part is
+/// accepted), the part's length and the scratch. A call of the full kernel is the part
+/// `0..shape.len`, for which these are the full kernel's checks in its order.
+pub(crate) fn check_elementwise_part(
+    shape: &ElementwiseShape,
+    inputs: &[(Buffer, usize)],
+    range: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
     shape.check()?;
-    check_len(Buffer::Input, shape.len, input.len())?;
-    check_len(Buffer::Output, shape.len, output.len())?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    for (out, &x) in output.iter_mut().zip(input) {
+    for &(buffer, len) in inputs {
+        check_len(buffer, shape.len, len)?;
+    }
+    check_part(range, shape.len)?;
+    check_len(Buffer::Output, range.len(), out_len)?;
+    check_scratch(scratch.0, scratch.1)
+}
+
+/// Elements `range` of [`lut_s8`]'s output into `out_part` (`range.len()` elements), `input` the
+/// whole input: the bytes `lut_s8` writes to `output[range]`. All arguments are checked first
+/// ([`KernelError::PartRange`] for a part outside `0..shape.len`; an empty part writes nothing).
+pub fn lut_s8_part(
+    shape: &ElementwiseShape,
+    table: &[i8; LUT_S8_LEN],
+    input: &[i8],
+    range: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_elementwise_part(
+        shape,
+        &[(Buffer::Input, input.len())],
+        &range,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
+    for (out, &x) in out_part.iter_mut().zip(&input[range]) {
         *out = table[(x as i32 + 128) as usize];
     }
     Ok(())

@@ -73,6 +73,10 @@
 //! Resize and adaptive pool dimensions are at most [`MAX_RESAMPLE_DIM`] (`2^24`), so every index
 //! product above fits a u64 with room to spare.
 
+use core::ops::Range;
+
+use crate::kernels::reference::attention::check_part;
+use crate::kernels::reference::lut::check_elementwise_part;
 use crate::kernels::{
     check_len, check_scratch, check_zero_point, checked_len, nonzero, Buffer, Dim, ElementwiseShape, KernelError,
     Operand, I8_MAX, I8_MIN,
@@ -221,6 +225,8 @@ impl RequantS8S16Params {
 
 /// int8 → int8 with another scale and zero point (see the [module documentation](self)).
 /// `input` and `output` hold `shape.len` elements each.
+///
+/// The same as [`requantize_s8_s8_part`] on all elements (the part `0..shape.len`).
 pub fn requantize_s8_s8(
     shape: &ElementwiseShape,
     params: &RequantS8Params,
@@ -228,12 +234,44 @@ pub fn requantize_s8_s8(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    shape.check()?;
-    check_len(Buffer::Input, shape.len, input.len())?;
-    check_len(Buffer::Output, shape.len, output.len())?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    params.check()?;
-    for (o, &x) in output.iter_mut().zip(input) {
+    requantize_s8_s8_part(shape, params, input, 0..shape.len, output, scratch)
+}
+
+/// The checks of [`requantize_s8_s8_part`] (and of every implementation of it), in its order:
+/// those of every elementwise part, then the parameters.
+pub(crate) fn check_requantize_s8_s8_part(
+    shape: &ElementwiseShape,
+    params: &RequantS8Params,
+    input_len: usize,
+    range: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
+    check_elementwise_part(shape, &[(Buffer::Input, input_len)], range, out_len, scratch)?;
+    params.check()
+}
+
+/// Elements `range` of [`requantize_s8_s8`]'s output into `out_part` (`range.len()` elements),
+/// `input` the whole input: the bytes `requantize_s8_s8` writes to `output[range]`. All arguments
+/// are checked first ([`KernelError::PartRange`] for a part outside `0..shape.len`; an empty part
+/// writes nothing).
+pub fn requantize_s8_s8_part(
+    shape: &ElementwiseShape,
+    params: &RequantS8Params,
+    input: &[i8],
+    range: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_requantize_s8_s8_part(
+        shape,
+        params,
+        input.len(),
+        &range,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
+    for (o, &x) in out_part.iter_mut().zip(&input[range]) {
         *o = params.apply(x);
     }
     Ok(())
@@ -241,6 +279,8 @@ pub fn requantize_s8_s8(
 
 /// int16 (symmetric or Q15) → int8 (see the [module documentation](self)). `input` and `output`
 /// hold `shape.len` elements each.
+///
+/// The same as [`requantize_s16_s8_part`] on all elements (the part `0..shape.len`).
 pub fn requantize_s16_s8(
     shape: &ElementwiseShape,
     params: &RequantS16S8Params,
@@ -248,12 +288,44 @@ pub fn requantize_s16_s8(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    shape.check()?;
-    check_len(Buffer::Input, shape.len, input.len())?;
-    check_len(Buffer::Output, shape.len, output.len())?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    params.check()?;
-    for (o, &x) in output.iter_mut().zip(input) {
+    requantize_s16_s8_part(shape, params, input, 0..shape.len, output, scratch)
+}
+
+/// The checks of [`requantize_s16_s8_part`] (and of every implementation of it), in its order:
+/// those of every elementwise part, then the parameters.
+pub(crate) fn check_requantize_s16_s8_part(
+    shape: &ElementwiseShape,
+    params: &RequantS16S8Params,
+    input_len: usize,
+    range: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
+    check_elementwise_part(shape, &[(Buffer::Input, input_len)], range, out_len, scratch)?;
+    params.check()
+}
+
+/// Elements `range` of [`requantize_s16_s8`]'s output into `out_part` (`range.len()` elements),
+/// `input` the whole input: the bytes `requantize_s16_s8` writes to `output[range]`. All arguments
+/// are checked first ([`KernelError::PartRange`] for a part outside `0..shape.len`; an empty part
+/// writes nothing).
+pub fn requantize_s16_s8_part(
+    shape: &ElementwiseShape,
+    params: &RequantS16S8Params,
+    input: &[i16],
+    range: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_requantize_s16_s8_part(
+        shape,
+        params,
+        input.len(),
+        &range,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
+    for (o, &x) in out_part.iter_mut().zip(&input[range]) {
         *o = requantize(x as i32, params.multiplier, params.output_zero_point, I8_MIN, I8_MAX) as i8;
     }
     Ok(())
@@ -306,12 +378,29 @@ pub struct ConcatInput<'a> {
 /// Concatenation along C of NHWC inputs: `output` is `[h][w][Σ channels]`, input `k` filling the
 /// channels after those of inputs `0..k`. Each input is copied or requantized (see
 /// [`ConcatInput::requant`]).
+///
+/// The same as [`concat_channels_s8_part`] on all pixels (the part `0..h·w`).
 pub fn concat_channels_s8(
     shape: &ConcatShape,
     inputs: &[ConcatInput<'_>],
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
+    // `h · w` is checked again (with the same error) by the part; here it only names the part.
+    let pixels = shape.h.checked_mul(shape.w).unwrap_or(0);
+    concat_channels_s8_part(shape, inputs, 0..pixels, output, scratch)
+}
+
+/// The checks of [`concat_channels_s8_part`] (and of every implementation of it), in its order:
+/// those of [`concat_channels_s8`], the part (pixels inside `0..h·w`) checked just before the
+/// output length, which is `pixels.len() · Σ channels`. Returns the output channels `Σ channels`.
+pub(crate) fn check_concat_part(
+    shape: &ConcatShape,
+    inputs: &[ConcatInput<'_>],
+    pixels_part: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<usize, KernelError> {
     nonzero(shape.h, Dim::InputHeight)?;
     nonzero(shape.w, Dim::InputWidth)?;
     let pixels = checked_len(Buffer::Output, &[shape.h, shape.w])?;
@@ -331,13 +420,33 @@ pub fn concat_channels_s8(
             .ok_or(KernelError::LengthOverflow(Buffer::Output))?;
     }
     nonzero(out_c, Dim::OutputChannels)?;
-    check_len(
-        Buffer::Output,
-        checked_len(Buffer::Output, &[pixels, out_c])?,
-        output.len(),
+    checked_len(Buffer::Output, &[pixels, out_c])?;
+    check_part(pixels_part, pixels)?;
+    // At most `pixels · out_c`, which fits (checked above).
+    check_len(Buffer::Output, pixels_part.len() * out_c, out_len)?;
+    check_scratch(scratch.0, scratch.1)?;
+    Ok(out_c)
+}
+
+/// Pixels `pixels` (flat `y · w + x`) of [`concat_channels_s8`]'s output into `out_part`
+/// (`pixels.len() · Σ channels` codes), the inputs whole: the bytes `concat_channels_s8` writes to
+/// `output[pixels.start · Σ channels .. pixels.end · Σ channels]`. All arguments are checked first
+/// ([`KernelError::PartRange`] for a part outside `0..h·w`; an empty part writes nothing).
+pub fn concat_channels_s8_part(
+    shape: &ConcatShape,
+    inputs: &[ConcatInput<'_>],
+    pixels: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let out_c = check_concat_part(
+        shape,
+        inputs,
+        &pixels,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
     )?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    for (p, out_pixel) in output.chunks_exact_mut(out_c).enumerate() {
+    for (p, out_pixel) in pixels.zip(out_part.chunks_exact_mut(out_c)) {
         let mut offset = 0;
         for input in inputs {
             let c = input.channels;
@@ -375,12 +484,30 @@ pub struct SliceShape {
 
 /// Channel slice: `output[p][c] = input[p][start + c]` for `c < len`, copied (`requant = None`) or
 /// requantized ([`RequantS8Params::apply`]). `output` is `[in_h][in_w][len]`.
+///
+/// The same as [`slice_channels_s8_part`] on all pixels (the part `0..in_h·in_w`).
 pub fn slice_channels_s8(
     shape: &SliceShape,
     requant: Option<&RequantS8Params>,
     input: &[i8],
     output: &mut [i8],
     scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    // `in_h · in_w` is checked (with the same errors) by the part; here it only names the part.
+    let pixels = shape.in_h.checked_mul(shape.in_w).unwrap_or(0);
+    slice_channels_s8_part(shape, requant, input, 0..pixels, output, scratch)
+}
+
+/// The checks of [`slice_channels_s8_part`] (and of every implementation of it), in its order:
+/// those of [`slice_channels_s8`], the part (pixels inside `0..in_h·in_w`) checked just before the
+/// output length, which is `pixels.len() · len`.
+pub(crate) fn check_slice_part(
+    shape: &SliceShape,
+    requant: Option<&RequantS8Params>,
+    input_len: usize,
+    pixels_part: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
 ) -> Result<(), KernelError> {
     let &SliceShape {
         in_h,
@@ -403,18 +530,44 @@ pub fn slice_channels_s8(
     check_len(
         Buffer::Input,
         checked_len(Buffer::Input, &[in_h, in_w, channels])?,
-        input.len(),
+        input_len,
     )?;
-    check_len(
-        Buffer::Output,
-        checked_len(Buffer::Output, &[in_h, in_w, len])?,
-        output.len(),
-    )?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
+    checked_len(Buffer::Output, &[in_h, in_w, len])?;
+    // `in_h · in_w · len` fits (checked above), so do `in_h · in_w` and `pixels_part.len() · len`.
+    check_part(pixels_part, in_h * in_w)?;
+    check_len(Buffer::Output, pixels_part.len() * len, out_len)?;
+    check_scratch(scratch.0, scratch.1)?;
     if let Some(r) = requant {
         r.check()?;
     }
-    for (out_pixel, in_pixel) in output.chunks_exact_mut(len).zip(input.chunks_exact(channels)) {
+    Ok(())
+}
+
+/// Pixels `pixels` (flat `y · in_w + x`) of [`slice_channels_s8`]'s output into `out_part`
+/// (`pixels.len() · len` codes), `input` whole: the bytes `slice_channels_s8` writes to
+/// `output[pixels.start · len .. pixels.end · len]`. All arguments are checked first
+/// ([`KernelError::PartRange`] for a part outside `0..in_h·in_w`; an empty part writes nothing).
+pub fn slice_channels_s8_part(
+    shape: &SliceShape,
+    requant: Option<&RequantS8Params>,
+    input: &[i8],
+    pixels: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_slice_part(
+        shape,
+        requant,
+        input.len(),
+        &pixels,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
+    let &SliceShape {
+        channels, start, len, ..
+    } = shape;
+    let in_pixels = &input[pixels.start * channels..pixels.end * channels];
+    for (out_pixel, in_pixel) in out_part.chunks_exact_mut(len).zip(in_pixels.chunks_exact(channels)) {
         let src = &in_pixel[start..][..len];
         match requant {
             None => out_pixel.copy_from_slice(src),
@@ -820,6 +973,134 @@ pub fn adaptive_avg_pool_s8(
                 }
                 // Between the smallest and largest code of the window (module documentation).
                 *o = (2 * sum + count).div_euclid(2 * count) as i8;
+            }
+        }
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Row parts of the pixel shuffle and the bilinear resize
+
+/// Checks every argument of a pixel shuffle writing the output rows `rows` into a part of
+/// `out_len` codes, with `scratch = (required, passed)` bytes: the checks of
+/// [`pixel_shuffle_s8_part`], in its order, shared by every implementation. Returns
+/// `(out_h, out_w, out_c)`.
+pub(crate) fn check_pixel_shuffle(
+    shape: &PixelShuffleShape,
+    input_len: usize,
+    rows: &core::ops::Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(usize, usize, usize), KernelError> {
+    let (out_h, out_w, out_c) = shape.output_dims()?;
+    check_len(
+        Buffer::Input,
+        checked_len(Buffer::Input, &[shape.in_h, shape.in_w, shape.in_c])?,
+        input_len,
+    )?;
+    // The whole output must fit a usize, as for the whole call.
+    checked_len(Buffer::Output, &[out_h, out_w, out_c])?;
+    crate::kernels::reference::attention::check_part(rows, out_h)?;
+    // rows.len() ≤ out_h, so the product fits.
+    check_len(Buffer::Output, rows.len() * out_w * out_c, out_len)?;
+    check_scratch(scratch.0, scratch.1)?;
+    Ok((out_h, out_w, out_c))
+}
+
+/// Output rows `rows` (`rows.end ≤ f · in_h`) of [`pixel_shuffle_s8`]: the codes it writes to
+/// `output[rows.start · f·in_w · C_out .. rows.end · f·in_w · C_out]`, written to `out_part`
+/// (exactly `rows.len() · f·in_w · C_out` codes). `input` is the whole input. All arguments are
+/// checked before `out_part` is written; an empty part is accepted; a part outside `0..f · in_h`
+/// is [`KernelError::PartRange`].
+pub fn pixel_shuffle_s8_part(
+    shape: &PixelShuffleShape,
+    input: &[i8],
+    rows: core::ops::Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let (_, out_w, out_c) = check_pixel_shuffle(
+        shape,
+        input.len(),
+        &rows,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
+    let &PixelShuffleShape {
+        in_w, in_c, factor: f, ..
+    } = shape;
+    for (oy, out_row) in rows.zip(out_part.chunks_exact_mut(out_w * out_c)) {
+        let (h, i) = (oy / f, oy % f);
+        for (ox, out_pixel) in out_row.chunks_exact_mut(out_c).enumerate() {
+            let (w, j) = (ox / f, ox % f);
+            let in_pixel = &input[(h * in_w + w) * in_c..][..in_c];
+            for (c, o) in out_pixel.iter_mut().enumerate() {
+                *o = in_pixel[(c * f + i) * f + j];
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Checks every argument of a bilinear resize writing the output rows `rows` into a part of
+/// `out_len` codes, with `scratch = (required, passed)` bytes: the checks of
+/// [`resize_bilinear_s8_part`], in its order, shared by every implementation.
+pub(crate) fn check_resize_bilinear(
+    shape: &ResampleShape,
+    input_len: usize,
+    rows: &core::ops::Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
+    let (in_len, _) = shape.lengths()?;
+    check_len(Buffer::Input, in_len, input_len)?;
+    crate::kernels::reference::attention::check_part(rows, shape.out_h)?;
+    // rows.len() ≤ out_h, so the product is at most the output length (which fits).
+    check_len(Buffer::Output, rows.len() * shape.out_w * shape.channels, out_len)?;
+    check_scratch(scratch.0, scratch.1)
+}
+
+/// Output rows `rows` (`rows.end ≤ out_h`) of [`resize_bilinear_s8`]: the codes it writes to
+/// `output[rows.start · out_w · C .. rows.end · out_w · C]`, written to `out_part` (exactly
+/// `rows.len() · out_w · C` codes), with the same arithmetic. `input` is the whole input. All
+/// arguments are checked before `out_part` is written; an empty part is accepted; a part outside
+/// `0..out_h` is [`KernelError::PartRange`].
+pub fn resize_bilinear_s8_part(
+    shape: &ResampleShape,
+    input: &[i8],
+    rows: core::ops::Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_resize_bilinear(
+        shape,
+        input.len(),
+        &rows,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
+    let &ResampleShape {
+        in_h,
+        in_w,
+        channels,
+        out_h,
+        out_w,
+    } = shape;
+    for (oy, out_row) in rows.zip(out_part.chunks_exact_mut(out_w * channels)) {
+        let ty = resize_tap(oy, in_h, out_h);
+        let row0 = &input[ty.i0 * in_w * channels..][..in_w * channels];
+        let row1 = &input[ty.i1 * in_w * channels..][..in_w * channels];
+        for (ox, out_pixel) in out_row.chunks_exact_mut(channels).enumerate() {
+            let tx = resize_tap(ox, in_w, out_w);
+            let (a0, a1) = (tx.i0 * channels, tx.i1 * channels);
+            for (c, o) in out_pixel.iter_mut().enumerate() {
+                let (wx0, wx1) = (tx.w0 as i64, tx.w1 as i64);
+                let top = wx0 * row0[a0 + c] as i64 + wx1 * row0[a1 + c] as i64;
+                let bottom = wx0 * row1[a0 + c] as i64 + wx1 * row1[a1 + c] as i64;
+                let acc = ty.w0 as i64 * top + ty.w1 as i64 * bottom;
+                // A convex combination of codes: inside [-128, 127] (module documentation).
+                *o = ((acc + (1 << 29)) >> 30) as i8;
             }
         }
     }

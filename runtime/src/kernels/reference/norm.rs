@@ -76,6 +76,9 @@
 
 use core::fmt;
 
+use core::ops::Range;
+
+use crate::kernels::reference::attention::check_part;
 use crate::kernels::{
     check_len, check_scratch, check_zero_point, checked_len, nonzero, Buffer, Dim, KernelError, Operand, OutputRange,
 };
@@ -404,6 +407,8 @@ pub struct LayerNormShape {
 /// LayerNorm over the channels of each token (exact arithmetic in the
 /// [module documentation](self)). `input` and `output` are `[tokens][channels]`; `params.channels`
 /// has one entry per channel.
+///
+/// The same as [`layer_norm_s8_part`] on all `tokens` rows.
 pub fn layer_norm_s8(
     shape: &LayerNormShape,
     params: &NormParams<'_>,
@@ -411,8 +416,25 @@ pub fn layer_norm_s8(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    let &LayerNormShape { tokens, channels } = shape;
-    nonzero(tokens, Dim::Tokens)?;
+    layer_norm_s8_part(shape, params, input, 0..shape.tokens, output, scratch)
+}
+
+/// Checks every argument of a layer norm writing the tokens `tokens` into a part of `out_len`
+/// codes, with `scratch = (required, passed)` bytes: the checks of [`layer_norm_s8_part`], in its
+/// order, shared by every implementation.
+pub(crate) fn check_layer_norm(
+    shape: &LayerNormShape,
+    params: &NormParams<'_>,
+    input_len: usize,
+    tokens: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
+    let &LayerNormShape {
+        tokens: total,
+        channels,
+    } = shape;
+    nonzero(total, Dim::Tokens)?;
     nonzero(channels, Dim::InputChannels)?;
     if channels > NORM_MAX_LEN {
         return Err(KernelError::DimensionTooLarge {
@@ -420,14 +442,41 @@ pub fn layer_norm_s8(
             max: NORM_MAX_LEN,
         });
     }
-    let len = checked_len(Buffer::Input, &[tokens, channels])?;
-    check_len(Buffer::Input, len, input.len())?;
-    check_len(Buffer::Output, len, output.len())?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    params.check(channels)?;
+    let len = checked_len(Buffer::Input, &[total, channels])?;
+    check_len(Buffer::Input, len, input_len)?;
+    check_part(tokens, total)?;
+    // tokens.len() ≤ total, so the product is at most `len`.
+    check_len(Buffer::Output, tokens.len() * channels, out_len)?;
+    check_scratch(scratch.0, scratch.1)?;
+    params.check(channels)
+}
+
+/// Tokens `tokens` (rows, `tokens.end ≤ shape.tokens`) of [`layer_norm_s8`]: the codes it writes to
+/// `output[tokens.start · C .. tokens.end · C]`, written to `out_part` (exactly `tokens.len() · C`
+/// codes). `input` is the whole `[tokens][channels]` tensor. All arguments are checked before
+/// `out_part` is written; an empty part is accepted; a part outside `0..shape.tokens` is
+/// [`KernelError::PartRange`].
+pub fn layer_norm_s8_part(
+    shape: &LayerNormShape,
+    params: &NormParams<'_>,
+    input: &[i8],
+    tokens: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_layer_norm(
+        shape,
+        params,
+        input.len(),
+        &tokens,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
+    let channels = shape.channels;
     let (z_in, z_out) = (params.input_zero_point, params.output_zero_point);
     let n = channels as i64;
-    for (x, out) in input.chunks_exact(channels).zip(output.chunks_exact_mut(channels)) {
+    let rows = &input[tokens.start * channels..tokens.end * channels];
+    for (x, out) in rows.chunks_exact(channels).zip(out_part.chunks_exact_mut(channels)) {
         let (mut s1, mut s2) = (0i64, 0i64);
         for &v in x {
             let d = (v as i32 - z_in) as i64;

@@ -83,7 +83,10 @@
 //! spec 2. `acc ≤ K · 255² ≤ 8 · 65025 < 2^19` fits an i32; `K` is at most [`MAX_WARPED`], the
 //! configuration's `MAX_OFFSETS`.
 
+use core::ops::Range;
+
 use crate::geometry::{grid_to_pixel, warp_to_grid, Intrinsics, RigidTransform};
+use crate::kernels::reference::attention::check_part;
 use crate::kernels::{
     check_len, check_scratch, check_zero_point, checked_len, nonzero, Buffer, Dim, KernelError, Operand, OutputRange,
     I8_MAX, I8_MIN,
@@ -234,6 +237,8 @@ pub fn bilinear_taps_q8(x: i32, y: i32, width: usize, height: usize) -> [(Option
 /// Every pose, intrinsics and inverse depth gives a defined output: an inverse depth ≤ 0 is depth
 /// 0 (the point projects through the translation alone, with z clamped to 1e-5), and a NaN or
 /// infinite coordinate (NaN pose, zero or NaN focal length, ...) gives `z` for that pixel.
+///
+/// The same as [`warp_s8_part`] on all `height · width` output pixels.
 #[allow(clippy::too_many_arguments)]
 pub fn warp_s8(
     shape: &WarpShape,
@@ -245,13 +250,71 @@ pub fn warp_s8(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
+    let pixels = shape.height.saturating_mul(shape.width);
+    warp_s8_part(
+        shape,
+        params,
+        feature,
+        inverse_depth,
+        pose,
+        intrinsics,
+        0..pixels,
+        output,
+        scratch,
+    )
+}
+
+/// Checks every argument of a warp writing the output pixels `pixels` into a part of `out_len`
+/// codes, with `scratch = (required, passed)` bytes: the checks of [`warp_s8_part`], in its order,
+/// shared by every implementation.
+pub(crate) fn check_warp(
+    shape: &WarpShape,
+    params: &WarpParams,
+    feature_len: usize,
+    inverse_depth_len: usize,
+    pixels: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
+) -> Result<(), KernelError> {
     shape.check()?;
     let map_len = shape.map_len()?;
-    check_len(Buffer::Input, map_len, feature.len())?;
-    check_len(Buffer::InputB, shape.grid_len()?, inverse_depth.len())?;
-    check_len(Buffer::Output, map_len, output.len())?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    params.check()?;
+    check_len(Buffer::Input, map_len, feature_len)?;
+    let grid_len = shape.grid_len()?;
+    check_len(Buffer::InputB, grid_len, inverse_depth_len)?;
+    check_part(pixels, grid_len)?;
+    // pixels.len() ≤ height · width, so the product is at most `map_len`.
+    check_len(Buffer::Output, pixels.len() * shape.channels, out_len)?;
+    check_scratch(scratch.0, scratch.1)?;
+    params.check()
+}
+
+/// Output pixels `pixels` (flat `v · width + u`, `pixels.end ≤ height · width`) of [`warp_s8`]:
+/// the codes it writes to `output[pixels.start · C .. pixels.end · C]`, written to `out_part`
+/// (exactly `pixels.len() · C` codes). `feature` and `inverse_depth` are the whole maps. The
+/// geometry of each pixel is the same f32 computation as in the whole call, so a part gives the
+/// same bits. All arguments are checked before `out_part` is written; an empty part is accepted;
+/// a part outside `0..height · width` is [`KernelError::PartRange`].
+#[allow(clippy::too_many_arguments)]
+pub fn warp_s8_part(
+    shape: &WarpShape,
+    params: &WarpParams,
+    feature: &[i8],
+    inverse_depth: &[i16],
+    pose: &[f32; 6],
+    intrinsics: &[f32; 4],
+    pixels: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_warp(
+        shape,
+        params,
+        feature.len(),
+        inverse_depth.len(),
+        &pixels,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
 
     let WarpShape {
         height: h,
@@ -263,29 +326,26 @@ pub fn warp_s8(
     let (w32, h32) = (w as u32, h as u32);
     let k = Intrinsics::from_array(*intrinsics).feature_grid(params.stride);
     let t = RigidTransform::from_pose(pose);
-    for v in 0..h {
-        for u in 0..w {
-            let pixel = v * w + u;
-            let inv = inverse_depth[pixel] as f32 * params.inverse_depth_scale;
-            let g = warp_to_grid(&k, &t, u as u32, v as u32, inv, w32, h32);
-            let px = grid_to_pixel(g[0], w32);
-            let py = grid_to_pixel(g[1], h32);
-            let out = &mut output[pixel * c..][..c];
-            let (Some(x), Some(y)) = (pixel_to_q8(px, w), pixel_to_q8(py, h)) else {
-                out.fill(z as i8);
-                continue;
-            };
-            let taps = bilinear_taps_q8(x, y, w, h);
-            for (ch, o) in out.iter_mut().enumerate() {
-                let mut acc = 0i32;
-                for &(index, weight) in &taps {
-                    if let Some(index) = index {
-                        acc += weight * (feature[index * c + ch] as i32 - z);
-                    }
+    for (pixel, out) in pixels.zip(out_part.chunks_exact_mut(c)) {
+        let (v, u) = (pixel / w, pixel % w);
+        let inv = inverse_depth[pixel] as f32 * params.inverse_depth_scale;
+        let g = warp_to_grid(&k, &t, u as u32, v as u32, inv, w32, h32);
+        let px = grid_to_pixel(g[0], w32);
+        let py = grid_to_pixel(g[1], h32);
+        let (Some(x), Some(y)) = (pixel_to_q8(px, w), pixel_to_q8(py, h)) else {
+            out.fill(z as i8);
+            continue;
+        };
+        let taps = bilinear_taps_q8(x, y, w, h);
+        for (ch, o) in out.iter_mut().enumerate() {
+            let mut acc = 0i32;
+            for &(index, weight) in &taps {
+                if let Some(index) = index {
+                    acc += weight * (feature[index * c + ch] as i32 - z);
                 }
-                // |acc| < 2^24: no overflow; the clamp never acts (module documentation).
-                *o = (z + ((acc + (1 << 15)) >> 16)).clamp(I8_MIN, I8_MAX) as i8;
             }
+            // |acc| < 2^24: no overflow; the clamp never acts (module documentation).
+            *o = (z + ((acc + (1 << 15)) >> 16)).clamp(I8_MIN, I8_MAX) as i8;
         }
     }
     Ok(())
@@ -339,6 +399,8 @@ impl SquaredDiffMeanParams {
 ///
 /// `reference`, every `warped[k]` and `output` are `[height][width][channels]` int8; the number of
 /// warped maps is K, 1 to [`MAX_WARPED`], and must be the count the multiplier was built for.
+///
+/// The same as [`squared_diff_mean_s8_part`] on all `height · width` pixels.
 pub fn squared_diff_mean_s8(
     shape: &WarpShape,
     params: &SquaredDiffMeanParams,
@@ -346,6 +408,22 @@ pub fn squared_diff_mean_s8(
     warped: &[&[i8]],
     output: &mut [i8],
     scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let pixels = shape.height.saturating_mul(shape.width);
+    squared_diff_mean_s8_part(shape, params, reference, warped, 0..pixels, output, scratch)
+}
+
+/// Checks every argument of a squared-difference mean writing the pixels `pixels` into a part of
+/// `out_len` codes, with `scratch = (required, passed)` bytes: the checks of
+/// [`squared_diff_mean_s8_part`], in its order, shared by every implementation.
+pub(crate) fn check_squared_diff_mean(
+    shape: &WarpShape,
+    params: &SquaredDiffMeanParams,
+    reference: &[i8],
+    warped: &[&[i8]],
+    pixels: &Range<usize>,
+    out_len: usize,
+    scratch: (usize, usize),
 ) -> Result<(), KernelError> {
     shape.check()?;
     let len = shape.map_len()?;
@@ -359,11 +437,44 @@ pub fn squared_diff_mean_s8(
     for wk in warped {
         check_len(Buffer::InputB, len, wk.len())?;
     }
-    check_len(Buffer::Output, len, output.len())?;
-    check_scratch(scratch_bytes(shape), scratch.len())?;
-    params.check()?;
+    // height · width ≤ len fits (`map_len` passed).
+    check_part(pixels, shape.height * shape.width)?;
+    check_len(Buffer::Output, pixels.len() * shape.channels, out_len)?;
+    check_scratch(scratch.0, scratch.1)?;
+    params.check()
+}
+
+/// Pixels `pixels` (flat `v · width + u`, `pixels.end ≤ height · width`) of
+/// [`squared_diff_mean_s8`]: the codes it writes to `output[pixels.start · C .. pixels.end · C]`,
+/// written to `out_part` (exactly `pixels.len() · C` codes). `reference` and every `warped[k]`
+/// are the whole maps. All arguments are checked before `out_part` is written; an empty part is
+/// accepted; a part outside `0..height · width` is [`KernelError::PartRange`].
+pub fn squared_diff_mean_s8_part(
+    shape: &WarpShape,
+    params: &SquaredDiffMeanParams,
+    reference: &[i8],
+    warped: &[&[i8]],
+    pixels: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_squared_diff_mean(
+        shape,
+        params,
+        reference,
+        warped,
+        &pixels,
+        out_part.len(),
+        (scratch_bytes(shape), scratch.len()),
+    )?;
     let range = OutputRange::relu(params.output_zero_point);
-    for (i, (o, &r)) in output.iter_mut().zip(reference).enumerate() {
+    let first = pixels.start * shape.channels;
+    for (i, (o, &r)) in out_part
+        .iter_mut()
+        .zip(&reference[first..])
+        .enumerate()
+        .map(|(j, x)| (first + j, x))
+    {
         let mut acc = 0i32;
         for wk in warped {
             let d = r as i32 - wk[i] as i32;

@@ -11,6 +11,10 @@ pub mod attention;
 pub mod attention_layout;
 #[cfg(target_arch = "x86_64")]
 pub mod conv;
+#[cfg(target_arch = "x86_64")]
+pub mod elementwise;
+#[cfg(target_arch = "x86_64")]
+pub mod norm_warp;
 
 /// Proof that this CPU executes AVX2 (and FMA-free integer AVX2 is all the kernels use).
 #[derive(Clone, Copy, Debug)]
