@@ -49,6 +49,16 @@ struct KindRow {
     peak_share: f64,
 }
 
+/// Time per network module (the blob's module spans), summed over its spans.
+#[derive(Serialize)]
+struct ModuleRow {
+    module: String,
+    ops: usize,
+    ms: f64,
+    share: f64,
+    macs: u64,
+}
+
 /// What `--json` writes.
 #[derive(Serialize)]
 struct Report {
@@ -61,6 +71,7 @@ struct Report {
     p90_ms: f64,
     macs: u64,
     profile: Vec<KindRow>,
+    modules: Vec<ModuleRow>,
 }
 
 /// Multiply-accumulates of one op (0 for ops that are not products).
@@ -177,6 +188,35 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         .collect();
     profile.sort_by(|a, b| b.ms.total_cmp(&a.ms));
     let all_macs: u64 = profile.iter().map(|r| r.macs).sum();
+    // Per module: op i belongs to the last span starting at or before it.
+    let spans = &model.header().modules;
+    let mut modules: Vec<ModuleRow> = Vec::new();
+    for (i, (op, t)) in ops.iter().zip(&per_op).enumerate() {
+        let name = spans
+            .iter()
+            .rev()
+            .find(|m| m.first_op as usize <= i)
+            .map_or("(none)", |m| m.name.as_str());
+        let row = match modules.iter_mut().find(|r| r.module == name) {
+            Some(r) => r,
+            None => {
+                modules.push(ModuleRow {
+                    module: name.to_string(),
+                    ops: 0,
+                    ms: 0.0,
+                    share: 0.0,
+                    macs: 0,
+                });
+                modules.last_mut().unwrap()
+            }
+        };
+        row.ops += 1;
+        row.ms += t;
+        row.macs += macs(&model, op);
+    }
+    for r in &mut modules {
+        r.share = r.ms / total.max(1e-12);
+    }
 
     println!(
         "{}: {}x{}, kernels {}, {} threads, {} runs",
@@ -224,6 +264,21 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             pk
         );
     }
+    println!("\nper module (same run; `mae` is the per-frame encoder: ResNet18 + MAE, all frames)");
+    println!(
+        "{:<20} {:>5} {:>10} {:>7} {:>10}",
+        "module", "ops", "ms", "share", "GMAC"
+    );
+    for r in &modules {
+        println!(
+            "{:<20} {:>5} {:>10.3} {:>6.1}% {:>10.3}",
+            r.module,
+            r.ops,
+            r.ms,
+            100.0 * r.share,
+            r.macs as f64 / 1e9
+        );
+    }
     if let Some(path) = &args.json {
         let report = Report {
             model: args.model.display().to_string(),
@@ -235,6 +290,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             p90_ms: p90,
             macs: all_macs,
             profile,
+            modules,
         };
         let text = serde_json::to_string_pretty(&report)? + "\n";
         std::fs::write(path, text).with_context(|| format!("{}: cannot write file", path.display()))?;

@@ -40,7 +40,9 @@ use ctadepth_runtime::kernels::x86::attention_layout::{
 };
 use ctadepth_runtime::kernels::{Conv2dShape, Padding};
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
-use ctadepth_runtime::program::{ConcatIn, DType, Op, ProgramHeader, TensorDesc, TENSOR_RECORD_LEN};
+use ctadepth_runtime::program::{
+    ConcatIn, DType, ModuleSpan, Op, ProgramHeader, TensorDesc, MAX_MODULE_SPANS, TENSOR_RECORD_LEN,
+};
 use ctadepth_runtime::quant::Multiplier;
 use std::collections::HashMap;
 
@@ -330,10 +332,18 @@ pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMe
         scratch: 0,
         staging_channels: 0,
     };
+    let mut modules: heapless::Vec<ModuleSpan, MAX_MODULE_SPANS> = heapless::Vec::new();
     for node in &graph.nodes {
+        let first_op = l.ops.len() as u32;
         lower_node(&mut l, node, cal)?;
+        if l.ops.len() as u32 > first_op && modules.last().is_none_or(|m| m.name.as_str() != node.module) {
+            let mut name = heapless::String::new();
+            let _ = name.push_str(&node.module[..node.module.len().min(24)]);
+            // Beyond the capacity the last span absorbs the rest (profiles only).
+            let _ = modules.push(ModuleSpan { name, first_op });
+        }
     }
-    finish(l, graph, ckpt)
+    finish(l, graph, ckpt, modules)
 }
 
 fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Result<(), LowerError> {
@@ -801,7 +811,12 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
     Ok(())
 }
 
-fn finish(l: L<'_>, graph: &Graph, ckpt: &Checkpoint) -> Result<Lowered, LowerError> {
+fn finish(
+    l: L<'_>,
+    graph: &Graph,
+    ckpt: &Checkpoint,
+    modules: heapless::Vec<ModuleSpan, MAX_MODULE_SPANS>,
+) -> Result<Lowered, LowerError> {
     let nt = l.q.len();
     // Which tensors have storage: everything written by an op or fed as an input.
     let mut written = vec![false; nt];
@@ -897,6 +912,7 @@ fn finish(l: L<'_>, graph: &Graph, ckpt: &Checkpoint) -> Result<Lowered, LowerEr
         intrinsics,
         inverse_depth: (inv.0 as u32, l.q[inv.0].scale),
         poses,
+        modules,
     };
     let postcard_err = |e: postcard::Error| perr("program", e);
     let mut program = postcard::to_allocvec(&header).map_err(postcard_err)?;

@@ -339,6 +339,11 @@ impl<'a> Model<'a> {
         if h.scratch_slots == 0 {
             return Err(Error::Region);
         }
+        if h.modules.windows(2).any(|w| w[0].first_op > w[1].first_op)
+            || h.modules.iter().any(|m| m.first_op > h.op_count)
+        {
+            return Err(Error::HeaderDecode);
+        }
         let scratch = (
             h.scratch_offset as usize,
             (h.scratch_offset as usize)

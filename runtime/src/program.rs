@@ -166,6 +166,22 @@ pub struct ProgramHeader {
     pub inverse_depth: (u32, f32),
     /// The refined poses returned by the engine: offset and tensor (F32 `[1, 1, 6]`).
     pub poses: heapless::Vec<(i32, u32), MAX_OFFSETS>,
+    /// Which network module each op belongs to, as spans in op order (for profiles only; the
+    /// engine ignores it): span `i` covers ops `first_op[i]..first_op[i + 1]`.
+    pub modules: heapless::Vec<ModuleSpan, MAX_MODULE_SPANS>,
+}
+
+/// Most module spans of a program.
+pub const MAX_MODULE_SPANS: usize = 32;
+
+/// The ops from `first_op` up to the next span's belong to module `name` (`mae`, `refine_depth`,
+/// ...: the converter graph's top-level modules).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModuleSpan {
+    /// Module name.
+    pub name: heapless::String<24>,
+    /// Its first op.
+    pub first_op: u32,
 }
 
 /// One input of a [`Op::Concat`], requantized to the output's scale when `requant` is set.
