@@ -264,7 +264,10 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             pk
         );
     }
-    println!("\nper module (same run; `mae` is the per-frame encoder: ResNet18 + MAE, all frames)");
+    println!(
+        "\nper module (same run; `mae.resnet18` and `mae` (its attention, PPM, ...) run once per frame, {} frames)",
+        model.header().frames.len()
+    );
     println!(
         "{:<20} {:>5} {:>10} {:>7} {:>10}",
         "module", "ops", "ms", "share", "GMAC"

@@ -336,9 +336,15 @@ pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMe
     for node in &graph.nodes {
         let first_op = l.ops.len() as u32;
         lower_node(&mut l, node, cal)?;
-        if l.ops.len() as u32 > first_op && modules.last().is_none_or(|m| m.name.as_str() != node.module) {
+        // The MAE's ResNet18 trunk (tensors `frame<o>/e/...`) gets a span of its own, so
+        // profiles can show the encoder that the peers' figures are for.
+        let module = match l.names[node.output.0].split('/').nth(1) {
+            Some("e") if node.module == "mae" => "mae.resnet18",
+            _ => node.module,
+        };
+        if l.ops.len() as u32 > first_op && modules.last().is_none_or(|m| m.name.as_str() != module) {
             let mut name = heapless::String::new();
-            let _ = name.push_str(&node.module[..node.module.len().min(24)]);
+            let _ = name.push_str(&module[..module.len().min(24)]);
             // Beyond the capacity the last span absorbs the rest (profiles only).
             let _ = modules.push(ModuleSpan { name, first_op });
         }
