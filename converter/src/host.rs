@@ -79,6 +79,13 @@ mod tests {
     }
 }
 
+/// How long an idle worker of the host pool spins before it parks. An inference's split ops are
+/// separated by gaps of microseconds to about a millisecond (the serial ops between them): a
+/// worker that parks after the pool's default 100 µs pays a wake-up on most ops, which measured
+/// `tiny` at 2 threads as slow as at 1 (105-110 vs 115-120 ms); spinning 5 ms keeps it awake for
+/// the whole run (68-76 ms) and costs 5 ms of one core after the last op.
+pub const HOST_SPIN: std::time::Duration = std::time::Duration::from_millis(5);
+
 /// How the host runs the engine: a kernel path and a persistent pool of worker threads (made
 /// once, reused by every run).
 pub struct HostExec {
@@ -104,7 +111,7 @@ impl HostExec {
         let pool = if threads == 1 {
             None
         } else {
-            Some(ThreadPool::new(threads).map_err(HostExecError::Workers)?)
+            Some(ThreadPool::with_spin(threads, HOST_SPIN).map_err(HostExecError::Workers)?)
         };
         Ok(Self { kernels, pool })
     }
