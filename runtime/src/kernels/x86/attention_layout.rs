@@ -8,6 +8,7 @@ use crate::kernels::reference::attention::{AttentionShape, WindowAttentionShape}
 pub const MR: usize = 6;
 
 /// Columns of one micro-kernel tile (two registers of 8 i32 lanes).
+#[cfg(target_arch = "x86_64")]
 pub(crate) const NR: usize = 16;
 
 /// Alignment of every scratch region.
@@ -33,10 +34,12 @@ pub(crate) fn region_bytes<T: Plain>(count: usize) -> usize {
 }
 
 /// Cuts typed, aligned regions off the front of a byte slice.
+#[cfg(target_arch = "x86_64")]
 pub(crate) struct Carver<'a> {
     rest: &'a mut [u8],
 }
 
+#[cfg(target_arch = "x86_64")]
 impl<'a> Carver<'a> {
     pub(crate) fn new(buf: &'a mut [u8]) -> Self {
         Self { rest: buf }
