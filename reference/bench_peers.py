@@ -363,8 +363,32 @@ class _CalibReader:
         self.i = 0
 
 
+class _InDir:
+    """Runs a block with the working directory set to `path`: ONNX Runtime's shape inference and
+    quantizer write temporary files (`sym_shape_infer_temp.onnx`, external `*.data`) into the
+    current directory, which would otherwise be the repository."""
+
+    def __init__(self, path):
+        self.path, self.old = path, None
+
+    def __enter__(self):
+        self.old = os.getcwd()
+        os.chdir(self.path)
+
+    def __exit__(self, *exc):
+        os.chdir(self.old)
+        return False
+
+
 def ort_quantize(fp32_path, int8_path, calib, keep_geometry_float, fmt, op_types, reduce_range):
     """onnxruntime.quantization.quantize_static; returns the settings used."""
+    fp32_path, int8_path = os.path.abspath(fp32_path), os.path.abspath(int8_path)
+    with _InDir(os.path.dirname(int8_path)):
+        return _ort_quantize(fp32_path, int8_path, calib, keep_geometry_float, fmt, op_types,
+                             reduce_range)
+
+
+def _ort_quantize(fp32_path, int8_path, calib, keep_geometry_float, fmt, op_types, reduce_range):
     import onnx
     from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType,
                                           quantize_static)
