@@ -361,7 +361,6 @@ impl Engine {
                     output_zero_point: y.zero_point,
                     range: range_of(*relu, y.zero_point),
                 };
-                let _ = scratch;
                 dispatch::conv(
                     &options.kernels,
                     options.workers,
