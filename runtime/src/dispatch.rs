@@ -199,11 +199,27 @@ fn split<T: Send>(
 /// ISA with its CPU token, run through [`split`]. A new ISA adds one arm here.
 macro_rules! bind {
     ($k:expr, $workers:expr, $scratch:expr, $cut:expr, $out:expr,
-     |$r:ident, $o:ident, $s:ident| $reference:expr, |$cpu:ident| $avx2:expr) => {
+     |$r:ident, $o:ident, $s:ident| $reference:expr, |$cpu:ident| $avx2:expr, |$neon:ident| $arm:expr) => {
         match $k.isa() {
             Isa::Reference => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $reference),
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2($cpu) => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $avx2),
+            #[cfg(target_arch = "aarch64")]
+            Isa::Neon($neon) => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $arm),
+            #[cfg(target_arch = "aarch64")]
+            Isa::Dotprod(d) => {
+                let $neon = d.neon();
+                split($workers, $scratch, $cut, $out, &|$r, $o, $s| $arm)
+            }
+        }
+    };
+    // A family without an Arm kernel yet: the reference part kernel on both Arm paths.
+    ($k:expr, $workers:expr, $scratch:expr, $cut:expr, $out:expr,
+     |$r:ident, $o:ident, $s:ident| $reference:expr, |$cpu:ident| $avx2:expr) => {
+        match $k.isa() {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2($cpu) => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $avx2),
+            _ => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $reference),
         }
     };
 }
@@ -254,6 +270,10 @@ pub(crate) fn conv(
         Isa::Reference => split(workers, scratch, cut, output, &|r, o, s| {
             conv2d_s8_packed_rows(shape, params, input, r, o, s)
         }),
+        #[cfg(target_arch = "aarch64")]
+        Isa::Neon(_) | Isa::Dotprod(_) => split(workers, scratch, cut, output, &|r, o, s| {
+            conv2d_s8_packed_rows(shape, params, input, r, o, s)
+        }),
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
             crate::kernels::x86::conv::conv2d_s8_packed_rows_avx2(cpu, shape, params, input, r, o, s)
@@ -285,6 +305,10 @@ pub(crate) fn attention_matrix(
         Isa::Reference => split(workers, scratch, cut, a, &|r, o, s| {
             attention_matrix_s8_rows(shape, params, q, k, r, o, s)
         }),
+        #[cfg(target_arch = "aarch64")]
+        Isa::Neon(_) | Isa::Dotprod(_) => split(workers, scratch, cut, a, &|r, o, s| {
+            attention_matrix_s8_rows(shape, params, q, k, r, o, s)
+        }),
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2(cpu) => split(workers, scratch, cut, a, &|r, o, s| {
             crate::kernels::x86::attention::attention_matrix_s8_rows_avx2(cpu, shape, params, q, k, r, o, s)
@@ -314,6 +338,10 @@ pub(crate) fn attention_apply(
     };
     match kernels.isa() {
         Isa::Reference => split(workers, scratch, cut, output, &|r, o, s| {
+            attention_apply_s8_rows(shape, params, a, v, r, o, s)
+        }),
+        #[cfg(target_arch = "aarch64")]
+        Isa::Neon(_) | Isa::Dotprod(_) => split(workers, scratch, cut, output, &|r, o, s| {
             attention_apply_s8_rows(shape, params, a, v, r, o, s)
         }),
         #[cfg(target_arch = "x86_64")]
@@ -350,6 +378,10 @@ pub(crate) fn window_attention(
     };
     match kernels.isa() {
         Isa::Reference => split(workers, scratch, cut, output, &|r, o, s| {
+            window_attention_s8_rows(shape, params, qk, v, r, o, s)
+        }),
+        #[cfg(target_arch = "aarch64")]
+        Isa::Neon(_) | Isa::Dotprod(_) => split(workers, scratch, cut, output, &|r, o, s| {
             window_attention_s8_rows(shape, params, qk, v, r, o, s)
         }),
         #[cfg(target_arch = "x86_64")]

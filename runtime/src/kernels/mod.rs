@@ -19,6 +19,7 @@
 
 use core::fmt;
 
+pub mod aarch64;
 pub mod packed;
 pub mod path;
 pub mod reference;

@@ -1,0 +1,1 @@
+//! Arm64 attention kernels (in progress).

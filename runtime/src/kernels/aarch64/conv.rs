@@ -1,0 +1,1 @@
+//! Arm64 conv kernels (in progress).

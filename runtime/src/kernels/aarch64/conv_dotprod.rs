@@ -1,0 +1,1 @@
+//! Arm64 dot-product conv kernel (in progress).

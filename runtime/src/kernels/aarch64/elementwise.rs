@@ -1,0 +1,1 @@
+//! Arm64 elementwise kernels (in progress).

@@ -1,0 +1,1 @@
+//! Arm64 norm_warp kernels (in progress).
