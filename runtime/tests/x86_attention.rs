@@ -4,6 +4,7 @@
 //! everywhere.
 //!
 //! Run: `cargo test -p ctadepth-runtime --features std --test x86_attention`.
+#![cfg(target_arch = "x86_64")]
 
 use core::ops::Range;
 

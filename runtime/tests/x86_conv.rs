@@ -3,6 +3,7 @@
 //! of 8 or 16), zero points at the ends, extreme codes and weights, multipliers over the whole
 //! valid range, and output parts split at arbitrary pixels. Also: the packed reference equals the
 //! OHWI reference, and the packed weight checks reject what the OHWI kernel rejects.
+#![cfg(target_arch = "x86_64")]
 
 use ctadepth_runtime::kernels::packed::{conv_scratch_bytes, pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::reference::{

@@ -6,6 +6,7 @@
 //! skipped when the CPU has no AVX2 (`Avx2::detect()` is `None`); the reference checks still run.
 //!
 //! Run: `cargo test -p ctadepth-runtime --features std --test x86_elementwise`.
+#![cfg(target_arch = "x86_64")]
 
 use core::ops::Range;
 

@@ -5,6 +5,7 @@
 //! `None`); the reference-only checks run everywhere.
 //!
 //! Run: `cargo test -p ctadepth-runtime --features std --test x86_norm_warp`.
+#![cfg(target_arch = "x86_64")]
 
 use core::ops::Range;
 
