@@ -412,6 +412,8 @@ use crate::kernels::reference::{
     AddParams, ConcatInput, ConcatShape, LayerNormShape, NormParams, PixelShuffleShape, RequantS16S8Params,
     RequantS8Params, ResampleShape, SliceShape,
 };
+#[cfg(target_arch = "aarch64")]
+use crate::kernels::aarch64::elementwise as ae;
 #[cfg(target_arch = "x86_64")]
 use crate::kernels::x86::{elementwise as xe, norm_warp as xn};
 use crate::kernels::{ElementwiseShape, LUT_S8_LEN};
@@ -448,7 +450,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| add_s8_part(shape, p, a, b, r, o, s),
-            |cpu| xe::add_s8_part_avx2(cpu, shape, p, a, b, r, o, s)
+            |cpu| xe::add_s8_part_avx2(cpu, shape, p, a, b, r, o, s),
+            |neon| ae::add_s8_part_neon(neon, shape, p, a, b, r, o, s)
         )
     }
 
@@ -467,7 +470,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| requantize_s8_s8_part(shape, p, x, r, o, s),
-            |cpu| xe::requantize_s8_s8_part_avx2(cpu, shape, p, x, r, o, s)
+            |cpu| xe::requantize_s8_s8_part_avx2(cpu, shape, p, x, r, o, s),
+            |neon| ae::requantize_s8_s8_part_neon(neon, shape, p, x, r, o, s)
         )
     }
 
@@ -486,7 +490,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| requantize_s16_s8_part(shape, p, x, r, o, s),
-            |cpu| xe::requantize_s16_s8_part_avx2(cpu, shape, p, x, r, o, s)
+            |cpu| xe::requantize_s16_s8_part_avx2(cpu, shape, p, x, r, o, s),
+            |neon| ae::requantize_s16_s8_part_neon(neon, shape, p, x, r, o, s)
         )
     }
 
@@ -505,7 +510,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| lut_s8_part(shape, t, x, r, o, s),
-            |cpu| xe::lut_s8_part_avx2(cpu, shape, t, x, r, o, s)
+            |cpu| xe::lut_s8_part_avx2(cpu, shape, t, x, r, o, s),
+            |neon| ae::lut_s8_part_neon(neon, shape, t, x, r, o, s)
         )
     }
 
@@ -524,7 +530,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| lut_s8_to_s16_part(shape, t, x, r, o, s),
-            |cpu| xe::lut_s8_to_s16_part_avx2(cpu, shape, t, x, r, o, s)
+            |cpu| xe::lut_s8_to_s16_part_avx2(cpu, shape, t, x, r, o, s),
+            |neon| ae::lut_s8_to_s16_part_neon(neon, shape, t, x, r, o, s)
         )
     }
 
@@ -543,7 +550,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| mul_q15_part(shape, a, b, r, o, s),
-            |cpu| xe::mul_q15_part_avx2(cpu, shape, a, b, r, o, s)
+            |cpu| xe::mul_q15_part_avx2(cpu, shape, a, b, r, o, s),
+            |neon| ae::mul_q15_part_neon(neon, shape, a, b, r, o, s)
         )
     }
 
@@ -563,7 +571,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| add_s16_part(shape, p, a, b, r, o, s),
-            |cpu| xe::add_s16_part_avx2(cpu, shape, p, a, b, r, o, s)
+            |cpu| xe::add_s16_part_avx2(cpu, shape, p, a, b, r, o, s),
+            |neon| ae::add_s16_part_neon(neon, shape, p, a, b, r, o, s)
         )
     }
 
@@ -583,7 +592,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| gru_update_q15_part(shape, h, z, q, r, o, s),
-            |cpu| xe::gru_update_q15_part_avx2(cpu, shape, h, z, q, r, o, s)
+            |cpu| xe::gru_update_q15_part_avx2(cpu, shape, h, z, q, r, o, s),
+            |neon| ae::gru_update_q15_part_neon(neon, shape, h, z, q, r, o, s)
         )
     }
 
