@@ -1,1 +1,1266 @@
-//! Arm64 attention kernels (in progress).
+//! Arm64 attention kernels (NEON, and QKᵀ on the ARMv8.2 dot product), bit-identical to the
+//! row-range reference kernels
+//! [`window_attention_s8_rows`](crate::kernels::reference::attention::window_attention_s8_rows),
+//! [`attention_matrix_s8_rows`](crate::kernels::reference::attention::attention_matrix_s8_rows) and
+//! [`attention_apply_s8_rows`](crate::kernels::reference::attention::attention_apply_s8_rows), and
+//! to their AVX2 twins ([`x86::attention`](crate::kernels::x86)): the same checks in the same order
+//! (the shared `check_*` helpers), the same parts, the scratch the plan reserves on every target
+//! (the `*_avx2_scratch_bytes` functions, carved the same way) and the same bytes.
+//!
+//! # One NEON micro-kernel: i16 × i16 → i32 by element (`smlal` / `smlal2`)
+//!
+//! Every product is `C[r][col] = Σ_k X[r][k] · Y[k][col]` with i16 operands (`Q Kᵀ`, `P V`,
+//! `A V`). `Y` is packed once per call (or per window and head) as `[col block of 8][k][8]` i16,
+//! zero in the column padding. A tile is up to [`MR`] = 6 rows × 8 columns: 12 accumulators
+//! (`int32x4`), 6 registers holding 8 consecutive `k` of each `X` row and 1 `Y` register
+//! (19 of 32 vector registers). Per `k`: one `Y` load, then per row `smlal` (columns 0–3) and
+//! `smlal2` (columns 4–7) by the lane `k % 8` of the row's `X` register: 12 instructions for 48
+//! MACs; with the `X` loads (6 per 8 `k`) 110 instructions per 384 MACs, 3.5 MACs per instruction.
+//! Products of i16 widened to i32 are exact.
+//!
+//! # QKᵀ on `sdot` ([`attention_matrix_s8_rows_dotprod`])
+//!
+//! The raw int8 codes are multiplied (`sdot`, 4 int8 products summed into each i32 lane):
+//! `Σ_c (q_c − z_q)(k_c − z_k) = Σ q_c k_c − z_k Σ q_c − z_q Σ k_c + d z_q z_k`, the three
+//! correction terms folded into the accumulators' initial values (per key column
+//! `d z_q z_k − z_q Σ_c k_c`, per query row `− z_k Σ_c q_c`). All in wrapping i32: the result is the
+//! exact sum mod 2^32, and the exact sum lies in the i32 range (`d · 255² ≤ i32::MAX`), so it is
+//! the exact sum. `K` is packed as `[col block of 8][k / 4][8 cols][4]` int8 words (zero-padded
+//! `k`, which adds 0 to the raw sums); a tile is 6 rows × 8 columns: 12 accumulators, 6 `X`
+//! registers (16 `k` each) and 2 `Y` registers; per 4 `k`, 2 `Y` loads and 12 `sdot` by element:
+//! 62 instructions per 768 MACs (12.4 MACs per instruction).
+//!
+//! # Why the sums are the reference's sums
+//!
+//! - `Q Kᵀ` (matrix and window logits): `X = q − z`, `Y = k − z`, in `[-255, 255]`; the
+//!   reference's i32 dot product in another order, no partial sum overflowing
+//!   (`len · 255² ≤ i32::MAX`, `len ≤ MAX_DOT_LEN` checked).
+//! - `P V` and `A V`: `smlal` is signed, so `X` holds `p' = p − 32768` (`p ^ 0x8000` read as i16)
+//!   and every accumulator starts at `K[col] = 32768 · Σ_m v'_m mod 2^32`: in wrapping i32 the
+//!   final value is `≡ Σ_m p_m v'_m (mod 2^32)`, and that true sum lies in the i32 range (`A V`:
+//!   the reference's row-sum check, made before any output; windows: a softmax row sums to at
+//!   most `65535 + n/2`, so `|T| < 2^28`), so it is the true sum.
+//!
+//! # Exact vector epilogues
+//!
+//! - `scale_rounded`: `smull`/`smull2` (`acc · M` in i64, `|·| < 2^62`) and `srshl` by `−t`, the
+//!   rounding arithmetic shift `(x + 2^(t−1)) >> t` computed without intermediate overflow: the
+//!   reference's formula. Logits add the bias and the mask sign-extended in i64 (`saddw`) and
+//!   saturate with `sqxtn` (`sat_i32`). Outputs saturate to i32 (`sqxtn`), add the zero point with
+//!   `sqadd` and clamp to `[lo, hi] ⊂ [-128, 127]`: a saturation only happens where the reference's
+//!   i64 value lies outside `[lo, hi]` too, so both clamp to the same end.
+//! - Softmax: `smaxv` for the maximum; `d = m − l` in wrapping i32 is the u32 difference; `exp_q31`
+//!   lane-wise: `min(d, EXP_RANGE)` (the high table gets one extra entry 0, so `d ≥ EXP_RANGE`
+//!   gives 0), the two table entries loaded per lane (NEON has no gather), `M · LO` with
+//!   `umull`, and `urshl` by `−(31 + S[h])` (`S[h]` computed as on AVX2) is the reference's
+//!   `(prod + 2^(t−1)) >> t`. The `e_j` overwrite the logits and are summed in u64 (`uadalp`; no
+//!   saturation possible, `S ≤ N · 2^31 < 2^63`). `R` is the same scalar division, and
+//!   `p = (e · R + 2^45) >> 46` is `umull`, the high words (`uzp2`: `⌊e R / 2^32⌋`) and a rounding
+//!   narrowing shift by 14 (`rshrn`), equal because `⌊(⌊y⌋ + a) / b⌋ = ⌊(y + a) / b⌋` for integers
+//!   `a`, `b > 0`. Tails use the reference's scalar formulas.
+//!
+//! # Scratch
+//!
+//! The regions of the AVX2 layouts ([`crate::kernels::x86::attention_layout`]), carved the same
+//! way; each packed operand here needs at most the bytes of its AVX2 region. Nothing allocates.
+
+use core::arch::aarch64::*;
+use core::arch::asm;
+use core::ops::Range;
+
+use super::{Dotprod, Neon};
+use crate::kernels::reference::attention::{
+    check_attention_apply, check_attention_matrix, check_window_attention, sat_i32, AttentionApplyParams,
+    AttentionMatrixParams, AttentionShape, WindowAttentionParams, WindowAttentionShape,
+};
+use crate::kernels::reference::softmax::{
+    exp_q31, EXP_HI_LEN, EXP_HI_MANTISSA, EXP_HI_SHIFT, EXP_LO, EXP_LO_LEN, EXP_RANGE, PROB_ONE, RECIP_SHIFT,
+};
+use crate::kernels::x86::attention_layout::{
+    attention_apply_avx2_scratch_bytes, attention_matrix_avx2_scratch_bytes, window_attention_avx2_scratch_bytes,
+    ApplyLayout, Carver, MatrixLayout, WindowLayout, MR,
+};
+use crate::kernels::KernelError;
+use crate::quant::{scale_rounded, Multiplier};
+
+/// Columns of one tile (two `int32x4` accumulators per row).
+const NR: usize = 8;
+
+// ---------------------------------------------------------------------------------------------
+// Packing and the i16 micro-kernel
+
+// Packed layout of `Y[k][col]` (`kdim × cols`): `[col block of 8][k][8]` i16, `cols` padded to
+// `cols8` (a multiple of 8) with zeros; entry `(k, col)` at `(col / 8) · 8 · kdim + 8k + col % 8`,
+// `cols8 · kdim` entries (at most the `2 ⌈kdim/2⌉ · cols8` of the AVX2 region).
+
+/// Packs `Y[k][col] = row(k)[col] − z` (each `row(k)` holds at least `cols` codes).
+#[target_feature(enable = "neon")]
+fn pack_rows8<'s>(dst: &mut [i16], kdim: usize, cols: usize, cols8: usize, z: i32, row: impl Fn(usize) -> &'s [i8]) {
+    let vz = vdupq_n_s16(z as i16);
+    for k in 0..kdim {
+        let r = &row(k)[..cols];
+        for b in 0..cols8 / NR {
+            let out = &mut dst[b * NR * kdim + NR * k..][..NR];
+            if NR * b + NR <= cols {
+                // SAFETY: the slice index checks that 8 codes are there, and `out` holds 8 i16s.
+                unsafe {
+                    let x = vld1_s8(r[NR * b..NR * b + NR].as_ptr());
+                    // codes − z in [-255, 255]: exact in i16.
+                    vst1q_s16(out.as_mut_ptr(), vsubq_s16(vmovl_s8(x), vz));
+                }
+            } else {
+                for (cc, o) in out.iter_mut().enumerate() {
+                    *o = r.get(NR * b + cc).map_or(0, |&x| (x as i32 - z) as i16);
+                }
+            }
+        }
+    }
+}
+
+/// Packs `Y[k][col] = col(col)[k] − z` (each `col(col)` holds at least `kdim` codes).
+fn pack_cols8<'s>(dst: &mut [i16], kdim: usize, cols: usize, cols8: usize, z: i32, col: impl Fn(usize) -> &'s [i8]) {
+    for j in 0..cols8 {
+        let block = &mut dst[(j / NR) * NR * kdim..][..NR * kdim];
+        let lines = block[j % NR..].iter_mut().step_by(NR);
+        if j < cols {
+            for (o, &x) in lines.zip(&col(j)[..kdim]) {
+                *o = (x as i32 - z) as i16;
+            }
+        } else {
+            lines.for_each(|o| *o = 0);
+        }
+    }
+}
+
+/// One tile: `acc[r] = init + Σ_{k < kdim} x_r[k] · y[k][0..8]` for `r < R` (two `int32x4` each).
+///
+/// # Safety
+///
+/// NEON is available; `x + r · x_stride + k` (i16) is readable for `r < R`, `k < kdim`, and
+/// `y + 8k + 7` for `k < kdim`.
+#[target_feature(enable = "neon")]
+#[inline]
+unsafe fn tile<const R: usize>(
+    x: *const i16,
+    x_stride: usize,
+    y: *const i16,
+    kdim: usize,
+    init: [int32x4_t; 2],
+) -> [[int32x4_t; 2]; R] {
+    let mut acc = [init; R];
+    let mut yp = y;
+    let mut k = 0;
+    while k + 8 <= kdim {
+        let mut xs = [vdupq_n_s16(0); R];
+        for (r, xr) in xs.iter_mut().enumerate() {
+            // SAFETY: x_r[k .. k + 8] is readable by the contract (k + 8 ≤ kdim).
+            *xr = unsafe { vld1q_s16(x.add(r * x_stride + k)) };
+        }
+        macro_rules! step {
+            ($l:literal) => {{
+                // SAFETY: y[k + $l][0..8] is readable by the contract.
+                let yv = unsafe { vld1q_s16(yp.add(8 * $l)) };
+                let yl = vget_low_s16(yv);
+                for (a, &xr) in acc.iter_mut().zip(&xs) {
+                    a[0] = vmlal_laneq_s16::<$l>(a[0], yl, xr);
+                    a[1] = vmlal_high_laneq_s16::<$l>(a[1], yv, xr);
+                }
+            }};
+        }
+        step!(0);
+        step!(1);
+        step!(2);
+        step!(3);
+        step!(4);
+        step!(5);
+        step!(6);
+        step!(7);
+        yp = yp.wrapping_add(64);
+        k += 8;
+    }
+    while k < kdim {
+        // SAFETY: y[k][0..8] and x_r[k] are readable by the contract (k < kdim).
+        let yv = unsafe { vld1q_s16(yp) };
+        for (r, a) in acc.iter_mut().enumerate() {
+            // SAFETY: as above.
+            let xv = unsafe { *x.add(r * x_stride + k) };
+            a[0] = vmlal_n_s16(a[0], vget_low_s16(yv), xv);
+            a[1] = vmlal_high_n_s16(a[1], yv, xv);
+        }
+        yp = yp.wrapping_add(8);
+        k += 1;
+    }
+    acc
+}
+
+/// A tile of `1 ≤ rows ≤ MR` rows (other counts compute nothing; no caller passes them), row `r`
+/// stored to `out[r · out_stride..][..8]`.
+///
+/// # Safety
+///
+/// As [`tile`] with `R = rows`.
+#[target_feature(enable = "neon")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile_dyn(
+    rows: usize,
+    x: *const i16,
+    x_stride: usize,
+    y: *const i16,
+    kdim: usize,
+    init: [int32x4_t; 2],
+    out: &mut [i32],
+    out_stride: usize,
+) {
+    macro_rules! run {
+        ($r:literal) => {{
+            // SAFETY: the caller's contract with R = rows.
+            let acc = unsafe { tile::<$r>(x, x_stride, y, kdim, init) };
+            for (r, a) in acc.iter().enumerate() {
+                let o = &mut out[r * out_stride..][..NR];
+                // SAFETY: `o` holds 8 i32s.
+                unsafe {
+                    vst1q_s32(o.as_mut_ptr(), a[0]);
+                    vst1q_s32(o.as_mut_ptr().add(4), a[1]);
+                }
+            }
+        }};
+    }
+    match rows {
+        1 => run!(1),
+        2 => run!(2),
+        3 => run!(3),
+        4 => run!(4),
+        5 => run!(5),
+        6 => run!(6),
+        _ => {}
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Exact vector epilogues
+
+/// `scale_rounded(·, m)` on i32 lanes: the mantissa and the rounding shift `−t`.
+#[derive(Clone, Copy)]
+struct Scale {
+    m: Multiplier,
+    mantissa: int32x4_t,
+    neg_t: int64x2_t,
+}
+
+impl Scale {
+    #[target_feature(enable = "neon")]
+    fn new(m: Multiplier) -> Self {
+        // The reference's t (in [1, 62] for a valid multiplier, checked).
+        let t = (31 - m.shift).clamp(1, 62);
+        Self {
+            m,
+            mantissa: vdupq_n_s32(m.mantissa),
+            neg_t: vdupq_n_s64(-(t as i64)),
+        }
+    }
+
+    /// `scale_rounded` of 4 i32 lanes, as two i64 pairs (lanes 0–1, 2–3).
+    #[target_feature(enable = "neon")]
+    #[inline]
+    fn apply(&self, x: int32x4_t) -> (int64x2_t, int64x2_t) {
+        // |x · M| < 2^62; srshl by −t is (x·M + 2^(t−1)) >> t without intermediate overflow.
+        let lo = vmull_s32(vget_low_s32(x), vget_low_s32(self.mantissa));
+        let hi = vmull_high_s32(x, self.mantissa);
+        (vrshlq_s64(lo, self.neg_t), vrshlq_s64(hi, self.neg_t))
+    }
+}
+
+/// The output epilogue: `requantize(·, m, z_out, lo, hi)`.
+#[derive(Clone, Copy)]
+struct Requant {
+    scale: Scale,
+    z_out: int32x4_t,
+    lo: int32x4_t,
+    hi: int32x4_t,
+}
+
+impl Requant {
+    #[target_feature(enable = "neon")]
+    fn new(m: Multiplier, z_out: i32, lo: i32, hi: i32) -> Self {
+        Self {
+            scale: Scale::new(m),
+            z_out: vdupq_n_s32(z_out),
+            lo: vdupq_n_s32(lo),
+            hi: vdupq_n_s32(hi),
+        }
+    }
+
+    /// 4 codes (i32 lanes in `[lo, hi]`).
+    #[target_feature(enable = "neon")]
+    #[inline]
+    fn codes4(&self, acc: int32x4_t) -> int32x4_t {
+        let (a, b) = self.scale.apply(acc);
+        // Saturated to i32, + z (saturating), clamped: the same end of [lo, hi] ⊂ [-128, 127]
+        // as the exact i64 value whenever a saturation happens.
+        let y = vqaddq_s32(vqmovn_high_s64(vqmovn_s64(a), b), self.z_out);
+        vminq_s32(vmaxq_s32(y, self.lo), self.hi)
+    }
+
+    /// Requantizes `acc[..out.len()]` (`out.len() ≤ 8 = acc.len()`) into `out`.
+    #[target_feature(enable = "neon")]
+    fn store(&self, acc: &[i32], out: &mut [i8]) {
+        let acc = &acc[..NR];
+        // SAFETY: `acc` holds 8 i32s.
+        let (a, b) = unsafe { (vld1q_s32(acc.as_ptr()), vld1q_s32(acc.as_ptr().add(4))) };
+        let w = vcombine_s16(vmovn_s32(self.codes4(a)), vmovn_s32(self.codes4(b)));
+        let codes = vmovn_s16(w);
+        if out.len() == NR {
+            // SAFETY: `out` holds 8 bytes.
+            unsafe { vst1_s8(out.as_mut_ptr(), codes) };
+        } else {
+            let mut tmp = [0i8; NR];
+            // SAFETY: `tmp` holds 8 bytes.
+            unsafe { vst1_s8(tmp.as_mut_ptr(), codes) };
+            let len = out.len().min(NR);
+            out[..len].copy_from_slice(&tmp[..len]);
+        }
+    }
+}
+
+/// In place, for every `j < len`: `row[j] = sat_i32(scale_rounded(row[j], m) + bias[j] + mask[j])`
+/// with the sum in i64 (the reference's logit), `bias` and `mask` added only when given (at least
+/// `len` entries); returns the maximum of the `len` logits (`len ≥ 1`).
+#[target_feature(enable = "neon")]
+fn logits_max(row: &mut [i32], len: usize, scale: &Scale, bias: Option<&[i32]>, mask: Option<&[i32]>) -> i32 {
+    let row = &mut row[..len];
+    let full = len / 4 * 4;
+    let load = |s: &[i32], at: usize| {
+        // SAFETY: the slice index checks that 4 entries are there.
+        unsafe { vld1q_s32(s[at..at + 4].as_ptr()) }
+    };
+    let mut vmax = vdupq_n_s32(i32::MIN);
+    for (i, c) in row[..full].chunks_exact_mut(4).enumerate() {
+        // SAFETY: `c` holds 4 i32s.
+        let (mut lo, mut hi) = scale.apply(unsafe { vld1q_s32(c.as_ptr()) });
+        for extra in [bias, mask].into_iter().flatten() {
+            let v = load(extra, 4 * i);
+            lo = vaddw_s32(lo, vget_low_s32(v));
+            hi = vaddw_high_s32(hi, v);
+        }
+        let v = vqmovn_high_s64(vqmovn_s64(lo), hi);
+        vmax = vmaxq_s32(vmax, v);
+        // SAFETY: as above.
+        unsafe { vst1q_s32(c.as_mut_ptr(), v) };
+    }
+    let mut m = vmaxvq_s32(vmax);
+    for (j, l) in row.iter_mut().enumerate().skip(full) {
+        let mut y = scale_rounded(*l, scale.m);
+        for extra in [bias, mask].into_iter().flatten() {
+            y += extra[j] as i64;
+        }
+        *l = sat_i32(y);
+        m = m.max(*l);
+    }
+    m
+}
+
+/// The high exp table with one more entry, 0, for `h = EXP_RANGE >> 8` (`d ≥ EXP_RANGE`).
+static EXP_HI_EXT: [u32; EXP_HI_LEN + 1] = {
+    let mut t = [0u32; EXP_HI_LEN + 1];
+    let mut h = 0;
+    while h < EXP_HI_LEN {
+        t[h] = EXP_HI_MANTISSA[h];
+        h += 1;
+    }
+    t
+};
+/// The low exp table.
+static EXP_LO_T: [u32; EXP_LO_LEN] = EXP_LO;
+/// `S[h] = (SHIFT_MUL · h + SHIFT_ADD) >> 10` for every `h < EXP_HI_LEN`, checked at compile
+/// time below (the AVX2 kernel's formula): the shift is computed in the lanes.
+const SHIFT_MUL: u32 = 370;
+/// See [`SHIFT_MUL`].
+const SHIFT_ADD: u32 = 990;
+const _: () = {
+    let mut h = 0;
+    while h < EXP_HI_LEN {
+        assert!((SHIFT_MUL * h as u32 + SHIFT_ADD) >> 10 == EXP_HI_SHIFT[h] as u32);
+        h += 1;
+    }
+    // The extra entry: h = 89 gives t = 31 + 33 = 64, a valid `urshl` count (−64) of a zero.
+    assert!(EXP_RANGE >> 8 == EXP_HI_LEN as u32 && EXP_LO_LEN == 256);
+    // p = (e · R + 2^45) >> 46 is taken as (⌊e · R / 2^32⌋ + 2^13) >> 14.
+    assert!(RECIP_SHIFT == 46);
+};
+
+/// `exp_q31(d)` of 4 u32 lanes, exactly as the scalar function (each result ≤ 2^31).
+#[target_feature(enable = "neon")]
+#[inline]
+fn exp4(d: uint32x4_t) -> uint32x4_t {
+    let dc = vminq_u32(d, vdupq_n_u32(EXP_RANGE));
+    // h ≤ 89 (89 only for d ≥ EXP_RANGE), l ≤ 255.
+    let h = vshrq_n_u32::<8>(dc);
+    let l = vandq_u32(dc, vdupq_n_u32(EXP_LO_LEN as u32 - 1));
+    let (mut hs, mut ls) = ([0u32; 4], [0u32; 4]);
+    // SAFETY: both arrays hold 4 u32s.
+    unsafe {
+        vst1q_u32(hs.as_mut_ptr(), h);
+        vst1q_u32(ls.as_mut_ptr(), l);
+    }
+    // SAFETY: every hs[i] ≤ 89 < EXP_HI_EXT.len() and every ls[i] ≤ 255 < EXP_LO_T.len() (above).
+    let (m, lo) = unsafe {
+        (
+            [0, 1, 2, 3].map(|i| *EXP_HI_EXT.get_unchecked(hs[i] as usize)),
+            [0, 1, 2, 3].map(|i| *EXP_LO_T.get_unchecked(ls[i] as usize)),
+        )
+    };
+    // SAFETY: both arrays hold 4 u32s.
+    let (m, lo) = unsafe { (vld1q_u32(m.as_ptr()), vld1q_u32(lo.as_ptr())) };
+    // −t = −(31 + S[h]) per lane, in the low byte of each 64-bit lane (zip of the 32-bit lanes).
+    let s = vshrq_n_u32::<10>(vmlaq_u32(vdupq_n_u32(SHIFT_ADD), h, vdupq_n_u32(SHIFT_MUL)));
+    let neg_t = vsubq_s32(vdupq_n_s32(-31), vreinterpretq_s32_u32(s));
+    let sh_lo = vreinterpretq_s64_s32(vzip1q_s32(neg_t, neg_t));
+    let sh_hi = vreinterpretq_s64_s32(vzip2q_s32(neg_t, neg_t));
+    // (M · LO + 2^(t−1)) >> t: M · LO < 2^63, urshl rounds without overflow.
+    let e_lo = vrshlq_u64(vmull_u32(vget_low_u32(m), vget_low_u32(lo)), sh_lo);
+    let e_hi = vrshlq_u64(vmull_high_u32(m, lo), sh_hi);
+    vuzp1q_u32(vreinterpretq_u32_u64(e_lo), vreinterpretq_u32_u64(e_hi))
+}
+
+/// The softmax of `row[..len]` exactly as `softmax_row_by`, given its maximum `m`, written as
+/// `p ^ xor` (u16 bits) to `out[..len]`. `row` is overwritten with the `e_j` (u32 bits).
+/// `1 ≤ len < 2^32`.
+#[target_feature(enable = "neon")]
+fn softmax_neon(row: &mut [i32], len: usize, m: i32, out: &mut [u16], xor: u16) {
+    let row = &mut row[..len];
+    let out = &mut out[..len];
+    let full = len / 4 * 4;
+    // e_j = exp_q31(m − l_j) over l_j, S = Σ e_j (no saturation: S ≤ len · 2^31 < 2^63).
+    let vm = vdupq_n_s32(m);
+    let mut vsum = vdupq_n_u64(0);
+    for c in row[..full].chunks_exact_mut(4) {
+        // SAFETY: `c` holds 4 i32s.
+        let l = unsafe { vld1q_s32(c.as_ptr()) };
+        // m − l in [0, 2^32): the wrapping i32 difference is its u32 bits.
+        let e = exp4(vreinterpretq_u32_s32(vsubq_s32(vm, l)));
+        vsum = vpadalq_u32(vsum, e);
+        // SAFETY: as above.
+        unsafe { vst1q_s32(c.as_mut_ptr(), vreinterpretq_s32_u32(e)) };
+    }
+    let mut sum = vaddvq_u64(vsum);
+    for l in &mut row[full..] {
+        let e = exp_q31((m as i64 - *l as i64) as u32);
+        sum += e as u64;
+        *l = e as i32;
+    }
+    // The reference's reciprocal: sum ≥ exp_q31(0) = 2^31 > 0, so r < 2^31.
+    let r = ((PROB_ONE as u64) << RECIP_SHIFT) / sum;
+    // p_j = (e_j · R + 2^45) >> 46 (≤ 65535) = (⌊e_j · R / 2^32⌋ + 2^13) >> 14, then ^ xor.
+    let vr = vdupq_n_u32(r as u32);
+    let vx = vdupq_n_u16(xor);
+    let full8 = len / 8 * 8;
+    let high = |e: uint32x4_t| {
+        let lo = vreinterpretq_u32_u64(vmull_u32(vget_low_u32(e), vget_low_u32(vr)));
+        let hi = vreinterpretq_u32_u64(vmull_high_u32(e, vr));
+        vuzp2q_u32(lo, hi)
+    };
+    for (src, dst) in row[..full8].chunks_exact(8).zip(out[..full8].chunks_exact_mut(8)) {
+        // SAFETY: `src` holds 8 i32s, `dst` 8 u16s.
+        unsafe {
+            let (e0, e1) = (vld1q_u32(src.as_ptr().cast()), vld1q_u32(src.as_ptr().add(4).cast()));
+            let p = vrshrn_high_n_u32::<14>(vrshrn_n_u32::<14>(high(e0)), high(e1));
+            vst1q_u16(dst.as_mut_ptr(), veorq_u16(p, vx));
+        }
+    }
+    for (o, &e) in out[full8..].iter_mut().zip(&row[full8..]) {
+        let p = ((e as u32 as u64 * r + (1u64 << (RECIP_SHIFT - 1))) >> RECIP_SHIFT) as u16;
+        *o = p ^ xor;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// CTA attention application
+
+/// NEON [`attention_apply_s8_rows`](crate::kernels::reference::attention::attention_apply_s8_rows):
+/// output rows `rows` of `out = A · V` into `out_rows` (`rows.len() · C` codes), `a` the whole
+/// `[N][N]` matrix, with at least [`attention_apply_avx2_scratch_bytes`] bytes of `scratch`. The
+/// same checks (row sums of the part's rows included), errors and bytes as the reference.
+#[allow(clippy::too_many_arguments)]
+pub fn attention_apply_s8_rows_neon(
+    _cpu: Neon,
+    shape: &AttentionShape,
+    params: &AttentionApplyParams,
+    a: &[u16],
+    v: &[i8],
+    rows: Range<usize>,
+    out_rows: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let need = attention_apply_avx2_scratch_bytes(shape);
+    let actual = scratch.len();
+    let n = check_attention_apply(shape, params, a, v, &rows, out_rows.len(), (need, actual))?;
+    if rows.is_empty() {
+        return Ok(());
+    }
+    let lay = ApplyLayout::of(shape);
+    let mut carver = Carver::new(scratch);
+    let too_small = KernelError::ScratchTooSmall { required: need, actual };
+    let vpack = carver.take::<i16>(2 * lay.kp * lay.c8).ok_or(too_small)?;
+    let corr = carver.take::<i32>(lay.c8).ok_or(too_small)?;
+    let xrows = carver.take::<i16>(2 * lay.kp * MR).ok_or(too_small)?;
+
+    let c = shape.channels;
+    let zv = params.v_zero_point;
+    // V − z_v in [-255, 255], `[c block][m][8]` (c8 · n ≤ 2 kp · c8 entries).
+    // SAFETY: `_cpu` proves NEON.
+    unsafe { pack_rows8(vpack, n, c, lay.c8, zv, |m| &v[m * c..][..c]) };
+    // K[ch] = 32768 · Σ_m (v[m][ch] − z_v) mod 2^32 (each term |·| ≤ 255 · 2^15 < 2^23).
+    corr.fill(0);
+    for vm in v.chunks_exact(c) {
+        for (k, &x) in corr.iter_mut().zip(vm) {
+            *k = k.wrapping_add((x as i32 - zv) << 15);
+        }
+    }
+    // SAFETY: `_cpu` proves NEON; the regions have the sizes the kernel indexes by and
+    // `check_attention_apply` proved the lengths of `a`, `v`, `out_rows` and the row sums.
+    unsafe {
+        apply_neon(
+            shape,
+            params,
+            a,
+            n,
+            rows,
+            out_rows,
+            vpack,
+            corr,
+            xrows,
+            2 * lay.kp,
+            lay.c8,
+        )
+    };
+    Ok(())
+}
+
+/// # Safety
+///
+/// NEON is available; the arguments passed `check_attention_apply`; `vpack` holds `c8 · n` i16s
+/// packed by [`pack_rows8`], `corr` `c8` i32s, `xrows` `x_stride · MR` i16s with `x_stride ≥ n`.
+#[target_feature(enable = "neon")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn apply_neon(
+    shape: &AttentionShape,
+    params: &AttentionApplyParams,
+    a: &[u16],
+    n: usize,
+    rows: Range<usize>,
+    out_rows: &mut [i8],
+    vpack: &[i16],
+    corr: &[i32],
+    xrows: &mut [i16],
+    x_stride: usize,
+    c8: usize,
+) {
+    let c = shape.channels;
+    let rq = Requant::new(
+        params.output_multiplier,
+        params.output_zero_point,
+        params.range.lo,
+        params.range.hi,
+    );
+    let vpack = &vpack[..c8 * n];
+    let mut tmp = [0i32; NR * MR];
+    let flip = vdupq_n_u16(0x8000);
+    let mut r0 = rows.start;
+    while r0 < rows.end {
+        let mr = MR.min(rows.end - r0);
+        // X rows: p ^ 0x8000 = p − 32768 as i16.
+        for r in 0..mr {
+            let src = &a[(r0 + r) * n..][..n];
+            let dst = &mut xrows[r * x_stride..][..n];
+            let full = n / 8 * 8;
+            for at in (0..full).step_by(8) {
+                // SAFETY: both slices hold 8 entries at `at` (checked by the slice index).
+                unsafe {
+                    let p = vld1q_u16(src[at..at + 8].as_ptr());
+                    vst1q_u16(dst[at..at + 8].as_mut_ptr().cast(), veorq_u16(p, flip));
+                }
+            }
+            for (d, &p) in dst[full..].iter_mut().zip(&src[full..]) {
+                *d = (p ^ 0x8000) as i16;
+            }
+        }
+        for b in 0..c8 / NR {
+            let init = &corr[NR * b..NR * b + NR];
+            // SAFETY: `init` holds 8 i32s.
+            let init = unsafe { [vld1q_s32(init.as_ptr()), vld1q_s32(init.as_ptr().add(4))] };
+            let y = &vpack[b * NR * n..][..NR * n];
+            // SAFETY: rows r < mr ≤ MR of `xrows` have n readable entries at r · x_stride; `y`
+            // holds the n × 8 block.
+            unsafe { tile_dyn(mr, xrows.as_ptr(), x_stride, y.as_ptr(), n, init, &mut tmp, NR) };
+            let cw = NR.min(c - NR * b);
+            for (r, t) in tmp.chunks_exact(NR).enumerate().take(mr) {
+                let at = (r0 - rows.start + r) * c + NR * b;
+                rq.store(t, &mut out_rows[at..at + cw]);
+            }
+        }
+        r0 += mr;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// CTA attention matrix
+
+/// NEON [`attention_matrix_s8_rows`](crate::kernels::reference::attention::attention_matrix_s8_rows):
+/// rows `rows` of `A` into `a_rows` (`rows.len() · N` probabilities), with at least
+/// [`attention_matrix_avx2_scratch_bytes`] bytes of `scratch`. The same checks, errors and bytes as
+/// the reference.
+#[allow(clippy::too_many_arguments)]
+pub fn attention_matrix_s8_rows_neon(
+    _cpu: Neon,
+    shape: &AttentionShape,
+    params: &AttentionMatrixParams,
+    q: &[i8],
+    k: &[i8],
+    rows: Range<usize>,
+    a_rows: &mut [u16],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let need = attention_matrix_avx2_scratch_bytes(shape);
+    let actual = scratch.len();
+    let n = check_attention_matrix(shape, params, q, k, &rows, a_rows.len(), (need, actual))?;
+    if rows.is_empty() {
+        return Ok(());
+    }
+    let lay = MatrixLayout::of(shape);
+    let mut carver = Carver::new(scratch);
+    let too_small = KernelError::ScratchTooSmall { required: need, actual };
+    let kpack = carver.take::<i16>(2 * lay.dp * lay.n8).ok_or(too_small)?;
+    let xrows = carver.take::<i16>(2 * lay.dp * MR).ok_or(too_small)?;
+    let logits = carver.take::<i32>(lay.n8 * MR).ok_or(too_small)?;
+
+    let d = shape.channels;
+    // Y[c][j] = K[j][c] − z_k in [-255, 255], `[j block][c][8]` (n8 · d ≤ 2 dp · n8 entries).
+    pack_cols8(kpack, d, n, lay.n8, params.k_zero_point, |j| &k[j * d..][..d]);
+    // SAFETY: `_cpu` proves NEON; the regions have the sizes the kernel indexes by and
+    // `check_attention_matrix` proved the lengths of `q` and `a_rows` and `N < 2^32`.
+    unsafe {
+        matrix_neon(
+            shape,
+            params,
+            q,
+            n,
+            rows,
+            a_rows,
+            kpack,
+            xrows,
+            logits,
+            2 * lay.dp,
+            lay.n8,
+        )
+    };
+    Ok(())
+}
+
+/// # Safety
+///
+/// NEON is available; the arguments passed `check_attention_matrix`; `kpack` holds `n8 · d` i16s
+/// packed by [`pack_cols8`], `xrows` `x_stride · MR` i16s with `x_stride ≥ d`, `logits` `n8 · MR`.
+#[target_feature(enable = "neon")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn matrix_neon(
+    shape: &AttentionShape,
+    params: &AttentionMatrixParams,
+    q: &[i8],
+    n: usize,
+    rows: Range<usize>,
+    a_rows: &mut [u16],
+    kpack: &[i16],
+    xrows: &mut [i16],
+    logits: &mut [i32],
+    x_stride: usize,
+    n8: usize,
+) {
+    let d = shape.channels;
+    let zq = params.q_zero_point;
+    let scale = Scale::new(params.logit_multiplier);
+    let kpack = &kpack[..n8 * d];
+    let zero = [vdupq_n_s32(0); 2];
+    let mut r0 = rows.start;
+    while r0 < rows.end {
+        let mr = MR.min(rows.end - r0);
+        for r in 0..mr {
+            let src = &q[(r0 + r) * d..][..d];
+            for (x, &s) in xrows[r * x_stride..][..d].iter_mut().zip(src) {
+                *x = (s as i32 - zq) as i16;
+            }
+        }
+        for b in 0..n8 / NR {
+            let y = &kpack[b * NR * d..][..NR * d];
+            // SAFETY: rows r < mr of `xrows` have d entries at r · x_stride; `y` holds the d × 8
+            // block.
+            unsafe {
+                tile_dyn(
+                    mr,
+                    xrows.as_ptr(),
+                    x_stride,
+                    y.as_ptr(),
+                    d,
+                    zero,
+                    &mut logits[NR * b..],
+                    n8,
+                )
+            };
+        }
+        for r in 0..mr {
+            let row = &mut logits[r * n8..][..n8];
+            let m = logits_max(row, n, &scale, None, None);
+            let at = (r0 - rows.start + r) * n;
+            softmax_neon(row, n, m, &mut a_rows[at..at + n], 0);
+        }
+        r0 += mr;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// CTA attention matrix on the dot product
+
+/// `acc += Σ_{i<4} a[4·lane + i] · b[4·lane' + i]` per 32-bit lane (`sdot` by element `$l` of `b`).
+macro_rules! sdot_lane {
+    ($acc:expr, $a:expr, $b:expr, $l:literal) => {{
+        let mut acc: int32x4_t = $acc;
+        // SAFETY: `sdot` only reads and writes these registers; the enclosing function enables
+        // `dotprod`, and holding a `Dotprod` token proves the CPU has it.
+        unsafe {
+            asm!(
+                concat!("sdot {acc:v}.4s, {a:v}.16b, {b:v}.4b[", stringify!($l), "]"),
+                acc = inout(vreg) acc,
+                a = in(vreg) $a,
+                b = in(vreg) $b,
+                options(pure, nomem, nostack)
+            )
+        };
+        acc
+    }};
+}
+
+/// One dot-product tile: `acc[r] = init[r] + Σ_{g < groups} sdot(y[g][0..8], x_r[g])` for `r < R`
+/// (`x`, `y` int8 words of 4 `k`; `y` packed `[g][8 cols]`).
+///
+/// # Safety
+///
+/// NEON and the dot product are available; `x + r · x_stride + g` (words) is readable for `r < R`,
+/// `g < groups`, and `y + 8g + 7` for `g < groups`.
+#[target_feature(enable = "neon,dotprod")]
+#[inline]
+unsafe fn dot_tile<const R: usize>(
+    x: *const i32,
+    x_stride: usize,
+    y: *const i32,
+    groups: usize,
+    init: [[int32x4_t; 2]; R],
+) -> [[int32x4_t; 2]; R] {
+    let mut acc = init;
+    let mut yp = y;
+    let mut g = 0;
+    while g + 4 <= groups {
+        let mut xs = [vdupq_n_s32(0); R];
+        for (r, xr) in xs.iter_mut().enumerate() {
+            // SAFETY: x_r[g .. g + 4] is readable by the contract.
+            *xr = unsafe { vld1q_s32(x.add(r * x_stride + g)) };
+        }
+        macro_rules! step {
+            ($l:literal) => {{
+                // SAFETY: y[g + $l][0..8] is readable by the contract.
+                let (y0, y1) = unsafe { (vld1q_s32(yp.add(8 * $l)), vld1q_s32(yp.add(8 * $l + 4))) };
+                for (a, &xr) in acc.iter_mut().zip(&xs) {
+                    a[0] = sdot_lane!(a[0], y0, xr, $l);
+                    a[1] = sdot_lane!(a[1], y1, xr, $l);
+                }
+            }};
+        }
+        step!(0);
+        step!(1);
+        step!(2);
+        step!(3);
+        yp = yp.wrapping_add(32);
+        g += 4;
+    }
+    while g < groups {
+        // SAFETY: y[g][0..8] and x_r[g] are readable by the contract.
+        let (y0, y1) = unsafe { (vld1q_s32(yp), vld1q_s32(yp.add(4))) };
+        for (r, a) in acc.iter_mut().enumerate() {
+            // SAFETY: as above.
+            let xr = vdupq_n_s32(unsafe { *x.add(r * x_stride + g) });
+            a[0] = sdot_lane!(a[0], y0, xr, 0);
+            a[1] = sdot_lane!(a[1], y1, xr, 0);
+        }
+        yp = yp.wrapping_add(8);
+        g += 1;
+    }
+    acc
+}
+
+/// Four int8 codes (zero past the end of `s`) as one little-endian word.
+fn word(s: &[i8], g: usize) -> i32 {
+    let b = |i: usize| s.get(4 * g + i).map_or(0, |&x| x as u8);
+    i32::from_le_bytes([b(0), b(1), b(2), b(3)])
+}
+
+/// [`attention_matrix_s8_rows_neon`] with `Q Kᵀ` on `sdot` (raw int8 products plus zero-point
+/// corrections, see the [module documentation](self)): the same checks, errors, scratch and bytes.
+/// Channel counts below 3 run the NEON kernel.
+#[allow(clippy::too_many_arguments)]
+pub fn attention_matrix_s8_rows_dotprod(
+    cpu: Dotprod,
+    shape: &AttentionShape,
+    params: &AttentionMatrixParams,
+    q: &[i8],
+    k: &[i8],
+    rows: Range<usize>,
+    a_rows: &mut [u16],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let d = shape.channels;
+    if d < 3 {
+        return attention_matrix_s8_rows_neon(cpu.neon(), shape, params, q, k, rows, a_rows, scratch);
+    }
+    let need = attention_matrix_avx2_scratch_bytes(shape);
+    let actual = scratch.len();
+    let n = check_attention_matrix(shape, params, q, k, &rows, a_rows.len(), (need, actual))?;
+    if rows.is_empty() {
+        return Ok(());
+    }
+    let lay = MatrixLayout::of(shape);
+    let n8 = lay.n8;
+    let mut carver = Carver::new(scratch);
+    let too_small = KernelError::ScratchTooSmall { required: need, actual };
+    // The AVX2 regions, in words: the K region (dp · n8 words) holds the column corrections (n8)
+    // and the packed K (dw · n8 ≤ (dp − 1) · n8 words for d ≥ 3); the X region (dp · MR words)
+    // MR rows of dw ≤ dp words.
+    let kregion = carver.take::<i32>(lay.dp * n8).ok_or(too_small)?;
+    let xw = carver.take::<i32>(lay.dp * MR).ok_or(too_small)?;
+    let logits = carver.take::<i32>(n8 * MR).ok_or(too_small)?;
+    let dw = d.div_ceil(4);
+    let (colc, kw) = kregion.split_at_mut(n8);
+    let kw = kw.get_mut(..dw * n8).ok_or(too_small)?;
+    let (zq, zk) = (params.q_zero_point, params.k_zero_point);
+    // colc[j] = d·zq·zk − zq·Σ_c K[j][c] (wrapping); K words `[j block][g][8]`.
+    let base = (d as i32).wrapping_mul(zq).wrapping_mul(zk);
+    for j in 0..n8 {
+        let block = &mut kw[(j / NR) * NR * dw..][..NR * dw];
+        let lines = block[j % NR..].iter_mut().step_by(NR);
+        if j < n {
+            let kj = &k[j * d..][..d];
+            let s: i32 = kj.iter().map(|&x| x as i32).sum();
+            colc[j] = base.wrapping_sub(zq.wrapping_mul(s));
+            for (g, o) in lines.enumerate() {
+                *o = word(kj, g);
+            }
+        } else {
+            colc[j] = 0;
+            lines.for_each(|o| *o = 0);
+        }
+    }
+    // SAFETY: `cpu` proves NEON and the dot product; the regions have the sizes the kernel
+    // indexes by; `check_attention_matrix` proved the lengths of `q` and `a_rows` and `N < 2^32`.
+    unsafe { matrix_dotprod(shape, params, q, n, rows, a_rows, kw, colc, xw, logits, dw, n8) };
+    Ok(())
+}
+
+/// # Safety
+///
+/// NEON and the dot product are available; the arguments passed `check_attention_matrix`; `kw`
+/// holds `dw · n8` packed words, `colc` `n8` column corrections, `xw` `dw · MR` words, `logits`
+/// `n8 · MR` i32s.
+#[target_feature(enable = "neon,dotprod")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn matrix_dotprod(
+    shape: &AttentionShape,
+    params: &AttentionMatrixParams,
+    q: &[i8],
+    n: usize,
+    rows: Range<usize>,
+    a_rows: &mut [u16],
+    kw: &[i32],
+    colc: &[i32],
+    xw: &mut [i32],
+    logits: &mut [i32],
+    dw: usize,
+    n8: usize,
+) {
+    let d = shape.channels;
+    let zk = params.k_zero_point;
+    let scale = Scale::new(params.logit_multiplier);
+    let kw = &kw[..dw * n8];
+    let mut rowc = [0i32; MR];
+    let mut r0 = rows.start;
+    while r0 < rows.end {
+        let mr = MR.min(rows.end - r0);
+        for r in 0..mr {
+            let src = &q[(r0 + r) * d..][..d];
+            let s: i32 = src.iter().map(|&x| x as i32).sum();
+            rowc[r] = zk.wrapping_mul(s);
+            for (g, o) in xw[r * dw..][..dw].iter_mut().enumerate() {
+                *o = word(src, g);
+            }
+        }
+        for b in 0..n8 / NR {
+            let cc = &colc[NR * b..NR * b + NR];
+            // SAFETY: `cc` holds 8 i32s.
+            let cc = unsafe { [vld1q_s32(cc.as_ptr()), vld1q_s32(cc.as_ptr().add(4))] };
+            let y = &kw[b * NR * dw..][..NR * dw];
+            macro_rules! run {
+                ($r:literal) => {{
+                    let init: [[int32x4_t; 2]; $r] = core::array::from_fn(|r| {
+                        let rc = vdupq_n_s32(rowc[r]);
+                        [vsubq_s32(cc[0], rc), vsubq_s32(cc[1], rc)]
+                    });
+                    // SAFETY: rows r < mr of `xw` have dw words at r · dw; `y` the dw × 8 block.
+                    let acc = unsafe { dot_tile::<$r>(xw.as_ptr(), dw, y.as_ptr(), dw, init) };
+                    for (r, a) in acc.iter().enumerate() {
+                        let o = &mut logits[r * n8 + NR * b..][..NR];
+                        // SAFETY: `o` holds 8 i32s.
+                        unsafe {
+                            vst1q_s32(o.as_mut_ptr(), a[0]);
+                            vst1q_s32(o.as_mut_ptr().add(4), a[1]);
+                        }
+                    }
+                }};
+            }
+            match mr {
+                1 => run!(1),
+                2 => run!(2),
+                3 => run!(3),
+                4 => run!(4),
+                5 => run!(5),
+                _ => run!(6),
+            }
+        }
+        for r in 0..mr {
+            let row = &mut logits[r * n8..][..n8];
+            let m = logits_max(row, n, &scale, None, None);
+            let at = (r0 - rows.start + r) * n;
+            softmax_neon(row, n, m, &mut a_rows[at..at + n], 0);
+        }
+        r0 += mr;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Window attention
+
+/// NEON [`window_attention_s8_rows`](crate::kernels::reference::attention::window_attention_s8_rows):
+/// the output pixel rows `rows` (original, un-rolled rows of the padded map) into `out_rows`
+/// (`rows.len() · Wp · E` codes), with at least [`window_attention_avx2_scratch_bytes`] bytes of
+/// `scratch`. The same split, checks, errors and bytes as the reference.
+#[allow(clippy::too_many_arguments)]
+pub fn window_attention_s8_rows_neon(
+    _cpu: Neon,
+    shape: &WindowAttentionShape,
+    params: &WindowAttentionParams<'_>,
+    qk: &[i8],
+    v: &[i8],
+    rows: Range<usize>,
+    out_rows: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let need = window_attention_avx2_scratch_bytes(shape);
+    let actual = scratch.len();
+    check_window_attention(shape, params, qk, v, &rows, out_rows.len(), (need, actual))?;
+    if rows.is_empty() {
+        return Ok(());
+    }
+    let lay = WindowLayout::of(shape);
+    let mut carver = Carver::new(scratch);
+    let too_small = KernelError::ScratchTooSmall { required: need, actual };
+    let s = WindowScratch {
+        kpack: carver.take::<i16>(2 * lay.hp * lay.n8).ok_or(too_small)?,
+        vpack: carver.take::<i16>(2 * lay.np * lay.hd8).ok_or(too_small)?,
+        corr: carver.take::<i32>(lay.hd8).ok_or(too_small)?,
+        xrows: carver.take::<i16>(2 * lay.hp * MR).ok_or(too_small)?,
+        logits: carver.take::<i32>(lay.n8 * MR).ok_or(too_small)?,
+        prows: carver.take::<u16>(2 * lay.np * MR).ok_or(too_small)?,
+        bias_row: carver.take::<i32>(lay.n8 + 8).ok_or(too_small)?,
+        mask_row: carver.take::<i32>(lay.n8).ok_or(too_small)?,
+        tables: carver.take::<i32>(lay.bias + 8).ok_or(too_small)?,
+        pix: carver.take::<usize>(lay.n).ok_or(too_small)?,
+        region: carver.take::<u8>(lay.n).ok_or(too_small)?,
+    };
+    // Reversed per-head bias tables: tables[h·L + (L − 1 − idx)] = bias[idx·heads + h], so the w
+    // keys of one key row (idx decreasing by 1 per key column) are w consecutive entries.
+    let heads = shape.heads;
+    let l = lay.bias / heads;
+    s.tables[lay.bias..].fill(0);
+    for (idx, b) in params.bias.chunks_exact(heads).enumerate() {
+        for (h, &x) in b.iter().enumerate() {
+            s.tables[h * l + (l - 1 - idx)] = x;
+        }
+    }
+    // SAFETY: `_cpu` proves NEON; the regions have the sizes of `lay`, and
+    // `check_window_attention` proved every other length the kernel indexes by.
+    unsafe { window_neon(shape, params, qk, v, rows, out_rows, s, &lay) };
+    Ok(())
+}
+
+/// The scratch regions of [`window_attention_s8_rows_neon`] (the AVX2 regions).
+struct WindowScratch<'a> {
+    kpack: &'a mut [i16],
+    vpack: &'a mut [i16],
+    corr: &'a mut [i32],
+    xrows: &'a mut [i16],
+    logits: &'a mut [i32],
+    prows: &'a mut [u16],
+    bias_row: &'a mut [i32],
+    mask_row: &'a mut [i32],
+    tables: &'a mut [i32],
+    pix: &'a mut [usize],
+    region: &'a mut [u8],
+}
+
+/// The loop-invariant values of one window attention call.
+struct WindowCtx<'a> {
+    qk: &'a [i8],
+    e: usize,
+    hd: usize,
+    w: usize,
+    lay: &'a WindowLayout,
+    zq: i32,
+    mask_logit: i32,
+    scale: Scale,
+    rq: Requant,
+}
+
+/// A query token of a window: its token row and column, and the offset of its pixel in the part.
+#[derive(Clone, Copy)]
+struct Query {
+    iy: usize,
+    ix: usize,
+    out: usize,
+}
+
+/// # Safety
+///
+/// NEON is available; the arguments passed `check_window_attention`; the regions of `s` have the
+/// sizes of `lay` and `s.tables` holds the reversed bias tables.
+#[target_feature(enable = "neon")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn window_neon(
+    shape: &WindowAttentionShape,
+    params: &WindowAttentionParams<'_>,
+    qk: &[i8],
+    v: &[i8],
+    rows: Range<usize>,
+    out_rows: &mut [i8],
+    mut s: WindowScratch<'_>,
+    lay: &WindowLayout,
+) {
+    let &WindowAttentionShape {
+        height,
+        width,
+        channels: e,
+        heads,
+        window: w,
+        shift,
+    } = shape;
+    let hd = e / heads;
+    let (n, n8, hd8) = (lay.n, lay.n8, lay.hd8);
+    let (zq, zv) = (params.qk_zero_point, params.v_zero_point);
+    let ctx = WindowCtx {
+        qk,
+        e,
+        hd,
+        w,
+        lay,
+        zq,
+        mask_logit: params.mask_logit,
+        scale: Scale::new(params.logit_multiplier),
+        rq: Requant::new(
+            params.output_multiplier,
+            params.output_zero_point,
+            params.range.lo,
+            params.range.hi,
+        ),
+    };
+    let region = |p: usize, size: usize| -> u8 {
+        if p < size - w {
+            0
+        } else if p < size - shift {
+            1
+        } else {
+            2
+        }
+    };
+    let in_rows = |y: usize| rows.start <= y && y < rows.end;
+    // Only the first n entries of these rows are read; start them defined anyway.
+    s.bias_row.fill(0);
+    s.mask_row.fill(0);
+    let (wrows, wcols) = (height / w, width / w);
+    for wy in 0..wrows {
+        // Original row of token row ti of this window row (rolled row wy·w + ti).
+        let orig_row = |ti: usize| (wy * w + ti + shift) % height;
+        if !(0..w).any(|ti| in_rows(orig_row(ti))) {
+            continue;
+        }
+        for wx in 0..wcols {
+            // Token t = ty·w + tx at rolled (wy·w + ty, wx·w + tx), original ((ry + s) mod Hp, ...):
+            // ry + s < Hp + w ≤ 2·Hp, so one conditional subtraction is the modulo.
+            let wrap = |p: usize, size: usize| if p >= size { p - size } else { p };
+            let tokens = s.pix.chunks_exact_mut(w).zip(s.region.chunks_exact_mut(w));
+            for (ty, (pix_row, reg_row)) in tokens.enumerate() {
+                let ry = wy * w + ty;
+                let y = wrap(ry + shift, height);
+                let reg_y = region(ry, height) * 3;
+                for (tx, (p, r)) in pix_row.iter_mut().zip(reg_row.iter_mut()).enumerate() {
+                    let rx = wx * w + tx;
+                    *p = y * width + wrap(rx + shift, width);
+                    *r = reg_y + region(rx, width);
+                }
+            }
+            // Regions differ only in the last window row or column (elsewhere all are 0).
+            let masked = shift > 0 && (wy + 1 == wrows || wx + 1 == wcols);
+            for h in 0..heads {
+                let pix = &*s.pix;
+                // Y[c][j] = k_j[h·hd + c] − z for the logits, Y'[j][c] = v_j[h·hd + c] − z for P·V.
+                pack_cols8(s.kpack, hd, n, n8, zq, |j| &qk[pix[j] * 2 * e + e + h * hd..][..hd]);
+                pack_rows8(s.vpack, n, hd, hd8, zv, |j| &v[pix[j] * e + h * hd..][..hd]);
+                // K[c] = 32768 · Σ_j (v_j[c] − z) mod 2^32.
+                s.corr.fill(0);
+                for &pj in pix {
+                    for (k, &x) in s.corr.iter_mut().zip(&v[pj * e + h * hd..][..hd]) {
+                        *k = k.wrapping_add((x as i32 - zv) << 15);
+                    }
+                }
+                // The queries of this window whose original row is in the part, MR at a time, with
+                // the offset of their pixel in the part.
+                let mut queries = (0..w).filter(|&ti| in_rows(orig_row(ti))).flat_map(|ti| {
+                    let y = orig_row(ti);
+                    (0..w).map(move |tx| Query {
+                        iy: ti,
+                        ix: tx,
+                        out: ((y - rows.start) * width + wrap(wx * w + tx + shift, width)) * e,
+                    })
+                });
+                let mut tile_q = [Query { iy: 0, ix: 0, out: 0 }; MR];
+                loop {
+                    let mut count = 0;
+                    for (slot, i) in tile_q.iter_mut().zip(&mut queries) {
+                        *slot = i;
+                        count += 1;
+                    }
+                    if count == 0 {
+                        break;
+                    }
+                    // SAFETY: NEON; the regions have the sizes of `lay`; `out_rows` is the part.
+                    unsafe { window_tile(&ctx, &mut s, h, &tile_q[..count], masked, out_rows) };
+                    if count < MR {
+                        break;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One tile of `queries.len() ≤ MR` query tokens of the current window and head `h`: logits,
+/// softmax, `P · V`, requantization, written to the queries' pixels in `out_rows`.
+///
+/// # Safety
+///
+/// NEON is available; `s` holds the packed operands of this window and head and has the sizes
+/// of `ctx.lay`.
+#[target_feature(enable = "neon")]
+unsafe fn window_tile(
+    ctx: &WindowCtx<'_>,
+    s: &mut WindowScratch<'_>,
+    h: usize,
+    queries: &[Query],
+    masked: bool,
+    out_rows: &mut [i8],
+) {
+    let (e, hd, w) = (ctx.e, ctx.hd, ctx.w);
+    let lay = ctx.lay;
+    let (n, n8, np, hp, hd8) = (lay.n, lay.n8, lay.np, lay.hp, lay.hd8);
+    let span = 2 * w - 1;
+    let l_tab = span * span;
+    let mr = queries.len();
+    let mut tmp = [0i32; NR * MR];
+    // X rows: q_i − z.
+    for (r, q) in queries.iter().enumerate() {
+        let qi = &ctx.qk[s.pix[q.iy * w + q.ix] * 2 * e + h * hd..][..hd];
+        for (x, &c) in s.xrows[r * 2 * hp..][..hd].iter_mut().zip(qi) {
+            *x = (c as i32 - ctx.zq) as i16;
+        }
+    }
+    // Logits: mr × n8 key columns.
+    let zero = [vdupq_n_s32(0); 2];
+    for b in 0..n8 / NR {
+        let y = &s.kpack[b * NR * hd..][..NR * hd];
+        // SAFETY: rows r < mr of `xrows` have hd entries at r · 2hp; `y` holds the hd × 8 block.
+        unsafe {
+            tile_dyn(
+                mr,
+                s.xrows.as_ptr(),
+                2 * hp,
+                y.as_ptr(),
+                hd,
+                zero,
+                &mut s.logits[NR * b..],
+                n8,
+            )
+        };
+    }
+    // Per query: bias (+ mask), scale, saturate, softmax into P' = p ^ 0x8000.
+    for (r, q) in queries.iter().enumerate() {
+        let (iy, ix) = (q.iy, q.ix);
+        for jy in 0..w {
+            // idx = (iy − jy + w − 1)·span + (ix − jx + w − 1): reversed-table entry L − 1 − idx.
+            let base = (iy + w - 1 - jy) * span + (ix + w - 1);
+            let at = h * l_tab + l_tab - 1 - base;
+            if w <= 8 {
+                // One 8-entry copy per key row, in increasing jy: the entries past w are rewritten
+                // by the next key row or land in the pad of the row (8 spare entries in both
+                // regions), and pad logits are never read by the softmax.
+                let src = &s.tables[at..at + 8];
+                let dst = &mut s.bias_row[jy * w..jy * w + 8];
+                // SAFETY: both slices hold 8 i32s.
+                unsafe {
+                    vst1q_s32(dst.as_mut_ptr(), vld1q_s32(src.as_ptr()));
+                    vst1q_s32(dst.as_mut_ptr().add(4), vld1q_s32(src.as_ptr().add(4)));
+                }
+            } else {
+                s.bias_row[jy * w..jy * w + w].copy_from_slice(&s.tables[at..at + w]);
+            }
+        }
+        if masked {
+            let ri = s.region[iy * w + ix];
+            for (m, &rj) in s.mask_row[..n].iter_mut().zip(&s.region[..n]) {
+                *m = if rj != ri { ctx.mask_logit } else { 0 };
+            }
+        }
+        let row = &mut s.logits[r * n8..][..n8];
+        let mask = if masked { Some(&*s.mask_row) } else { None };
+        let m = logits_max(row, n, &ctx.scale, Some(&*s.bias_row), mask);
+        // The bits of p ^ 0x8000, read by the tile as the i16 p − 32768.
+        softmax_neon(row, n, m, &mut s.prows[r * 2 * np..][..n], 0x8000);
+    }
+    // P · V: mr × hd8 channel columns, starting from the column constants.
+    for b in 0..hd8 / NR {
+        let init = &s.corr[NR * b..NR * b + NR];
+        // SAFETY: `init` holds 8 i32s.
+        let init = unsafe { [vld1q_s32(init.as_ptr()), vld1q_s32(init.as_ptr().add(4))] };
+        let y = &s.vpack[b * NR * n..][..NR * n];
+        // SAFETY: rows r < mr of `prows` have n entries at r · 2np; `y` holds the n × 8 block.
+        unsafe {
+            tile_dyn(
+                mr,
+                s.prows.as_ptr().cast::<i16>(),
+                2 * np,
+                y.as_ptr(),
+                n,
+                init,
+                &mut tmp,
+                NR,
+            )
+        };
+        let cw = NR.min(hd - NR * b);
+        for (t, q) in tmp.chunks_exact(NR).zip(queries) {
+            let at = q.out + h * hd + NR * b;
+            ctx.rq.store(t, &mut out_rows[at..at + cw]);
+        }
+    }
+}
