@@ -306,8 +306,12 @@ pub(crate) fn attention_matrix(
             attention_matrix_s8_rows(shape, params, q, k, r, o, s)
         }),
         #[cfg(target_arch = "aarch64")]
-        Isa::Neon(_) | Isa::Dotprod(_) => split(workers, scratch, cut, a, &|r, o, s| {
-            attention_matrix_s8_rows(shape, params, q, k, r, o, s)
+        Isa::Neon(cpu) => split(workers, scratch, cut, a, &|r, o, s| {
+            crate::kernels::aarch64::attention::attention_matrix_s8_rows_neon(cpu, shape, params, q, k, r, o, s)
+        }),
+        #[cfg(target_arch = "aarch64")]
+        Isa::Dotprod(cpu) => split(workers, scratch, cut, a, &|r, o, s| {
+            crate::kernels::aarch64::attention::attention_matrix_s8_rows_dotprod(cpu, shape, params, q, k, r, o, s)
         }),
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2(cpu) => split(workers, scratch, cut, a, &|r, o, s| {
@@ -341,8 +345,12 @@ pub(crate) fn attention_apply(
             attention_apply_s8_rows(shape, params, a, v, r, o, s)
         }),
         #[cfg(target_arch = "aarch64")]
-        Isa::Neon(_) | Isa::Dotprod(_) => split(workers, scratch, cut, output, &|r, o, s| {
-            attention_apply_s8_rows(shape, params, a, v, r, o, s)
+        Isa::Neon(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
+            crate::kernels::aarch64::attention::attention_apply_s8_rows_neon(cpu, shape, params, a, v, r, o, s)
+        }),
+        #[cfg(target_arch = "aarch64")]
+        Isa::Dotprod(d) => split(workers, scratch, cut, output, &|r, o, s| {
+            crate::kernels::aarch64::attention::attention_apply_s8_rows_neon(d.neon(), shape, params, a, v, r, o, s)
         }),
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
@@ -381,8 +389,12 @@ pub(crate) fn window_attention(
             window_attention_s8_rows(shape, params, qk, v, r, o, s)
         }),
         #[cfg(target_arch = "aarch64")]
-        Isa::Neon(_) | Isa::Dotprod(_) => split(workers, scratch, cut, output, &|r, o, s| {
-            window_attention_s8_rows(shape, params, qk, v, r, o, s)
+        Isa::Neon(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
+            crate::kernels::aarch64::attention::window_attention_s8_rows_neon(cpu, shape, params, qk, v, r, o, s)
+        }),
+        #[cfg(target_arch = "aarch64")]
+        Isa::Dotprod(d) => split(workers, scratch, cut, output, &|r, o, s| {
+            crate::kernels::aarch64::attention::window_attention_s8_rows_neon(d.neon(), shape, params, qk, v, r, o, s)
         }),
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
