@@ -425,7 +425,7 @@ use crate::kernels::reference::{
     RequantS8Params, ResampleShape, SliceShape,
 };
 #[cfg(target_arch = "aarch64")]
-use crate::kernels::aarch64::elementwise as ae;
+use crate::kernels::aarch64::{elementwise as ae, norm_warp as an};
 #[cfg(target_arch = "x86_64")]
 use crate::kernels::x86::{elementwise as xe, norm_warp as xn};
 use crate::kernels::{ElementwiseShape, LUT_S8_LEN};
@@ -682,7 +682,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| layer_norm_s8_part(shape, p, x, r, o, s),
-            |cpu| xn::layer_norm_s8_part_avx2(cpu, shape, p, x, r, o, s)
+            |cpu| xn::layer_norm_s8_part_avx2(cpu, shape, p, x, r, o, s),
+            |neon| an::layer_norm_s8_part_neon(neon, shape, p, x, r, o, s)
         )
     }
 
@@ -711,7 +712,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| warp_s8_part(shape, p, f, d, pose, k, r, o, s),
-            |cpu| xn::warp_s8_part_avx2(cpu, shape, p, f, d, pose, k, r, o, s)
+            |cpu| xn::warp_s8_part_avx2(cpu, shape, p, f, d, pose, k, r, o, s),
+            |neon| an::warp_s8_part_neon(neon, shape, p, f, d, pose, k, r, o, s)
         )
     }
 
@@ -737,7 +739,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| squared_diff_mean_s8_part(shape, p, reference, warped, r, o, s),
-            |cpu| xn::squared_diff_mean_s8_part_avx2(cpu, shape, p, reference, warped, r, o, s)
+            |cpu| xn::squared_diff_mean_s8_part_avx2(cpu, shape, p, reference, warped, r, o, s),
+            |neon| an::squared_diff_mean_s8_part_neon(neon, shape, p, reference, warped, r, o, s)
         )
     }
 
@@ -756,7 +759,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| resize_bilinear_s8_part(shape, x, r, o, s),
-            |cpu| xn::resize_bilinear_s8_part_avx2(cpu, shape, x, r, o, s)
+            |cpu| xn::resize_bilinear_s8_part_avx2(cpu, shape, x, r, o, s),
+            |neon| an::resize_bilinear_s8_part_neon(neon, shape, x, r, o, s)
         )
     }
 
@@ -777,7 +781,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| pixel_shuffle_s8_part(shape, x, r, o, s),
-            |cpu| xn::pixel_shuffle_s8_part_avx2(cpu, shape, x, r, o, s)
+            |cpu| xn::pixel_shuffle_s8_part_avx2(cpu, shape, x, r, o, s),
+            |neon| an::pixel_shuffle_s8_part_neon(neon, shape, x, r, o, s)
         )
     }
 
@@ -804,7 +809,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| convex_upsample_s16_part(shape, p, mask, inv, r, o, s),
-            |cpu| xn::convex_upsample_s16_part_avx2(cpu, shape, p, mask, inv, r, o, s)
+            |cpu| xn::convex_upsample_s16_part_avx2(cpu, shape, p, mask, inv, r, o, s),
+            |neon| an::convex_upsample_s16_part_neon(neon, shape, p, mask, inv, r, o, s)
         )
     }
 }
