@@ -271,8 +271,12 @@ pub(crate) fn conv(
             conv2d_s8_packed_rows(shape, params, input, r, o, s)
         }),
         #[cfg(target_arch = "aarch64")]
-        Isa::Neon(_) | Isa::Dotprod(_) => split(workers, scratch, cut, output, &|r, o, s| {
-            conv2d_s8_packed_rows(shape, params, input, r, o, s)
+        Isa::Neon(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
+            crate::kernels::aarch64::conv::conv2d_s8_packed_rows_neon(cpu, shape, params, input, r, o, s)
+        }),
+        #[cfg(target_arch = "aarch64")]
+        Isa::Dotprod(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
+            crate::kernels::aarch64::conv_dotprod::conv2d_s8_packed_rows_dotprod(cpu, shape, params, input, r, o, s)
         }),
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
