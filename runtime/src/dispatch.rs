@@ -213,15 +213,6 @@ macro_rules! bind {
             }
         }
     };
-    // A family without an Arm kernel yet: the reference part kernel on both Arm paths.
-    ($k:expr, $workers:expr, $scratch:expr, $cut:expr, $out:expr,
-     |$r:ident, $o:ident, $s:ident| $reference:expr, |$cpu:ident| $avx2:expr) => {
-        match $k.isa() {
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2($cpu) => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $avx2),
-            _ => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $reference),
-        }
-    };
 }
 
 /// Work (in MAC equivalents) of one output element of a memory-bound op, for [`parts_for`]:
@@ -429,7 +420,7 @@ use crate::kernels::reference::{
     RequantS8Params, ResampleShape, SliceShape,
 };
 #[cfg(target_arch = "aarch64")]
-use crate::kernels::aarch64::{elementwise as ae, norm_warp as an};
+use crate::kernels::aarch64::{elementwise as ae, movement as am, norm_warp as an};
 #[cfg(target_arch = "x86_64")]
 use crate::kernels::x86::{elementwise as xe, norm_warp as xn};
 use crate::kernels::{ElementwiseShape, LUT_S8_LEN};
@@ -634,7 +625,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| concat_channels_s8_part(shape, ins, r, o, s),
-            |cpu| xe::concat_channels_s8_part_avx2(cpu, shape, ins, r, o, s)
+            |cpu| xe::concat_channels_s8_part_avx2(cpu, shape, ins, r, o, s),
+            |neon| am::concat_channels_s8_part_neon(neon, shape, ins, r, o, s)
         )
     }
 
@@ -659,7 +651,8 @@ impl Memory<'_> {
             c,
             out,
             |r, o, s| slice_channels_s8_part(shape, rq, x, r, o, s),
-            |cpu| xe::slice_channels_s8_part_avx2(cpu, shape, rq, x, r, o, s)
+            |cpu| xe::slice_channels_s8_part_avx2(cpu, shape, rq, x, r, o, s),
+            |neon| am::slice_channels_s8_part_neon(neon, shape, rq, x, r, o, s)
         )
     }
 

@@ -1,12 +1,15 @@
-//! NEON elementwise kernels (`kernels::aarch64::elementwise`) against the scalar reference, byte
-//! for byte (`assert_eq!`): every `*_part_neon` over parts split at arbitrary points (empty parts
-//! included, lengths 1, around and between the block widths 8/16/32/64, and long) must
-//! concatenate to the reference's full call, and the reference `*_part` variants must too; extreme
-//! codes, every int8 code and every int16 input, every multiplier shift (all three rescale modes,
-//! the saturating ones) and zero points at the ends of their range. Errors: the NEON parts refuse
-//! what the reference parts refuse, with the same error, and write nothing; the reference full
-//! call and its part `0..len` fail alike. Every NEON comparison prints a message and is skipped
-//! when the CPU has no NEON (`Neon::detect()` is `None`); the reference checks still run.
+//! NEON elementwise kernels (`kernels::aarch64::elementwise`) and the NEON channel concat and
+//! slice (`kernels::aarch64::movement`) against the scalar reference, byte for byte
+//! (`assert_eq!`): every `*_part_neon` over parts split at arbitrary points (empty parts
+//! included, lengths 1, around and between the block widths 8/16/32/64, and long; for concat and
+//! slice, pixel parts of maps down to 1 pixel, channel counts of every copy width class, inputs
+//! copied and requantized, runs above the kernels' stack buffer) must concatenate to the
+//! reference's full call, and the reference `*_part` variants must too; extreme codes, every int8
+//! code and every int16 input, every multiplier shift (all three rescale modes, the saturating
+//! ones) and zero points at the ends of their range. Errors: the NEON parts refuse what the
+//! reference parts refuse, with the same error, and write nothing; the reference full call and
+//! its part `0..len` fail alike. Every NEON comparison prints a message and is skipped when the
+//! CPU has no NEON (`Neon::detect()` is `None`); the reference checks still run.
 //!
 //! Run (emulated): `source .ci/arm64-env cortex-a53` (or `cortex-a76`), then
 //! `/usr/bin/cargo test --release --target aarch64-unknown-linux-gnu -p ctadepth-runtime --features
@@ -19,6 +22,7 @@ use ctadepth_runtime::kernels::aarch64::elementwise::{
     add_s16_part_neon, add_s8_part_neon, gru_update_q15_part_neon, lut_s8_part_neon, lut_s8_to_s16_part_neon,
     mul_q15_part_neon, requantize_s16_s8_part_neon, requantize_s8_s8_part_neon,
 };
+use ctadepth_runtime::kernels::aarch64::movement::{concat_channels_s8_part_neon, slice_channels_s8_part_neon};
 use ctadepth_runtime::kernels::aarch64::Neon;
 use ctadepth_runtime::kernels::reference::add::{add_s8, add_s8_part, AddParams};
 use ctadepth_runtime::kernels::reference::gru::{
@@ -27,8 +31,9 @@ use ctadepth_runtime::kernels::reference::gru::{
 };
 use ctadepth_runtime::kernels::reference::lut::{lut_s8, lut_s8_part};
 use ctadepth_runtime::kernels::reference::movement::{
-    requantize_s16_s8, requantize_s16_s8_part, requantize_s8_s8, requantize_s8_s8_part, RequantS16S8Params,
-    RequantS8Params,
+    concat_channels_s8, concat_channels_s8_part, requantize_s16_s8, requantize_s16_s8_part, requantize_s8_s8,
+    requantize_s8_s8_part, slice_channels_s8, slice_channels_s8_part, ConcatInput, ConcatShape, RequantS16S8Params,
+    RequantS8Params, SliceShape,
 };
 use ctadepth_runtime::kernels::{ElementwiseShape, KernelError, OutputRange};
 use ctadepth_runtime::quant::Multiplier;
@@ -715,6 +720,237 @@ fn q15_extremes() {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Concat and slice (`kernels::aarch64::movement`)
+
+#[derive(Clone, Debug)]
+struct ConcatCase {
+    seed: u64,
+    h: usize,
+    w: usize,
+    /// Channels of each input and its requantization (if any).
+    inputs: Vec<(usize, Option<RequantS8Params>)>,
+    cuts: Vec<usize>,
+    codes: Codes,
+}
+
+/// A channel count of every width class of the copies (1, 2, 3, 4, 5..7, 8, 9..15, 16, 17..31,
+/// 32, 33..64, above 64), and arbitrary ones.
+fn channels() -> impl Strategy<Value = usize> {
+    prop_oneof![
+        2 => prop::sample::select(vec![
+            1usize, 2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 31, 32, 33, 48, 63, 64, 65, 96, 127, 128, 129, 192
+        ]),
+        1 => 1usize..200,
+    ]
+}
+
+fn concat_case() -> impl Strategy<Value = ConcatCase> {
+    (
+        any::<u64>(),
+        prop_oneof![1 => Just((1usize, 1usize)), 4 => (1usize..7, 1usize..9)],
+        prop::collection::vec((channels(), prop::option::of(requant_s8_params())), 1..8),
+        cuts(),
+        codes_strategy(),
+    )
+        .prop_map(|(seed, (h, w), inputs, cuts, codes)| ConcatCase {
+            seed,
+            h,
+            w,
+            inputs,
+            cuts,
+            codes,
+        })
+}
+
+fn check_concat(case: &ConcatCase, cpu: Option<Neon>) {
+    let mut rng = Rng::new(case.seed);
+    let pixels = case.h * case.w;
+    let data: Vec<Vec<i8>> = case
+        .inputs
+        .iter()
+        .map(|&(c, _)| codes8(&mut rng, pixels * c, case.codes))
+        .collect();
+    let inputs: Vec<ConcatInput<'_>> = case
+        .inputs
+        .iter()
+        .zip(&data)
+        .map(|(&(channels, requant), d)| ConcatInput {
+            data: d,
+            channels,
+            requant,
+        })
+        .collect();
+    let shape = ConcatShape { h: case.h, w: case.w };
+    let out_c: usize = case.inputs.iter().map(|x| x.0).sum();
+    let mut full = vec![0i8; pixels * out_c];
+    concat_channels_s8(&shape, &inputs, &mut full, &mut []).unwrap();
+    assert_eq!(
+        by_parts(pixels, out_c, &case.cuts, |r, o| concat_channels_s8_part(
+            &shape,
+            &inputs,
+            r,
+            o,
+            &mut []
+        )),
+        full
+    );
+    if let Some(cpu) = cpu {
+        let neon = |r, o: &mut [i8]| concat_channels_s8_part_neon(cpu, &shape, &inputs, r, o, &mut []);
+        assert_eq!(by_parts(pixels, out_c, &case.cuts, neon), full, "NEON parts");
+        assert_eq!(by_parts(pixels, out_c, &[], neon), full, "NEON whole");
+    }
+}
+
+#[test]
+fn concat_neon_matches_reference() {
+    let cpu = cpu("concat_neon_matches_reference");
+    proptest!(ProptestConfig::with_cases(400), |(case in concat_case())| {
+        check_concat(&case, cpu);
+    });
+}
+
+#[derive(Clone, Debug)]
+struct SliceCase {
+    seed: u64,
+    shape: SliceShape,
+    requant: Option<RequantS8Params>,
+    cuts: Vec<usize>,
+    codes: Codes,
+}
+
+fn slice_case() -> impl Strategy<Value = SliceCase> {
+    (
+        any::<u64>(),
+        (
+            prop_oneof![1 => Just((1usize, 1usize)), 4 => (1usize..7, 1usize..9)],
+            channels(),
+            any::<usize>(),
+            prop_oneof![3 => any::<usize>(), 1 => Just(usize::MAX)],
+        ),
+        prop::option::of(requant_s8_params()),
+        cuts(),
+        codes_strategy(),
+    )
+        .prop_map(|(seed, ((in_h, in_w), channels, s, l), requant, cuts, codes)| {
+            // Often the whole map (start 0, every channel: the contiguous paths).
+            let start = if s % 4 == 0 { 0 } else { s % channels };
+            let len = if l == usize::MAX {
+                channels - start
+            } else {
+                1 + l % (channels - start)
+            };
+            SliceCase {
+                seed,
+                shape: SliceShape {
+                    in_h,
+                    in_w,
+                    channels,
+                    start,
+                    len,
+                },
+                requant,
+                cuts,
+                codes,
+            }
+        })
+}
+
+fn check_slice(case: &SliceCase, cpu: Option<Neon>) {
+    let s = case.shape;
+    let pixels = s.in_h * s.in_w;
+    let input = codes8(&mut Rng::new(case.seed), pixels * s.channels, case.codes);
+    let rq = case.requant.as_ref();
+    let mut full = vec![0i8; pixels * s.len];
+    slice_channels_s8(&s, rq, &input, &mut full, &mut []).unwrap();
+    assert_eq!(
+        by_parts(pixels, s.len, &case.cuts, |r, o| slice_channels_s8_part(
+            &s,
+            rq,
+            &input,
+            r,
+            o,
+            &mut []
+        )),
+        full
+    );
+    if let Some(cpu) = cpu {
+        let neon = |r, o: &mut [i8]| slice_channels_s8_part_neon(cpu, &s, rq, &input, r, o, &mut []);
+        assert_eq!(by_parts(pixels, s.len, &case.cuts, neon), full, "NEON parts");
+        assert_eq!(by_parts(pixels, s.len, &[], neon), full, "NEON whole");
+    }
+}
+
+#[test]
+fn slice_neon_matches_reference() {
+    let cpu = cpu("slice_neon_matches_reference");
+    proptest!(ProptestConfig::with_cases(400), |(case in slice_case())| {
+        check_slice(&case, cpu);
+    });
+}
+
+/// `(h, w, [(channels, requantized)])` of a concat.
+type ConcatSpec = (usize, usize, &'static [(usize, bool)]);
+
+/// Wide inputs: blocks of one pixel, requantization straight into the output (a pixel's channels
+/// above the NEON kernels' stack buffer), single inputs (contiguous), many pixels per block.
+#[test]
+fn concat_and_slice_wide_and_long() {
+    let cpu = cpu("concat_and_slice_wide_and_long");
+    let rq = RequantS8Params {
+        input_zero_point: -3,
+        output_zero_point: 5,
+        multiplier: Multiplier::from_real(0.7).unwrap(),
+    };
+    let concat_cases: [ConcatSpec; 7] = [
+        (2, 3, &[(5000, true), (3, false), (40, true)]),
+        (1, 2, &[(2049, false), (2048, true)]),
+        (30, 40, &[(3, true), (1, false), (2, true), (16, false)]),
+        (9, 11, &[(1, true); 12]),
+        (20, 30, &[(7, true)]),
+        (20, 30, &[(64, false)]),
+        (3, 5, &[(3000, true)]),
+    ];
+    for (k, &(h, w, ins)) in concat_cases.iter().enumerate() {
+        let case = ConcatCase {
+            seed: k as u64 + 1,
+            h,
+            w,
+            inputs: ins.iter().map(|&(c, r)| (c, r.then_some(rq))).collect(),
+            cuts: vec![1, 7, 500],
+            codes: Codes::Random,
+        };
+        check_concat(&case, cpu);
+    }
+    for (k, &(in_h, in_w, channels, start, len, r)) in [
+        (2, 2, 9000, 17, 5000, true),
+        (1, 3, 5000, 0, 5000, false),
+        (2, 3, 3000, 0, 3000, true),
+        (40, 50, 8, 3, 2, true),
+        (40, 50, 64, 0, 64, true),
+        (40, 50, 96, 16, 48, false),
+        (1, 2, 4096, 1, 2048, true),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let case = SliceCase {
+            seed: k as u64 + 10,
+            shape: SliceShape {
+                in_h,
+                in_w,
+                channels,
+                start,
+                len,
+            },
+            requant: r.then_some(rq),
+            cuts: vec![1, 9, 1000],
+            codes: Codes::Random,
+        };
+        check_slice(&case, cpu);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
 // Errors: the same error from the reference part and the NEON part (and nothing written), and
 // from the reference full call and its part `0..len`.
 
@@ -985,6 +1221,57 @@ fn check_errors(f: &Faults, cpu: Option<Neon>) {
         |r, o| add_s16_part(&shape, &p16, &a16, &b16, r, o, &mut []),
         |cpu, r, o| add_s16_part_neon(cpu, &shape, &p16, &a16, &b16, r, o, &mut []),
         |o| add_s16(&shape, &p16, &a16, &b16, o, &mut [])
+    );
+
+    // Concat: pixels h·w (0 when the length fault is on), two inputs of 3 and 5 channels.
+    let (h, w) = (5, if f.zero_len { 0 } else { 8 });
+    let px = h * w;
+    let d0 = vec![1i8; f.input_len(f.input, px * 3)];
+    let d1 = vec![2i8; f.input_len(f.input_b, px * 5)];
+    let inputs = [
+        ConcatInput {
+            data: &d0,
+            channels: 3,
+            requant: None,
+        },
+        ConcatInput {
+            data: &d1,
+            channels: if f.input_c { 0 } else { 5 },
+            requant: (f.params > 0).then_some(rq8),
+        },
+    ];
+    let cshape = ConcatShape { h, w };
+    let part = f.part(px);
+    let (out_len, full_len) = (f.out_len(&part, 8), px * 8 + usize::from(f.output));
+    compare!(
+        "concat",
+        i8,
+        111,
+        (px, part.clone(), out_len, full_len),
+        |r, o| concat_channels_s8_part(&cshape, &inputs, r, o, &mut []),
+        |cpu, r, o| concat_channels_s8_part_neon(cpu, &cshape, &inputs, r, o, &mut []),
+        |o| concat_channels_s8(&cshape, &inputs, o, &mut [])
+    );
+
+    // Slice: channels 7..7+4 of 12 (start past the end, or len 0, as faults).
+    let sshape = SliceShape {
+        in_h: h,
+        in_w: w,
+        channels: 12,
+        start: if f.input_c { 10 } else { 7 },
+        len: if f.input_b { 0 } else { 4 },
+    };
+    let input = vec![4i8; f.input_len(f.input, px * 12)];
+    let srq = (f.params > 0).then_some(rq8);
+    let (out_len, full_len) = (f.out_len(&part, 4), px * 4 + usize::from(f.output));
+    compare!(
+        "slice",
+        i8,
+        111,
+        (px, part.clone(), out_len, full_len),
+        |r, o| slice_channels_s8_part(&sshape, srq.as_ref(), &input, r, o, &mut []),
+        |cpu, r, o| slice_channels_s8_part_neon(cpu, &sshape, srq.as_ref(), &input, r, o, &mut []),
+        |o| slice_channels_s8(&sshape, srq.as_ref(), &input, o, &mut [])
     );
 
     let _ = cpu;

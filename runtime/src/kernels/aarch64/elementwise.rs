@@ -362,10 +362,13 @@ pub fn requantize_s8_s8_part_neon(
     Ok(())
 }
 
+/// `out[i] = p.apply(input[i])` for every `i` (also the requantization of the channel concat and
+/// slice, `aarch64::movement`).
+///
 /// # Safety
 /// NEON; `input` and `out` have one length; `p` passed its check.
 #[target_feature(enable = "neon")]
-unsafe fn requantize_s8_s8_neon(p: &RequantS8Params, input: &[i8], out: &mut [i8]) {
+pub(super) unsafe fn requantize_s8_s8_neon(p: &RequantS8Params, input: &[i8], out: &mut [i8]) {
     let scale = Scale::new(p.multiplier);
     // SAFETY: the caller's contract; the mode is the scale's.
     unsafe { with_mode!(scale.mode, |M| requantize_s8_s8_loop::<M>(p, scale, input, out)) }

@@ -23,6 +23,8 @@ pub mod conv_dotprod;
 #[cfg(target_arch = "aarch64")]
 pub mod elementwise;
 #[cfg(target_arch = "aarch64")]
+pub mod movement;
+#[cfg(target_arch = "aarch64")]
 pub mod norm_warp;
 
 /// Proof that this CPU executes Advanced SIMD (NEON), which every Cortex-A with Arm64 has.

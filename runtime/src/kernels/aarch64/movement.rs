@@ -1,0 +1,296 @@
+//! NEON channel concat and slice, bit-identical to the reference part variants
+//! [`concat_channels_s8_part`](crate::kernels::reference::movement::concat_channels_s8_part) and
+//! [`slice_channels_s8_part`](crate::kernels::reference::movement::slice_channels_s8_part): the same
+//! arguments (plus the [`Neon`] token), the same checks in the same order (through the reference's
+//! shared `check_*` helpers), the same pixel parts, no scratch (the reference's `scratch_bytes`, 0)
+//! and the same bytes.
+//!
+//! # Why the bytes are the reference's
+//!
+//! Both ops move runs of bytes: the `c` channels of a pixel of a concat input go to channels
+//! `offset .. offset + c` of the output pixel; the `len` channels `start ..` of a slice input pixel
+//! become an output pixel. A copied run is moved unchanged (the codes are the reference's
+//! `copy_from_slice`). A requantized run gets, code by code, the NEON `requantize_s8_s8` (the
+//! [`elementwise`](super::elementwise) kernel, equal to `RequantS8Params::apply` for every code):
+//! - concat: the input's codes of a block of pixels are contiguous, so they are requantized in one
+//!   call into a stack buffer, whose runs are then copied into the output;
+//! - slice: the runs of a block of pixels are copied into the stack buffer (contiguous), which is
+//!   then requantized in one call straight into the output (contiguous too);
+//! - a run longer than the buffer is requantized straight from the input run to the output run,
+//!   and a run that is a whole contiguous range on both sides (a single concat input, a slice of
+//!   every channel) is requantized in one call without the buffer.
+//!
+//! # Cost of the copies
+//!
+//! A run of `w` bytes is moved with at most two (possibly overlapping) fixed-size moves of the
+//! largest size that fits it: 1, 2, 4, 8 bytes (general registers), 16 bytes (one `q` register), 32
+//! bytes (`ld1`/`st1` of two `q` registers), and runs above 64 bytes in 64-byte moves (four `q`
+//! registers) with an overlapping last move. Widths that are a move size (1, 2, 4, 8, 16, 32, 64)
+//! take one move. The width class is chosen once per run sequence (per input and block of pixels),
+//! so the per-pixel loop has no branch but its own; runs that are contiguous on both sides (a slice
+//! of every channel, a concat of one input) are one long run. The stack buffer is only declared
+//! (and zeroed) when a requantization needs it.
+
+use core::ops::Range;
+
+use core::arch::aarch64::*;
+
+use super::elementwise::requantize_s8_s8_neon;
+use super::Neon;
+use crate::kernels::reference::movement::{
+    check_concat_part, check_slice_part, scratch_bytes as movement_scratch_bytes, ConcatInput, ConcatShape,
+    RequantS8Params, SliceShape,
+};
+use crate::kernels::KernelError;
+
+/// Bytes of the stack buffer of a requantized concat input or slice, and of a block of output
+/// pixels of a concat (at most this many output bytes, at least one pixel).
+const BLOCK_BYTES: usize = 2048;
+
+/// Moves `n` runs of `w` bytes: run `k` from `src + k·ss` to `dst + k·ds` (module documentation).
+///
+/// # Safety
+/// NEON; for every `k < n`, `w` bytes readable at `src + k·ss` and writable at `dst + k·ds`, the
+/// written bytes overlapping no read byte.
+#[target_feature(enable = "neon")]
+unsafe fn copy_runs(src: *const i8, ss: usize, dst: *mut i8, ds: usize, w: usize, n: usize) {
+    if n > 1 && ss == w && ds == w {
+        // SAFETY: the runs are one contiguous range of n·w bytes on each side (n·w is inside both
+        // buffers, so it does not overflow).
+        unsafe { copy_runs(src, 0, dst, 0, n * w, 1) };
+        return;
+    }
+    /// Runs `$body` with `s`, `d` the run's pointers, for every run.
+    macro_rules! each_run {
+        (|$s:ident, $d:ident| $body:expr) => {
+            for k in 0..n {
+                // SAFETY: run k is inside both buffers (the caller's contract); the body stays
+                // inside its `w` bytes on each side.
+                unsafe {
+                    let ($s, $d) = (src.add(k * ss), dst.add(k * ds));
+                    $body
+                }
+            }
+        };
+    }
+    /// A move of `$t` at byte `$at` of the run.
+    macro_rules! mv {
+        ($t:ty, $s:ident, $d:ident, $at:expr) => {
+            $d.add($at)
+                .cast::<$t>()
+                .write_unaligned($s.add($at).cast::<$t>().read_unaligned())
+        };
+    }
+    /// Two moves of `$t` covering the run: `[0, size)` and `[w − size, w)` (`size ≤ w`).
+    macro_rules! two {
+        ($t:ty) => {{
+            let last = w - core::mem::size_of::<$t>();
+            each_run!(|s, d| {
+                let x0 = s.cast::<$t>().read_unaligned();
+                let x1 = s.add(last).cast::<$t>().read_unaligned();
+                d.cast::<$t>().write_unaligned(x0);
+                d.add(last).cast::<$t>().write_unaligned(x1);
+            })
+        }};
+    }
+    match w {
+        0 => {}
+        1 => each_run!(|s, d| *d = *s),
+        2 => each_run!(|s, d| mv!(u16, s, d, 0)),
+        3 => two!(u16),
+        4 => each_run!(|s, d| mv!(u32, s, d, 0)),
+        5..=7 => two!(u32),
+        8 => each_run!(|s, d| mv!(u64, s, d, 0)),
+        9..=15 => two!(u64),
+        16 => each_run!(|s, d| vst1q_s8(d, vld1q_s8(s))),
+        17..=31 => {
+            let last = w - 16;
+            each_run!(|s, d| {
+                let (x0, x1) = (vld1q_s8(s), vld1q_s8(s.add(last)));
+                vst1q_s8(d, x0);
+                vst1q_s8(d.add(last), x1);
+            })
+        }
+        32 => each_run!(|s, d| vst1q_s8_x2(d, vld1q_s8_x2(s))),
+        33..=64 => {
+            let last = w - 32;
+            each_run!(|s, d| {
+                let (x0, x1) = (vld1q_s8_x2(s), vld1q_s8_x2(s.add(last)));
+                vst1q_s8_x2(d, x0);
+                vst1q_s8_x2(d.add(last), x1);
+            })
+        }
+        _ => {
+            // 64-byte moves at 0, 64, … while a whole one fits before the last, then the last 64
+            // bytes `[w − 64, w)` (w > 64).
+            let last = w - 64;
+            each_run!(|s, d| {
+                let mut j = 0;
+                while j < last {
+                    vst1q_s8_x4(d.add(j), vld1q_s8_x4(s.add(j)));
+                    j += 64;
+                }
+                vst1q_s8_x4(d.add(last), vld1q_s8_x4(s.add(last)));
+            })
+        }
+    }
+}
+
+/// NEON [`concat_channels_s8_part`](crate::kernels::reference::movement::concat_channels_s8_part):
+/// pixels `pixels` of the concatenation into `out_part` (`pixels.len() · Σ channels` codes), the
+/// inputs whole. The same checks, errors and bytes as the reference.
+pub fn concat_channels_s8_part_neon(
+    _cpu: Neon,
+    shape: &ConcatShape,
+    inputs: &[ConcatInput<'_>],
+    pixels: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let out_c = check_concat_part(
+        shape,
+        inputs,
+        &pixels,
+        out_part.len(),
+        (movement_scratch_bytes(shape), scratch.len()),
+    )?;
+    // SAFETY: `_cpu` proves NEON; the checks proved every input's length (`h·w·channels`), the
+    // requantization parameters, `pixels ⊆ 0..h·w` and `out_part.len() = pixels.len() · out_c`.
+    unsafe {
+        if inputs.iter().any(|i| i.requant.is_some()) {
+            concat_neon(inputs, pixels, out_c, out_part, &mut [0; BLOCK_BYTES]);
+        } else {
+            concat_neon(inputs, pixels, out_c, out_part, &mut []);
+        }
+    }
+    Ok(())
+}
+
+/// # Safety
+/// NEON, and the arguments passed `check_concat_part` with output channels `out_c`.
+#[target_feature(enable = "neon")]
+unsafe fn concat_neon(inputs: &[ConcatInput<'_>], pixels: Range<usize>, out_c: usize, out: &mut [i8], buf: &mut [i8]) {
+    let block = (BLOCK_BYTES / out_c).max(1);
+    let mut p0 = pixels.start;
+    while p0 < pixels.end {
+        let n = block.min(pixels.end - p0);
+        // The n pixels of the part from p0: n·out_c bytes.
+        let dst = &mut out[(p0 - pixels.start) * out_c..][..n * out_c];
+        let mut offset = 0;
+        for input in inputs {
+            let c = input.channels;
+            let src = &input.data[p0 * c..(p0 + n) * c];
+            // Runs of c bytes from channel `offset` at stride out_c (offset + c ≤ out_c): the
+            // last ends at (n − 1)·out_c + offset + c ≤ n·out_c, inside `dst`.
+            let d = dst[offset..].as_mut_ptr();
+            match &input.requant {
+                // SAFETY: n runs of c bytes at stride c in `src` and at stride out_c in `dst`.
+                None => unsafe { copy_runs(src.as_ptr(), c, d, out_c, c, n) },
+                // SAFETY: `src` and `dst` have one length (c = out_c); valid parameters.
+                Some(r) if c == out_c => unsafe { requantize_s8_s8_neon(r, src, dst) },
+                Some(r) if n * c <= buf.len() => {
+                    let b = &mut buf[..n * c];
+                    // SAFETY: `b` and `src` have one length; valid parameters; then n runs of c
+                    // bytes at stride c in `b` and at stride out_c in `dst`.
+                    unsafe {
+                        requantize_s8_s8_neon(r, src, b);
+                        copy_runs(b.as_ptr(), c, d, out_c, c, n);
+                    }
+                }
+                Some(r) => requant_runs(r, src, c, &mut dst[offset..], out_c, c, n),
+            }
+            offset += c;
+        }
+        p0 += n;
+    }
+}
+
+/// Requantizes `n` runs of `w` codes, run `k` from `src[k·ss..]` to `dst[k·ds..]`, one call per run.
+#[target_feature(enable = "neon")]
+fn requant_runs(r: &RequantS8Params, src: &[i8], ss: usize, dst: &mut [i8], ds: usize, w: usize, n: usize) {
+    for k in 0..n {
+        let (s, d) = (&src[k * ss..][..w], &mut dst[k * ds..][..w]);
+        // SAFETY: NEON is enabled; one length; the parameters passed their check (the callers).
+        unsafe { requantize_s8_s8_neon(r, s, d) };
+    }
+}
+
+/// NEON [`slice_channels_s8_part`](crate::kernels::reference::movement::slice_channels_s8_part):
+/// pixels `pixels` of the channel slice into `out_part` (`pixels.len() · len` codes), `input`
+/// whole. The same checks, errors and bytes as the reference.
+pub fn slice_channels_s8_part_neon(
+    _cpu: Neon,
+    shape: &SliceShape,
+    requant: Option<&RequantS8Params>,
+    input: &[i8],
+    pixels: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    check_slice_part(
+        shape,
+        requant,
+        input.len(),
+        &pixels,
+        out_part.len(),
+        (movement_scratch_bytes(shape), scratch.len()),
+    )?;
+    let &SliceShape {
+        channels, start, len, ..
+    } = shape;
+    let src = &input[pixels.start * channels..pixels.end * channels];
+    let n = pixels.len();
+    if n == 0 {
+        return Ok(());
+    }
+    match requant {
+        // SAFETY: `_cpu` proves NEON; n runs of len bytes at stride `channels` from channel `start`
+        // (start + len ≤ channels, checked) inside `src`, contiguous in `out_part` (n·len, checked).
+        None => unsafe { copy_runs(src.as_ptr().add(start), channels, out_part.as_mut_ptr(), len, len, n) },
+        // SAFETY: `_cpu` proves NEON; every channel (start = 0): one length; valid parameters.
+        Some(r) if len == channels => unsafe { requantize_s8_s8_neon(r, src, out_part) },
+        // SAFETY: `_cpu` proves NEON.
+        Some(r) if len <= BLOCK_BYTES => unsafe { slice_requant_neon(r, src, channels, start, len, out_part) },
+        // SAFETY: `_cpu` proves NEON; the checked parameters.
+        Some(r) => unsafe { requant_runs(r, &src[start..], channels, out_part, len, len, n) },
+    }
+    Ok(())
+}
+
+/// The requantized slice through the stack buffer: `out.len() / len` pixels of `channels` codes in
+/// `src`, channels `start .. start + len` (`len ≤ BLOCK_BYTES`).
+///
+/// # Safety
+/// NEON; `start + len ≤ channels`; `src.len() = n·channels` and `out.len() = n·len`; `r` passed its
+/// check.
+#[target_feature(enable = "neon")]
+unsafe fn slice_requant_neon(
+    r: &RequantS8Params,
+    src: &[i8],
+    channels: usize,
+    start: usize,
+    len: usize,
+    out: &mut [i8],
+) {
+    let mut buf = [0i8; BLOCK_BYTES];
+    let block = BLOCK_BYTES / len;
+    let mut p = 0;
+    for dst in out.chunks_mut(block * len) {
+        let m = dst.len() / len;
+        let b = &mut buf[..dst.len()];
+        // SAFETY: m runs of len bytes at stride `channels` from pixel p, channel `start`, inside
+        // `src`; contiguous in `b` (m·len); then `b` and `dst` have one length, valid parameters.
+        unsafe {
+            copy_runs(
+                src.as_ptr().add(p * channels + start),
+                channels,
+                b.as_mut_ptr(),
+                len,
+                len,
+                m,
+            );
+            requantize_s8_s8_neon(r, b, dst);
+        }
+        p += m;
+    }
+}
