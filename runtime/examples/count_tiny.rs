@@ -50,7 +50,15 @@ fn main() {
     };
     for _ in 0..runs {
         let mut out = Output::new(&mut inv, &mut depth);
-        Engine::run_with(&model, as_bytes_mut(&mut arena), &frames, exact.intrinsics, &mut out, &options).unwrap();
+        Engine::run_with(
+            &model,
+            as_bytes_mut(&mut arena),
+            &frames,
+            exact.intrinsics,
+            &mut out,
+            &options,
+        )
+        .unwrap();
     }
     let inv_bytes: Vec<u8> = inv.iter().flat_map(|v| v.to_bits().to_le_bytes()).collect();
     let mut conv_macs = 0u64;
@@ -65,5 +73,9 @@ fn main() {
     }
     println!("anchor {:x}", ctadepth_count_anchor());
     println!("conv_macs {conv_macs}");
-    println!("path {} runs {runs} inverse_depth {:016x}", kernels.name(), fnv1a(&inv_bytes));
+    println!(
+        "path {} runs {runs} inverse_depth {:016x}",
+        kernels.name(),
+        fnv1a(&inv_bytes)
+    );
 }

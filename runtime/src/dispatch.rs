@@ -401,6 +401,8 @@ pub(crate) fn window_attention(
 // ---------------------------------------------------------------------------------------------
 // Memory-bound families: elementwise ops split by element ranges, the others by pixels or rows.
 
+#[cfg(target_arch = "aarch64")]
+use crate::kernels::aarch64::{elementwise as ae, movement as am, norm_warp as an};
 use crate::kernels::reference::add::add_s8_part;
 use crate::kernels::reference::attention::{convex_upsample_s16_part, ConvexUpsampleParams, ConvexUpsampleShape};
 use crate::kernels::reference::gru::{
@@ -419,8 +421,6 @@ use crate::kernels::reference::{
     AddParams, ConcatInput, ConcatShape, LayerNormShape, NormParams, PixelShuffleShape, RequantS16S8Params,
     RequantS8Params, ResampleShape, SliceShape,
 };
-#[cfg(target_arch = "aarch64")]
-use crate::kernels::aarch64::{elementwise as ae, movement as am, norm_warp as an};
 #[cfg(target_arch = "x86_64")]
 use crate::kernels::x86::{elementwise as xe, norm_warp as xn};
 use crate::kernels::{ElementwiseShape, LUT_S8_LEN};

@@ -88,7 +88,11 @@ fn every_path_and_worker_count_matches_the_committed_hashes() {
         };
         for &workers in worker_sets {
             let got = run(&model, &frames, k, &RunOptions { kernels, workers });
-            assert_eq!(got.lines().count(), expected.lines().count(), "hash fixture is not of this blob");
+            assert_eq!(
+                got.lines().count(),
+                expected.lines().count(),
+                "hash fixture is not of this blob"
+            );
             let first_diff = expected.lines().zip(got.lines()).find(|(e, g)| e != g);
             assert!(
                 first_diff.is_none(),
