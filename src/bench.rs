@@ -24,7 +24,7 @@ pub struct BenchArgs {
     #[command(flatten)]
     exec: crate::exec::ExecArgs,
     /// Timed runs (after one warm-up run).
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..), allow_negative_numbers = true)]
     runs: u32,
     /// Write the latencies and the profile as JSON to this file.
     #[arg(long, value_name = "F")]
@@ -33,8 +33,17 @@ pub struct BenchArgs {
     /// thread count). Default: the AVX2 `vpmaddwd` + `vpaddd` ceiling (the exact int8 route the
     /// AVX2 kernels take) measured on this machine's AMD EPYC (Zen 3) by `cargo bench --bench
     /// peak`; give the figure of your CPU for others.
-    #[arg(long, default_value_t = 82.0)]
+    #[arg(long, default_value_t = 82.0, value_parser = positive_f64, allow_negative_numbers = true)]
     peak_gmacs: f64,
+}
+
+/// A finite number above zero.
+fn positive_f64(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("{v} is not a positive finite number")),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 /// One row of the profile.
@@ -127,6 +136,12 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     let blob = crate::validate::read_blob(&args.model)?;
     let model = crate::validate::parse_blob(&args.model, &blob)?;
     let exec = args.exec.exec()?;
+    let mut outputs = crate::io::Outputs::new();
+    let json = args
+        .json
+        .as_ref()
+        .map(|p| outputs.file("--json", p, false))
+        .transpose()?;
     let options = exec.options();
     let (h, w) = model.input_size();
     let frames = synthetic_frames(&model);
@@ -282,7 +297,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             r.macs as f64 / 1e9
         );
     }
-    if let Some(path) = &args.json {
+    if let (Some(tmp), Some(path)) = (&json, &args.json) {
         let report = Report {
             model: args.model.display().to_string(),
             kernels: exec.kernels().name(),
@@ -296,7 +311,8 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             modules,
         };
         let text = serde_json::to_string_pretty(&report)? + "\n";
-        std::fs::write(path, text).with_context(|| format!("{}: cannot write file", path.display()))?;
+        std::fs::write(tmp, text).with_context(|| format!("{}: cannot write file", path.display()))?;
+        outputs.commit()?;
         println!("wrote {}", path.display());
     }
     Ok(())

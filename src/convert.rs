@@ -39,7 +39,7 @@ pub struct ConvertArgs {
     /// Calibration: with `--frame`, this many photometric variants (gain and offset) of the given
     /// frames (default 8); without `--frame` or `--calib`, this many frame sets rendered by the
     /// ctadepth-sim street simulator at the network size (sequence i, frames around a centre).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = at_least_one, allow_negative_numbers = true)]
     calib_synthetic: Option<usize>,
     /// Calibration from a dataset directory in the layout of docs/dataset.md (the first
     /// `--calib-count` samples of split `--calib-split`).
@@ -49,7 +49,7 @@ pub struct ConvertArgs {
     #[arg(long, value_name = "SPLIT", default_value = "train")]
     calib_split: String,
     /// Number of samples taken from the `--calib` split.
-    #[arg(long, value_name = "N", default_value_t = 8)]
+    #[arg(long, value_name = "N", default_value_t = 8, value_parser = at_least_one, allow_negative_numbers = true)]
     calib_count: usize,
     /// Frames as OFFSET=PATH (as for `run`), the source of the calibration variants.
     #[arg(
@@ -75,21 +75,57 @@ pub struct ConvertArgs {
     report: Option<PathBuf>,
 }
 
+/// A count of one or more.
+fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(_) => Err("must be a whole number of at least 1".into()),
+    }
+}
+
 /// Frames at the network size (float CHW in [0, 1]) and the intrinsics at the network size.
+///
+/// Every frame must have the size of the first (one camera); the intrinsics must describe a camera
+/// ([`io::parse_camera_intrinsics`]).
 pub fn load_frames(args: &[String], intrinsics: &str, net_w: usize, net_h: usize) -> Result<Frames> {
+    let given = Intrinsics::from_array(io::parse_camera_intrinsics(intrinsics)?);
     let mut frames = BTreeMap::new();
     let mut original = None;
     for arg in args {
         let (offset, path) = io::parse_frame_arg(arg)?;
-        let frame = io::load_frame(&path, net_w, net_h)?;
-        if frames.insert(offset, frame.chw).is_some() {
+        if frames.contains_key(&offset) {
             bail!("frame {offset} is given twice");
         }
-        original.get_or_insert(frame.original_size);
+        let frame = io::load_frame(&path, net_w, net_h)?;
+        match original {
+            None => original = Some(frame.original_size),
+            Some(size) if size != frame.original_size => bail!(
+                "frame {offset} ({}) is {}x{}, the other frames are {}x{}: all frames must come from one camera at one size",
+                path.display(),
+                frame.original_size.0,
+                frame.original_size.1,
+                size.0,
+                size.1
+            ),
+            Some(_) => {}
+        }
+        frames.insert(offset, frame.chw);
     }
-    let given = Intrinsics::from_array(io::parse_intrinsics(intrinsics)?);
     let size = original.context("no frame given")?;
     Ok((frames, given.resized(size, (net_w as u32, net_h as u32)).to_array()))
+}
+
+/// Checks that `frames` holds exactly the offsets `needed` (what `reader` reads), so that a
+/// missing or extra frame is named before anything runs.
+pub fn check_offsets<T>(frames: &BTreeMap<i32, T>, needed: &[i32], reader: &str) -> Result<()> {
+    if let Some(o) = needed.iter().find(|o| !frames.contains_key(o)) {
+        bail!("frame {o} is needed by {reader} but was not given (it reads frames {needed:?})");
+    }
+    if let Some(o) = frames.keys().find(|o| !needed.contains(o)) {
+        bail!("frame {o} was given but {reader} does not use it (it reads frames {needed:?})");
+    }
+    Ok(())
 }
 
 /// Photometric variants (gain and offset) of one frame set.
@@ -181,7 +217,9 @@ pub fn convert(args: &ConvertArgs) -> Result<()> {
         other => bail!("unknown clip method {other} (minmax, percentile, mse)"),
     };
     let (w, h) = (cfg.width as usize, cfg.height as usize);
-    let samples: Vec<FloatInputs> = if let Some(dir) = &args.calib {
+    // Every input is read before the outputs are reserved, and they are reserved before the
+    // (long) calibration, so that a bad input or output path fails at once and leaves no file.
+    let mut samples: Vec<FloatInputs> = if let Some(dir) = &args.calib {
         dataset_samples(dir, &args.calib_split, args.calib_count, &cfg)?
     } else if !args.frames.is_empty() {
         let k = args
@@ -189,21 +227,32 @@ pub fn convert(args: &ConvertArgs) -> Result<()> {
             .as_deref()
             .context("--intrinsics is required with --frame")?;
         let (frames, intrinsics) = load_frames(&args.frames, k, w, h)?;
+        let needed: Vec<i32> = cfg.frame_offsets().iter().copied().collect();
+        check_offsets(&frames, &needed, "the model (its refine_offsets/lge_offsets)")?;
         variants(&frames, intrinsics, args.calib_synthetic.unwrap_or(8).max(1))
     } else {
-        let n = args
-            .calib_synthetic
-            .context("give a calibration source: --calib DIR, --frame ... or --calib-synthetic N")?
-            .max(1);
+        // Rendered below, once the outputs are reserved.
+        args.calib_synthetic
+            .context("give a calibration source: --calib DIR, --frame ... or --calib-synthetic N")?;
+        Vec::new()
+    };
+    let mut outputs = io::Outputs::new();
+    let out_tmp = outputs.file("--out", &args.out, false)?;
+    let report_tmp = args
+        .report
+        .as_ref()
+        .map(|p| outputs.file("--report", p, false))
+        .transpose()?;
+    if samples.is_empty() {
+        let n = args.calib_synthetic.unwrap_or(1).max(1);
         let bar = indicatif::ProgressBar::new(n as u64);
         bar.set_message("rendering");
-        let s = sim_samples(n, &cfg, &bar);
+        samples = sim_samples(n, &cfg, &bar);
         bar.finish_and_clear();
-        s
-    };
+    }
     let cal = Calibration::collect(&model, &samples)?;
     let lowered = lower(model.graph(), &ckpt, &cal, method)?;
-    std::fs::write(&args.out, &lowered.blob).with_context(|| format!("writing {}", args.out.display()))?;
+    std::fs::write(&out_tmp, &lowered.blob).with_context(|| format!("writing {}", args.out.display()))?;
     let r = &lowered.report;
     let ckpt_bytes = std::fs::metadata(&args.weights).map(|m| m.len()).unwrap_or(0);
     println!(
@@ -235,19 +284,33 @@ pub fn convert(args: &ConvertArgs) -> Result<()> {
         "final inverse depth mean relative error {:.3} %",
         100.0 * c.invdepth_mean_rel_error
     );
-    if let Some(path) = &args.report {
-        std::fs::write(path, serde_json::to_string_pretty(r)?)?;
+    if let (Some(tmp), Some(path)) = (&report_tmp, &args.report) {
+        std::fs::write(tmp, serde_json::to_string_pretty(r)?).with_context(|| format!("writing {}", path.display()))?;
     }
+    outputs.commit()?;
     Ok(())
 }
 
-/// `ctadepth run --model`: the integer engine; returns the depth `[H, W]` and the poses.
-pub fn run_int(model_path: &Path, frames: &[String], intrinsics: &str, exec: &HostExec) -> Result<IntResult> {
+/// `ctadepth run --model`: the integer engine; returns the depth `[H, W]` and the poses, with
+/// what `before_run` returned (called once every input is read and checked, before the engine
+/// runs: the place to reserve output files).
+pub fn run_int<T>(
+    model_path: &Path,
+    frames: &[String],
+    intrinsics: &str,
+    exec: &HostExec,
+    before_run: impl FnOnce() -> Result<T>,
+) -> Result<(IntResult, T)> {
     let blob = validate::read_blob(model_path)?;
     let model = validate::parse_blob(model_path, &blob)?;
     let (h, w) = model.input_size();
     let (frames, k) = load_frames(frames, intrinsics, w, h)?;
+    check_offsets(&frames, &validate::blob_offsets(&model), "the blob")?;
+    let reserved = before_run()?;
     let mut arena = HostArena::new(model.arena_bytes());
     let run = validate::run_engine(&model, &mut arena, &frames, k, exec)?;
-    Ok((ndarray::Array2::from_shape_vec((h, w), run.depth)?, run.poses))
+    Ok((
+        (ndarray::Array2::from_shape_vec((h, w), run.depth)?, run.poses),
+        reserved,
+    ))
 }

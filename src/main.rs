@@ -14,7 +14,6 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use ctadepth_converter::graph::{self, Graph};
 use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
-use ctadepth_runtime::Intrinsics;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -88,16 +87,38 @@ struct RunArgs {
     dump: Option<PathBuf>,
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
     restore_default_sigpipe();
-    match Cli::parse().command {
+    let result = match Cli::parse().command {
         Command::Inspect { weights } => inspect(&weights),
         Command::Run(args) => run(&args),
         Command::Convert(args) => convert::convert(&args),
         Command::Validate(args) => validate::validate(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Bench(args) => bench::bench(&args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{}", error_report(&e));
+            std::process::ExitCode::FAILURE
+        }
     }
+}
+
+/// An error as the user sees it: `Error: <message>`, then one `caused by:` line per cause that
+/// the lines before do not already say (many errors repeat their source in their message). Never
+/// a backtrace, whatever `RUST_BACKTRACE` says: these are input errors, not bugs.
+fn error_report(e: &anyhow::Error) -> String {
+    let mut text = format!("Error: {e}");
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !text.contains(&c) {
+            text.push_str("\n  caused by: ");
+            text.push_str(&c);
+        }
+    }
+    text
 }
 
 /// Rust ignores SIGPIPE, so `println!` panics when stdout is a closed pipe (`ctadepth ... | head`);
@@ -112,7 +133,7 @@ fn restore_default_sigpipe() {
 }
 
 fn load(weights: &Path) -> Result<(Checkpoint, Graph)> {
-    let ckpt = Checkpoint::from_path(weights)?;
+    let ckpt = Checkpoint::from_path(weights).with_context(|| format!("reading checkpoint {}", weights.display()))?;
     let graph = graph::build(&ckpt.config);
     Ok((ckpt, graph))
 }
@@ -192,12 +213,14 @@ fn inspect_blob(path: &Path, bytes: &[u8]) -> Result<()> {
 
 fn inspect(weights: &Path) -> Result<()> {
     let bytes = std::fs::read(weights).with_context(|| format!("reading {}", weights.display()))?;
-    if bytes.starts_with(b"CTADEPTH") {
+    let is_blob_name = weights.extension().is_some_and(|e| e.eq_ignore_ascii_case("ctd"));
+    if bytes.starts_with(b"CTADEPTH") || is_blob_name {
         return inspect_blob(weights, &bytes);
     }
     drop(bytes);
     let (ckpt, graph) = load(weights)?;
-    ckpt.check_params(&graph.params)?;
+    ckpt.check_params(&graph.params)
+        .with_context(|| format!("{}: weights do not fit the graph", weights.display()))?;
     let c = &ckpt.config;
     println!("checkpoint   {}", weights.display());
     println!("preset       {}  (stored as {:?})", c.preset, ckpt.dtype);
@@ -259,10 +282,53 @@ fn inspect(weights: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Reserves the files `run` writes (`--out`, `--png`, `--dump`), before the network runs.
+struct RunOutputs {
+    outputs: io::Outputs,
+    out: Option<PathBuf>,
+    png: Option<PathBuf>,
+}
+
+impl RunOutputs {
+    fn new(args: &RunArgs) -> Result<Self> {
+        let mut outputs = io::Outputs::new();
+        let out = args.out.as_ref().map(|p| outputs.file("--out", p, true)).transpose()?;
+        let png = args.png.as_ref().map(|p| outputs.file("--png", p, true)).transpose()?;
+        if let Some(dir) = &args.dump {
+            outputs.dir("--dump", dir)?;
+        }
+        Ok(Self { outputs, out, png })
+    }
+
+    /// Writes the depth as `--out` and `--png` ask.
+    fn write_depth(&self, depth: &ndarray::ArrayView2<f32>) -> Result<()> {
+        if let Some(tmp) = &self.out {
+            io::write_npy(tmp, depth)?;
+        }
+        if let Some(tmp) = &self.png {
+            io::write_depth_png(tmp, depth)?;
+        }
+        Ok(())
+    }
+
+    /// Renames everything into place and says what was written.
+    fn commit(self, args: &RunArgs) -> Result<()> {
+        self.outputs.commit()?;
+        for path in args.out.iter().chain(&args.png) {
+            println!("wrote {}", path.display());
+        }
+        Ok(())
+    }
+}
+
 fn run_model(model: &Path, args: &RunArgs) -> Result<()> {
     let start = Instant::now();
     let exec = args.exec.exec()?;
-    let (depth, poses) = convert::run_int(model, &args.frames, &args.intrinsics, &exec)?;
+    if args.dump.is_some() {
+        bail!("--dump is only for the float network (--weights); the int8 engine hands out only the final depth");
+    }
+    let ((depth, poses), files) =
+        convert::run_int(model, &args.frames, &args.intrinsics, &exec, || RunOutputs::new(args))?;
     println!(
         "integer inference: {:.3} s (load and run; kernels {}, {} threads)",
         start.elapsed().as_secs_f64(),
@@ -275,15 +341,8 @@ fn run_model(model: &Path, args: &RunArgs) -> Result<()> {
         let v: Vec<String> = p.iter().map(|x| format!("{x:+.5}")).collect();
         println!("pose {o:+}: [{}]", v.join(", "));
     }
-    if let Some(path) = &args.out {
-        io::write_npy(path, &depth.view())?;
-        println!("wrote {}", path.display());
-    }
-    if let Some(path) = &args.png {
-        io::write_depth_png(path, &depth.view())?;
-        println!("wrote {}", path.display());
-    }
-    Ok(())
+    files.write_depth(&depth.view())?;
+    files.commit(args)
 }
 
 fn run(args: &RunArgs) -> Result<()> {
@@ -293,32 +352,13 @@ fn run(args: &RunArgs) -> Result<()> {
     let weights = args.weights.as_ref().context("--weights or --model is required")?;
     let (ckpt, graph) = load(weights)?;
     let cfg = ckpt.config.clone();
-    let model = FloatModel::new(graph, &ckpt)?;
+    let model = FloatModel::new(graph, &ckpt)
+        .with_context(|| format!("{}: weights do not fit the graph", weights.display()))?;
     let (net_w, net_h) = (cfg.width as usize, cfg.height as usize);
-    let mut frames = BTreeMap::new();
-    let mut original = None;
-    for arg in &args.frames {
-        let (offset, path) = io::parse_frame_arg(arg)?;
-        let frame = io::load_frame(&path, net_w, net_h)?;
-        if frames.insert(offset, frame.chw).is_some() {
-            bail!("frame {offset} is given twice");
-        }
-        match original {
-            None => original = Some(frame.original_size),
-            Some(size) if size != frame.original_size => bail!(
-                "frame {offset} ({}) is {}x{}, the other frames are {}x{}: all frames must come from one camera at one size",
-                path.display(),
-                frame.original_size.0,
-                frame.original_size.1,
-                size.0,
-                size.1
-            ),
-            Some(_) => {}
-        }
-    }
-    let given = Intrinsics::from_array(io::parse_intrinsics(&args.intrinsics)?);
-    let size = original.context("no frame given")?;
-    let intrinsics = given.resized(size, (cfg.width, cfg.height)).to_array();
+    let (frames, intrinsics) = convert::load_frames(&args.frames, &args.intrinsics, net_w, net_h)?;
+    let needed: Vec<i32> = cfg.frame_offsets().iter().copied().collect();
+    convert::check_offsets(&frames, &needed, "the model (its refine_offsets/lge_offsets)")?;
+    let mut files = RunOutputs::new(args)?;
     let start = Instant::now();
     let outputs = model.run(&FloatInputs { frames, intrinsics })?;
     let elapsed = start.elapsed();
@@ -344,17 +384,10 @@ fn run(args: &RunArgs) -> Result<()> {
         let v: Vec<String> = p.iter().map(|x| format!("{x:+.5}")).collect();
         println!("pose {o:+}: [{}]", v.join(", "));
     }
-    if let Some(path) = &args.out {
-        io::write_npy(path, &depth.view()).with_context(|| format!("writing {}", path.display()))?;
-        println!("wrote {}", path.display());
-    }
-    if let Some(path) = &args.png {
-        io::write_depth_png(path, &depth.view())?;
-        println!("wrote {}", path.display());
-    }
+    files.write_depth(&depth.view())?;
     if let Some(dir) = &args.dump {
         for (name, t) in &outputs {
-            let path = dir.join(format!("{name}.npy"));
+            let path = files.outputs.file("--dump", &dir.join(format!("{name}.npy")), true)?;
             if name.contains("/pose") && t.dim() == (6, 1, 1) {
                 let v = t.view().into_shape_with_order((1, 6))?;
                 io::write_npy(&path, &v)?;
@@ -363,6 +396,9 @@ fn run(args: &RunArgs) -> Result<()> {
                 io::write_npy(&path, &v)?;
             }
         }
+    }
+    files.commit(args)?;
+    if let Some(dir) = &args.dump {
         println!("dumped {} tensors into {}", outputs.len(), dir.display());
     }
     Ok(())

@@ -174,6 +174,11 @@ pub fn parse_blob<'a>(path: &Path, blob: &'a AlignedBytes) -> Result<Model<'a>> 
     Model::parse(blob.as_slice()).map_err(|e| anyhow!("{}: {e}", path.display()))
 }
 
+/// The frame offsets a blob reads, in program order.
+pub fn blob_offsets(model: &Model) -> Vec<i32> {
+    model.header().frames.iter().map(|(o, _)| *o).collect()
+}
+
 /// What [`run_engine`] returns: inverse depth and depth (`H·W`) and the poses by offset.
 pub struct EngineRun {
     /// Final inverse depth.
@@ -246,15 +251,26 @@ pub fn validate(args: &ValidateArgs) -> Result<()> {
         );
     }
     let (frames, k) = load_frames(&args.frames, &args.intrinsics, w, h)?;
-    let c = compare(&float, &model, &frames, k, &args.exec.exec()?)?;
+    let needed: Vec<i32> = cfg.frame_offsets().iter().copied().collect();
+    crate::convert::check_offsets(&frames, &needed, "the model (its refine_offsets/lge_offsets)")?;
+    crate::convert::check_offsets(&frames, &blob_offsets(&model), "the blob")?;
+    let exec = args.exec.exec()?;
+    let mut outputs = crate::io::Outputs::new();
+    let json = args
+        .json
+        .as_ref()
+        .map(|p| outputs.file("--json", p, false))
+        .transpose()?;
+    let c = compare(&float, &model, &frames, k, &exec)?;
     print_table(&c.rows);
     println!(
         "final inverse depth mean relative error {:.3} %",
         100.0 * c.invdepth_mean_rel_error
     );
-    if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&c)?)
+    if let (Some(tmp), Some(path)) = (&json, &args.json) {
+        std::fs::write(tmp, serde_json::to_string_pretty(&c)?)
             .with_context(|| format!("writing {}", path.display()))?;
+        outputs.commit()?;
         println!("wrote {}", path.display());
     }
     Ok(())

@@ -70,10 +70,10 @@ pub struct EvalArgs {
     crop: Option<Crop>,
     /// Lower depth cap in metres (ground truth above it is valid; predictions are clamped to it).
     /// Default: 0.2 (dro), 0.001 (adabins).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     min_depth: Option<f32>,
     /// Upper depth cap in metres.
-    #[arg(long, default_value_t = 80.0)]
+    #[arg(long, default_value_t = 80.0, allow_negative_numbers = true)]
     max_depth: f32,
     /// Write every number of the report as JSON.
     #[arg(long, value_name = "PATH")]
@@ -83,7 +83,7 @@ pub struct EvalArgs {
     #[arg(long, value_name = "DIR")]
     png_dir: Option<PathBuf>,
     /// Evaluate only the first N samples of the split (after any skipped KITTI lines).
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
     limit: Option<u64>,
 }
 
@@ -202,6 +202,16 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         .map_or(usize::MAX, |n| usize::try_from(n).unwrap_or(usize::MAX));
     let samples: Vec<&Sample> = dataset.samples.iter().take(limit).collect();
     let predictions = predictors.predictions();
+    // Reserved before the first sample runs; nothing is left behind if a sample fails.
+    let mut outputs = crate::io::Outputs::new();
+    let json_tmp = args
+        .json
+        .as_ref()
+        .map(|p| outputs.file("--json", p, true))
+        .transpose()?;
+    if let Some(dir) = &args.png_dir {
+        outputs.dir("--png-dir", dir)?;
+    }
 
     println!(
         "evaluating {} of {} samples of {} ({} layout, split {})",
@@ -233,7 +243,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             &mut intrinsics_cache,
             crop,
             &params,
-            args.png_dir.as_deref(),
+            args.png_dir.as_deref().map(|d| (d, &mut outputs)),
             &mut stats,
         )
         .with_context(|| format!("evaluating sample {} (split line {})", sample.name, sample.line))?;
@@ -294,8 +304,11 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         seconds,
     };
     print_table(&report, &dataset);
+    if let (Some(tmp), Some(path)) = (&json_tmp, &args.json) {
+        write_json(tmp, path, &report)?;
+    }
+    outputs.commit()?;
     if let Some(path) = &args.json {
-        write_json(path, &report)?;
         println!("wrote {}", path.display());
     }
     if let Some(dir) = &args.png_dir {
@@ -313,9 +326,10 @@ fn evaluate_sample(
     intrinsics_cache: &mut HashMap<Calib, Intrinsics>,
     crop: Crop,
     params: &EvalParams,
-    png_dir: Option<&Path>,
+    png_dir: Option<(&Path, &mut crate::io::Outputs)>,
     stats: &mut [PredictionStats],
 ) -> Result<ImageReport> {
+    let mut png_dir = png_dir;
     let mut frames = BTreeMap::new();
     let mut size: Option<(u32, u32, &Path)> = None;
     for (&offset, path) in &sample.frames {
@@ -399,8 +413,8 @@ fn evaluate_sample(
             for (region, m) in Region::ALL.iter().zip(eval.regions) {
                 report.final_.insert(region.name(), m);
             }
-            if let Some(dir) = png_dir {
-                let path = dir.join(format!("{}.png", sample.file_stem()));
+            if let Some((dir, outputs)) = png_dir.as_mut() {
+                let path = outputs.file("--png-dir", &dir.join(format!("{}.png", sample.file_stem())), true)?;
                 crate::io::write_depth_png(&path, &side_by_side(&eval.prepared.depth, &gt).view())?;
             }
         }
@@ -432,12 +446,10 @@ fn scale_report(scales: &[f64]) -> ScaleReport {
     }
 }
 
-fn write_json(path: &Path, report: &Report) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create directory", dir.display()))?;
-    }
+/// Writes the report into `tmp`, the file reserved for `path`.
+fn write_json(tmp: &Path, path: &Path, report: &Report) -> Result<()> {
     let text = serde_json::to_string_pretty(report).context("serialising the report")?;
-    std::fs::write(path, text + "\n").with_context(|| format!("{}: cannot write file", path.display()))
+    std::fs::write(tmp, text + "\n").with_context(|| format!("{}: cannot write file", path.display()))
 }
 
 fn print_table(report: &Report, dataset: &Dataset) {

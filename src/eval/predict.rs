@@ -34,7 +34,7 @@ pub struct FloatPredictor {
 impl FloatPredictor {
     /// Reads a checkpoint and builds its graph.
     pub fn open(path: &Path) -> Result<Self> {
-        let ckpt = Checkpoint::from_path(path)?;
+        let ckpt = Checkpoint::from_path(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
         let config = ckpt.config.clone();
         let model = FloatModel::new(graph::build(&config), &ckpt)
             .with_context(|| format!("{}: weights do not fit the graph", path.display()))?;

@@ -161,6 +161,17 @@ pub enum IoError {
         reason: String,
     },
 
+    /// An output path given with a command-line flag cannot be written (checked before any work).
+    #[error("{flag} {}: {reason}", path.display())]
+    Output {
+        /// The flag, e.g. `--out`.
+        flag: &'static str,
+        /// The path as given.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+
     /// A `--frame OFFSET=PATH` argument is malformed.
     #[error("invalid --frame argument '{input}': {reason} (format: OFFSET=PATH, e.g. -1=prev.png)")]
     FrameArg {
@@ -369,6 +380,34 @@ pub fn parse_intrinsics(s: &str) -> Result<[f32; 4], IoError> {
     Ok(out)
 }
 
+/// Parses camera intrinsics as [`parse_intrinsics`] does and checks that they describe a camera:
+/// both focal lengths positive, the principal point not negative (all in pixels of the frames as
+/// given).
+///
+/// # Errors
+///
+/// [`IoError::Intrinsics`] for a malformed value (see [`parse_intrinsics`]), a zero or negative
+/// focal length or a negative principal point.
+pub fn parse_camera_intrinsics(s: &str) -> Result<[f32; 4], IoError> {
+    const NAMES: [&str; 4] = ["fx", "fy", "cx", "cy"];
+    let k = parse_intrinsics(s)?;
+    for (i, &v) in k.iter().enumerate() {
+        let bad = if i < 2 { v <= 0.0 } else { v < 0.0 };
+        if bad {
+            let what = if i < 2 {
+                "focal length, must be positive"
+            } else {
+                "principal point, must not be negative"
+            };
+            return Err(IoError::Intrinsics {
+                input: s.to_string(),
+                reason: format!("{} = {v} ({what})", NAMES[i]),
+            });
+        }
+    }
+    Ok(k)
+}
+
 /// Parses a `--frame` argument `OFFSET=PATH`: OFFSET is a signed integer such
 /// as `-1`, `0`, `+1` or `1` (surrounding spaces allowed), PATH is everything
 /// after the first `=` and must not be empty.
@@ -394,6 +433,172 @@ pub fn parse_frame_arg(s: &str) -> Result<(i32, PathBuf), IoError> {
         return Err(err("missing PATH after '='"));
     }
     Ok((offset, PathBuf::from(path)))
+}
+
+/// The files one command writes, so that a command that fails leaves no partial output behind.
+///
+/// [`Outputs::file`] checks an output path before any work is done and reserves a temporary file
+/// beside it (same folder, so the final rename stays on one file system); the command writes into
+/// that temporary file, and [`Outputs::commit`] renames every temporary file into place once all
+/// of them are written. Dropping an `Outputs` that was not committed (an error on the way) removes
+/// the temporary files and every folder it created. A destination that exists and is not a
+/// regular file or folder (`/dev/null`, a FIFO) is written directly.
+#[derive(Debug, Default)]
+pub struct Outputs {
+    /// `(temporary, destination)`; equal paths for direct writes.
+    staged: Vec<(PathBuf, PathBuf)>,
+    /// The folders created, outermost first.
+    created: Vec<PathBuf>,
+}
+
+impl Outputs {
+    /// No outputs yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Checks that `path`, given with `flag`, can be written and reserves it: `path` must not be a
+    /// folder, and its folder must exist (or, with `create_dirs`, is created, with any missing
+    /// parents). Returns the temporary file to write instead of `path` (created empty, which
+    /// proves the folder writable).
+    ///
+    /// # Errors
+    ///
+    /// [`IoError::Output`] naming the flag, the path and what is wrong.
+    pub fn file(&mut self, flag: &'static str, path: &Path, create_dirs: bool) -> Result<PathBuf, IoError> {
+        let err = |reason: String| IoError::Output {
+            flag,
+            path: path.to_path_buf(),
+            reason,
+        };
+        let Some(name) = path.file_name() else {
+            return Err(err("not a file name".into()));
+        };
+        if self.staged.iter().any(|(_, dest)| dest == path) {
+            return Err(err("is given for two outputs".into()));
+        }
+        match std::fs::metadata(path) {
+            Ok(m) if m.is_dir() => return Err(err("is a folder, not a file".into())),
+            Ok(m) if !m.is_file() => {
+                // A device or FIFO: written directly, never renamed over or removed.
+                self.staged.push((path.to_path_buf(), path.to_path_buf()));
+                return Ok(path.to_path_buf());
+            }
+            _ => {}
+        }
+        let parent = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        if create_dirs {
+            self.create_dir_all(flag, path, parent)?;
+        } else {
+            let missing = missing_dirs(parent).map_err(err)?;
+            if !missing.is_empty() {
+                return Err(err(format!("the folder {} does not exist", parent.display())));
+            }
+        }
+        let mut tmp_name = std::ffi::OsString::from(".");
+        tmp_name.push(name);
+        tmp_name.push(format!(".{}.tmp", std::process::id()));
+        let tmp = parent.join(tmp_name);
+        std::fs::File::create(&tmp).map_err(|e| err(format!("cannot create a file in {}: {e}", parent.display())))?;
+        self.staged.push((tmp.clone(), path.to_path_buf()));
+        Ok(tmp)
+    }
+
+    /// Checks that the folder `dir`, given with `flag`, exists or can be created, and creates it.
+    ///
+    /// # Errors
+    ///
+    /// [`IoError::Output`] naming the flag, the path and what is wrong.
+    pub fn dir(&mut self, flag: &'static str, dir: &Path) -> Result<(), IoError> {
+        self.create_dir_all(flag, dir, dir)
+    }
+
+    /// Creates `dir` and its missing parents, remembering each folder created.
+    fn create_dir_all(&mut self, flag: &'static str, given: &Path, dir: &Path) -> Result<(), IoError> {
+        let err = |reason: String| IoError::Output {
+            flag,
+            path: given.to_path_buf(),
+            reason,
+        };
+        for d in missing_dirs(dir).map_err(err)?.into_iter().rev() {
+            std::fs::create_dir(&d).map_err(|e| err(format!("cannot create the folder {}: {e}", d.display())))?;
+            self.created.push(d);
+        }
+        Ok(())
+    }
+
+    /// Renames every temporary file into place. On an error the files already renamed are
+    /// removed again, as the rest are when `self` drops.
+    ///
+    /// # Errors
+    ///
+    /// [`IoError::Write`] naming the destination that could not be written.
+    pub fn commit(mut self) -> Result<(), IoError> {
+        let staged = std::mem::take(&mut self.staged);
+        for (i, (tmp, dest)) in staged.iter().enumerate() {
+            if tmp == dest {
+                continue;
+            }
+            if let Err(source) = std::fs::rename(tmp, dest) {
+                for (t, d) in &staged[..i] {
+                    if t != d {
+                        let _ = std::fs::remove_file(d);
+                    }
+                }
+                self.staged = staged[i..].to_vec();
+                return Err(IoError::Write {
+                    path: dest.clone(),
+                    source,
+                });
+            }
+        }
+        self.created.clear();
+        Ok(())
+    }
+}
+
+/// The folders of `dir` and its ancestors that do not exist, innermost first; an error (what is
+/// wrong) when the nearest one that exists is not a folder or cannot be looked at.
+fn missing_dirs(dir: &Path) -> Result<Vec<PathBuf>, String> {
+    let mut missing = Vec::new();
+    let mut at = dir;
+    loop {
+        match std::fs::metadata(at) {
+            Ok(m) if m.is_dir() => return Ok(missing),
+            Ok(_) => return Err(format!("{} is not a folder", at.display())),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::NotFound | std::io::ErrorKind::NotADirectory
+                ) =>
+            {
+                missing.push(at.to_path_buf())
+            }
+            Err(e) => return Err(format!("cannot use the folder {}: {e}", at.display())),
+        }
+        match at.parent() {
+            Some(p) if !p.as_os_str().is_empty() => at = p,
+            // A relative path whose first component is missing: the working folder exists.
+            _ => return Ok(missing),
+        }
+    }
+}
+
+impl Drop for Outputs {
+    fn drop(&mut self) {
+        for (tmp, dest) in &self.staged {
+            if tmp != dest {
+                let _ = std::fs::remove_file(tmp);
+            }
+        }
+        // Innermost first; a folder that is not empty (something else wrote there) stays.
+        for d in self.created.iter().rev() {
+            let _ = std::fs::remove_dir(d);
+        }
+    }
 }
 
 /// Creates the parent directory of `path` if it has one that does not exist.
