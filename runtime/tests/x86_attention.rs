@@ -6,15 +6,13 @@
 //! Run: `cargo test -p ctadepth-runtime --features std --test x86_attention`.
 #![cfg(target_arch = "x86_64")]
 
-use core::ops::Range;
+mod support;
 
 use ctadepth_runtime::kernels::reference::attention::{
-    attention_apply_s8, attention_apply_s8_rows, attention_apply_scratch_bytes, attention_matrix_s8,
-    attention_matrix_s8_rows, attention_matrix_scratch_bytes, window_attention_s8, window_attention_s8_rows,
-    window_attention_scratch_bytes, AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams,
-    WindowAttentionShape,
+    attention_apply_s8, attention_apply_s8_rows, attention_apply_scratch_bytes, attention_matrix_s8_rows,
+    attention_matrix_scratch_bytes, window_attention_s8_rows, window_attention_scratch_bytes, AttentionApplyParams,
+    AttentionMatrixParams, AttentionShape,
 };
-use ctadepth_runtime::kernels::reference::softmax::{logit_multiplier, MASK_LOGIT};
 #[cfg(target_arch = "x86_64")]
 use ctadepth_runtime::kernels::x86::attention::{
     attention_apply_avx2_scratch_bytes, attention_apply_s8_rows_avx2, attention_matrix_avx2_scratch_bytes,
@@ -24,6 +22,8 @@ use ctadepth_runtime::kernels::x86::Avx2;
 use ctadepth_runtime::kernels::{KernelError, OutputRange};
 use ctadepth_runtime::quant::Multiplier;
 use proptest::prelude::*;
+use support::attention_cases::Rng;
+use support::attention_cases::*;
 
 // ---------------------------------------------------------------------------------------------
 // Helpers
@@ -37,215 +37,8 @@ fn cpu(test: &str) -> Option<Avx2> {
     t
 }
 
-/// xorshift64 seeded by proptest: the bulk data of a case.
-struct Rng(u64);
-
-impl Rng {
-    fn new(seed: u64) -> Self {
-        Self(seed | 1)
-    }
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    /// Uniform in `[lo, hi]`.
-    fn int(&mut self, lo: i64, hi: i64) -> i64 {
-        lo + (self.next() % (hi - lo + 1) as u64) as i64
-    }
-}
-
-/// How the int8 codes of a tensor are drawn.
-#[derive(Clone, Copy, Debug)]
-enum Codes {
-    Random,
-    AllMin,
-    AllMax,
-    /// Only -128 and 127.
-    Ends,
-}
-
-fn codes(rng: &mut Rng, len: usize, how: Codes) -> Vec<i8> {
-    (0..len)
-        .map(|_| match how {
-            Codes::Random => rng.int(-128, 127) as i8,
-            Codes::AllMin => -128,
-            Codes::AllMax => 127,
-            Codes::Ends => {
-                if rng.next() & 1 == 0 {
-                    -128
-                } else {
-                    127
-                }
-            }
-        })
-        .collect()
-}
-
-fn codes_strategy() -> impl Strategy<Value = Codes> {
-    prop_oneof![
-        4 => Just(Codes::Random),
-        1 => Just(Codes::AllMin),
-        1 => Just(Codes::AllMax),
-        1 => Just(Codes::Ends),
-    ]
-}
-
-/// A zero point, the ends of the range often.
-fn zero_point() -> impl Strategy<Value = i32> {
-    prop_oneof![1 => Just(-128), 1 => Just(127), 1 => Just(0), 3 => -128i32..=127]
-}
-
-/// A valid multiplier anywhere in the valid range (and the zero multiplier).
-fn multiplier() -> impl Strategy<Value = Multiplier> {
-    prop_oneof![
-        1 => Just(Multiplier { mantissa: 0, shift: 0 }),
-        1 => Just(Multiplier { mantissa: i32::MAX, shift: 30 }),
-        1 => Just(Multiplier { mantissa: 1 << 30, shift: -31 }),
-        8 => ((1i32 << 30)..=i32::MAX, -31i32..=30).prop_map(|(mantissa, shift)| Multiplier { mantissa, shift }),
-    ]
-}
-
-/// A multiplier of the size an output requantization of probabilities has (`s_v / (65535 s_out)`
-/// for scale ratios 2^-4 .. 2^4), so the outputs are not all clamped.
-fn output_multiplier() -> impl Strategy<Value = Multiplier> {
-    prop_oneof![
-        3 => (-4.0f64..4.0).prop_map(|e| Multiplier::from_real(2f64.powf(e) / 65535.0).unwrap()),
-        1 => multiplier(),
-    ]
-}
-
-/// A logit multiplier of realistic size (`s² · 2^10 / sqrt(d)` for `s` in 2^-7 .. 2^-2), or any.
-fn logit_mult(d: usize) -> impl Strategy<Value = Multiplier> {
-    prop_oneof![
-        3 => (-7.0f64..-2.0).prop_map(move |e| {
-            let s = 2f64.powf(e);
-            logit_multiplier(1.0 / (d as f64).sqrt(), s, s).unwrap()
-        }),
-        1 => multiplier(),
-    ]
-}
-
-/// A valid output clamp (mostly the full range).
-fn out_range() -> impl Strategy<Value = OutputRange> {
-    prop_oneof![
-        3 => Just(OutputRange::FULL),
-        1 => (-128i32..=127, -128i32..=127).prop_map(|(a, b)| OutputRange { lo: a.min(b), hi: a.max(b) }),
-    ]
-}
-
-/// `total` split into consecutive parts at the (sorted, deduplicated) cut points `cuts % (total+1)`;
-/// empty parts are kept.
-fn parts(total: usize, cuts: &[usize]) -> Vec<Range<usize>> {
-    let mut c: Vec<usize> = cuts.iter().map(|&x| x % (total + 1)).collect();
-    c.sort_unstable();
-    let mut out = Vec::new();
-    let mut start = 0;
-    for &x in &c {
-        out.push(start..x);
-        start = x;
-    }
-    out.push(start..total);
-    out
-}
-
-/// A scratch buffer of `bytes` bytes starting `offset` bytes into a larger one, filled with
-/// garbage (so a kernel that reads scratch it did not write shows).
-fn scratch(bytes: usize, offset: usize) -> Vec<u8> {
-    vec![0xA5u8; bytes + offset]
-}
-
 // ---------------------------------------------------------------------------------------------
 // Attention application
-
-/// How the rows of `A` are drawn.
-#[derive(Clone, Copy, Debug)]
-enum Rows {
-    /// Uniform in `[0, 65535]` (may fail the row-sum check for long rows: both must agree).
-    Random,
-    /// One entry 65535, the others 0.
-    Sharp,
-    /// Every entry `round(65535 / N)`.
-    Flat,
-    /// Entries up to `65535 / N · 4`: sums near 1.0.
-    Softmaxish,
-    /// Every entry 65535.
-    Full,
-    /// A mix of the above per row.
-    Mixed,
-}
-
-fn rows_strategy() -> impl Strategy<Value = Rows> {
-    prop_oneof![
-        2 => Just(Rows::Random),
-        1 => Just(Rows::Sharp),
-        1 => Just(Rows::Flat),
-        2 => Just(Rows::Softmaxish),
-        1 => Just(Rows::Full),
-        2 => Just(Rows::Mixed),
-    ]
-}
-
-fn matrix(rng: &mut Rng, n: usize, how: Rows) -> Vec<u16> {
-    let mut a = vec![0u16; n * n];
-    for (i, row) in a.chunks_exact_mut(n).enumerate() {
-        let kind = match how {
-            Rows::Mixed => [Rows::Random, Rows::Sharp, Rows::Flat, Rows::Softmaxish][(rng.next() % 4) as usize],
-            k => k,
-        };
-        match kind {
-            Rows::Random => row.iter_mut().for_each(|p| *p = rng.next() as u16),
-            Rows::Sharp => row[(i * 7 + rng.next() as usize) % n] = 65535,
-            Rows::Flat => row.fill(((65535 + n / 2) / n) as u16),
-            Rows::Softmaxish => {
-                let top = (4 * 65535 / n).min(65535) as i64;
-                row.iter_mut().for_each(|p| *p = rng.int(0, top) as u16)
-            }
-            Rows::Full | Rows::Mixed => row.fill(65535),
-        }
-    }
-    a
-}
-
-#[derive(Debug)]
-struct ApplyCase {
-    shape: AttentionShape,
-    params: AttentionApplyParams,
-    a: Vec<u16>,
-    v: Vec<i8>,
-    cuts: Vec<usize>,
-    offset: usize,
-}
-
-fn apply_case(max_side: usize, max_c: usize) -> impl Strategy<Value = ApplyCase> {
-    (
-        (1..=max_side, 1..=max_side, 1..=max_c),
-        (zero_point(), zero_point(), output_multiplier(), out_range()),
-        (rows_strategy(), codes_strategy(), any::<u64>()),
-        (prop::collection::vec(any::<usize>(), 0..4), 0usize..32),
-    )
-        .prop_map(
-            |((h, w, c), (zv, zo, m, range), (rows, vcodes, seed), (cuts, offset))| {
-                let mut rng = Rng::new(seed);
-                let shape = AttentionShape::new(h, w, c);
-                let n = h * w;
-                ApplyCase {
-                    shape,
-                    params: AttentionApplyParams {
-                        v_zero_point: zv,
-                        output_zero_point: zo,
-                        output_multiplier: m,
-                        range,
-                    },
-                    a: matrix(&mut rng, n, rows),
-                    v: codes(&mut rng, n * c, vcodes),
-                    cuts,
-                    offset,
-                }
-            },
-        )
-}
 
 /// The reference's full output (or error), and the reference's and (with AVX2) the AVX2 kernel's
 /// concatenated parts, which must equal it.
@@ -253,8 +46,7 @@ fn check_apply(case: &ApplyCase, cpu: Option<Avx2>) {
     let (shape, p) = (&case.shape, &case.params);
     let n = shape.height * shape.width;
     let c = shape.channels;
-    let mut full = vec![0i8; n * c];
-    let want = attention_apply_s8(shape, p, &case.a, &case.v, &mut full, &mut scratch(0, 0));
+    let (want, full) = apply_reference(case);
     for part in parts(n, &case.cuts) {
         let mut out = vec![0x55i8; part.len() * c];
         let mut s = scratch(attention_apply_scratch_bytes(shape), 0);
@@ -280,45 +72,6 @@ fn check_apply(case: &ApplyCase, cpu: Option<Avx2>) {
     #[cfg(not(target_arch = "x86_64"))]
     let _ = cpu;
 }
-
-/// A part agrees with the full call: the same bytes where the full call succeeded, and where it
-/// failed on a row sum, the same error when the part holds that row (the part checks only its
-/// rows, so a part before the failing row succeeds: then its bytes must match a call on the part
-/// alone, which is what `full` cannot give; those parts are only required to succeed).
-fn check_part<T: PartialEq + core::fmt::Debug + Copy>(
-    want: &Result<(), KernelError>,
-    got: &Result<(), KernelError>,
-    full: &[T],
-    out: &[T],
-    part: &Range<usize>,
-    width: usize,
-    what: &str,
-) {
-    match want {
-        Ok(()) => {
-            assert_eq!(got, &Ok(()), "{what}: part {part:?}");
-            assert_eq!(
-                out,
-                &full[part.start * width..part.end * width],
-                "{what}: part {part:?}"
-            );
-        }
-        Err(KernelError::RowSumOverflow { row }) => {
-            if part.contains(row) {
-                // The first failing row in the part is at or before `row`, and `row` is the first
-                // failing row of all.
-                assert_eq!(got, want, "{what}: part {part:?}");
-            } else if let Err(e) = got {
-                assert!(
-                    matches!(e, KernelError::RowSumOverflow { row: r } if part.contains(r) && r > row),
-                    "{what}: part {part:?}: {e:?}"
-                );
-            }
-        }
-        Err(e) => assert_eq!(got, &Err(*e), "{what}: part {part:?}"),
-    }
-}
-
 #[test]
 fn apply_avx2_matches_reference() {
     let cpu = cpu("apply_avx2_matches_reference");
@@ -384,51 +137,11 @@ fn apply_row_sum_overflow_in_part() {
 // ---------------------------------------------------------------------------------------------
 // Attention matrix
 
-#[derive(Debug)]
-struct MatrixCase {
-    shape: AttentionShape,
-    params: AttentionMatrixParams,
-    q: Vec<i8>,
-    k: Vec<i8>,
-    cuts: Vec<usize>,
-    offset: usize,
-}
-
-fn matrix_case(max_side: usize, max_d: usize) -> impl Strategy<Value = MatrixCase> {
-    ((1..=max_side, 1..=max_side, 1..=max_d), any::<u64>())
-        .prop_flat_map(|((h, w, d), seed)| {
-            (
-                Just((h, w, d, seed)),
-                (zero_point(), zero_point(), logit_mult(d)),
-                (codes_strategy(), codes_strategy()),
-                (prop::collection::vec(any::<usize>(), 0..4), 0usize..32),
-            )
-        })
-        .prop_map(|((h, w, d, seed), (zq, zk, m), (cq, ck), (cuts, offset))| {
-            let mut rng = Rng::new(seed);
-            let n = h * w;
-            MatrixCase {
-                shape: AttentionShape::new(h, w, d),
-                params: AttentionMatrixParams {
-                    q_zero_point: zq,
-                    k_zero_point: zk,
-                    logit_multiplier: m,
-                },
-                q: codes(&mut rng, n * d, cq),
-                k: codes(&mut rng, n * d, ck),
-                cuts,
-                offset,
-            }
-        })
-}
-
 fn check_matrix(case: &MatrixCase, cpu: Option<Avx2>) {
     let shape = &case.shape;
     let p = &case.params;
     let n = shape.height * shape.width;
-    let mut full = vec![0u16; n * n];
-    let mut s = scratch(attention_matrix_scratch_bytes(shape), 0);
-    attention_matrix_s8(shape, p, &case.q, &case.k, &mut full, &mut s).unwrap();
+    let (full, mut s) = matrix_reference(case);
     for part in parts(n, &case.cuts) {
         let mut out = vec![0x5555u16; part.len() * n];
         attention_matrix_s8_rows(shape, p, &case.q, &case.k, part.clone(), &mut out, &mut s).unwrap();
@@ -479,102 +192,11 @@ fn matrix_avx2_matches_reference_long_rows() {
 // ---------------------------------------------------------------------------------------------
 // Window attention
 
-#[derive(Debug)]
-struct WindowCase {
-    shape: WindowAttentionShape,
-    bias: Vec<i32>,
-    zq: i32,
-    zv: i32,
-    zo: i32,
-    m_logit: Multiplier,
-    m_out: Multiplier,
-    mask: i32,
-    range: OutputRange,
-    qk: Vec<i8>,
-    v: Vec<i8>,
-    cuts: Vec<usize>,
-    offset: usize,
-}
-
-impl WindowCase {
-    fn params(&self) -> WindowAttentionParams<'_> {
-        WindowAttentionParams {
-            bias: &self.bias,
-            qk_zero_point: self.zq,
-            v_zero_point: self.zv,
-            output_zero_point: self.zo,
-            logit_multiplier: self.m_logit,
-            output_multiplier: self.m_out,
-            mask_logit: self.mask,
-            range: self.range,
-        }
-    }
-}
-
-fn window_case() -> impl Strategy<Value = WindowCase> {
-    (
-        prop_oneof![Just(1usize), Just(2), Just(3), Just(7)],
-        (1usize..=3, 1usize..=3),
-        (1usize..=4, 1usize..=12),
-        0u8..3,
-        any::<u64>(),
-    )
-        .prop_flat_map(|(w, (gh, gw), (heads, hd), shift_kind, seed)| {
-            let shift = match shift_kind {
-                0 => 0,
-                1 => w / 2,
-                _ => (seed as usize >> 7) % w,
-            };
-            (
-                Just((WindowAttentionShape::new(gh * w, gw * w, heads * hd, heads, w).with_shift(shift), seed)),
-                (zero_point(), zero_point(), zero_point(), out_range()),
-                (logit_mult(hd), output_multiplier()),
-                (
-                    prop_oneof![3 => Just(MASK_LOGIT), 1 => Just(0), 1 => Just(i32::MIN), 1 => Just(i32::MAX), 1 => any::<i32>()],
-                    0u8..4,
-                ),
-                (codes_strategy(), codes_strategy()),
-                (prop::collection::vec(any::<usize>(), 0..4), 0usize..32),
-            )
-        })
-        .prop_map(
-            |((shape, seed), (zq, zv, zo, range), (m_logit, m_out), (mask, bias_kind), (cq, cv), (cuts, offset))| {
-                let mut rng = Rng::new(seed);
-                let pixels = shape.height * shape.width;
-                let bias = (0..shape.bias_len().unwrap())
-                    .map(|_| match bias_kind {
-                        0 => 0,
-                        1 => rng.int(-3000, 3000) as i32,
-                        2 => rng.next() as i32,
-                        _ => [i32::MIN, i32::MAX, 0, -5000][(rng.next() % 4) as usize],
-                    })
-                    .collect();
-                WindowCase {
-                    shape,
-                    bias,
-                    zq,
-                    zv,
-                    zo,
-                    m_logit,
-                    m_out,
-                    mask,
-                    range,
-                    qk: codes(&mut rng, pixels * 2 * shape.channels, cq),
-                    v: codes(&mut rng, pixels * shape.channels, cv),
-                    cuts,
-                    offset,
-                }
-            },
-        )
-}
-
 fn check_window(case: &WindowCase, cpu: Option<Avx2>) {
     let shape = &case.shape;
     let p = case.params();
     let row = shape.width * shape.channels;
-    let mut full = vec![0i8; shape.height * row];
-    let mut s = scratch(window_attention_scratch_bytes(shape), 0);
-    window_attention_s8(shape, &p, &case.qk, &case.v, &mut full, &mut s).unwrap();
+    let (full, mut s) = window_reference(case);
     for part in parts(shape.height, &case.cuts) {
         let mut out = vec![0x55i8; part.len() * row];
         window_attention_s8_rows(shape, &p, &case.qk, &case.v, part.clone(), &mut out, &mut s).unwrap();
@@ -620,31 +242,19 @@ fn window_avx2_matches_reference() {
 /// matrix then application, AVX2 against reference, split in two parts.
 #[test]
 fn network_sized_cta() {
-    let mut rng = Rng::new(0x1234_5678);
-    let (h, w) = (12, 36);
-    let n = h * w;
-    let (d, c) = (32, 128);
-    let q = codes(&mut rng, n * d, Codes::Random);
-    let k = codes(&mut rng, n * d, Codes::Random);
-    let v = codes(&mut rng, n * c, Codes::Random);
-    let mshape = AttentionShape::new(h, w, d);
-    let mp = AttentionMatrixParams {
-        q_zero_point: 3,
-        k_zero_point: -7,
-        logit_multiplier: logit_multiplier(1.0 / (d as f64).sqrt(), 0.05, 0.05).unwrap(),
-    };
-    let mut a = vec![0u16; n * n];
-    let mut s = scratch(attention_matrix_scratch_bytes(&mshape), 0);
-    attention_matrix_s8(&mshape, &mp, &q, &k, &mut a, &mut s).unwrap();
-    let ashape = AttentionShape::new(h, w, c);
-    let ap = AttentionApplyParams {
-        v_zero_point: -2,
-        output_zero_point: 5,
-        output_multiplier: Multiplier::from_real(1.3 / 65535.0).unwrap(),
-        range: OutputRange::FULL,
-    };
-    let mut out = vec![0i8; n * c];
-    attention_apply_s8(&ashape, &ap, &a, &v, &mut out, &mut []).unwrap();
+    let NetworkCta {
+        n,
+        c,
+        q,
+        k,
+        v,
+        mshape,
+        mp,
+        ashape,
+        ap,
+        a,
+        out,
+    } = network_cta();
     #[cfg(target_arch = "x86_64")]
     if let Some(cpu) = cpu("network_sized_cta") {
         let mut a2 = vec![0u16; n * n];
@@ -666,33 +276,22 @@ fn network_sized_cta() {
 /// parts split inside a window row.
 #[test]
 fn network_sized_window() {
-    let mut rng = Rng::new(0x9abc_def0);
-    let (w, heads, hd) = (7, 4, 32);
+    let mut rng = Rng::new(NETWORK_WINDOW_SEED);
+    let (_, heads, hd) = NETWORK_WINDOW;
     let e = heads * hd;
     let cpu = cpu("network_sized_window");
     #[cfg(not(target_arch = "x86_64"))]
     let _ = cpu;
     for shift in [0, 3] {
-        let shape = WindowAttentionShape::new(28, 42, e, heads, w).with_shift(shift);
-        let pixels = 28 * 42;
-        let qk = codes(&mut rng, pixels * 2 * e, Codes::Random);
-        let v = codes(&mut rng, pixels * e, Codes::Random);
-        let bias: Vec<i32> = (0..shape.bias_len().unwrap())
-            .map(|_| rng.int(-2000, 2000) as i32)
-            .collect();
-        let p = WindowAttentionParams {
-            bias: &bias,
-            qk_zero_point: -1,
-            v_zero_point: 4,
-            output_zero_point: -3,
-            logit_multiplier: logit_multiplier(1.0 / (hd as f64).sqrt(), 0.04, 0.04).unwrap(),
-            output_multiplier: Multiplier::from_real(0.8 / 65535.0).unwrap(),
-            mask_logit: MASK_LOGIT,
-            range: OutputRange::FULL,
-        };
-        let mut out = vec![0i8; pixels * e];
-        let mut s = scratch(window_attention_scratch_bytes(&shape), 0);
-        window_attention_s8(&shape, &p, &qk, &v, &mut out, &mut s).unwrap();
+        let NetworkWindow {
+            shape,
+            pixels,
+            qk,
+            v,
+            bias,
+            out,
+        } = network_window(&mut rng, shift);
+        let p = network_window_params(&bias, hd);
         #[cfg(target_arch = "x86_64")]
         if let Some(cpu) = cpu {
             let mut out2 = vec![0i8; pixels * e];
@@ -711,23 +310,19 @@ fn network_sized_window() {
 
 #[test]
 fn errors_match_reference() {
-    let shape = AttentionShape::new(3, 5, 4);
-    let n = 15;
-    let a = vec![100u16; n * n];
-    let v = vec![1i8; n * 4];
-    let ap = AttentionApplyParams {
-        v_zero_point: 0,
-        output_zero_point: 0,
-        output_multiplier: Multiplier::from_real(1.0 / 65535.0).unwrap(),
-        range: OutputRange::FULL,
-    };
-    let mp = AttentionMatrixParams {
-        q_zero_point: 0,
-        k_zero_point: 0,
-        logit_multiplier: Multiplier::from_real(0.01).unwrap(),
-    };
+    let ErrorInputs {
+        shape,
+        n,
+        a,
+        v,
+        ap,
+        mp,
+        wshape,
+        bias,
+        wqk,
+        wv,
+    } = error_inputs();
     let qk = vec![1i8; n * 4];
-    let part_err = |start, end, total| Err(KernelError::PartRange { start, end, total });
     // Reference row variants: parts outside the output, wrong part lengths.
     let mut out = vec![9i8; 4 * 4];
     assert_eq!(
@@ -773,20 +368,7 @@ fn errors_match_reference() {
         Ok(())
     );
 
-    let wshape = WindowAttentionShape::new(4, 4, 4, 2, 2).with_shift(1);
-    let bias = vec![0i32; wshape.bias_len().unwrap()];
-    let wp = WindowAttentionParams {
-        bias: &bias,
-        qk_zero_point: 0,
-        v_zero_point: 0,
-        output_zero_point: 0,
-        logit_multiplier: Multiplier::from_real(0.01).unwrap(),
-        output_multiplier: Multiplier::from_real(1.0 / 65535.0).unwrap(),
-        mask_logit: MASK_LOGIT,
-        range: OutputRange::FULL,
-    };
-    let wqk = vec![1i8; 16 * 8];
-    let wv = vec![1i8; 16 * 4];
+    let wp = error_window_params(&bias);
     let mut wout = vec![9i8; 16 * 2];
     let mut ws = scratch(window_attention_scratch_bytes(&wshape), 0);
     assert_eq!(

@@ -54,7 +54,9 @@ impl Exact {
             frames: Vec::new(),
             intrinsics: [k[0], k[1], k[2], k[3]],
         };
-        let (h, w) = ctadepth_runtime::model::Model::parse(exact.blob()).unwrap().input_size();
+        let (h, w) = ctadepth_runtime::model::Model::parse(exact.blob())
+            .unwrap()
+            .input_size();
         exact.frames = [-2, -1, 0, 1].into_iter().map(|o| (o, frame_u8(o, h, w))).collect();
         exact
     }
@@ -78,7 +80,10 @@ fn frame_u8(offset: i32, h: usize, w: usize) -> Vec<u8> {
     assert_eq!(&raw[..6], b"\x93NUMPY", "{name} is not a .npy file");
     let header_len = u16::from_le_bytes([raw[8], raw[9]]) as usize;
     let header = std::str::from_utf8(&raw[10..10 + header_len]).unwrap();
-    assert!(header.contains("'<f4'") && header.contains(&format!("(3, {h}, {w})")), "{header}");
+    assert!(
+        header.contains("'<f4'") && header.contains(&format!("(3, {h}, {w})")),
+        "{header}"
+    );
     let data: Vec<f32> = raw[10 + header_len..]
         .chunks_exact(4)
         .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))

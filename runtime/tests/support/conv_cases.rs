@@ -1,0 +1,410 @@
+//! The convolution cases shared by `tests/x86_conv.rs` and `tests/aarch64_conv.rs`: the case
+//! struct, its random generators and strategies, the packed weights, and the reference runners
+//! (OHWI and packed, on output parts split at arbitrary pixels). Arch-neutral: only the reference
+//! kernels; each test file brings its own fast kernels.
+#![allow(dead_code)]
+
+use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
+use ctadepth_runtime::kernels::reference::{
+    check_packed_weights, conv2d_s8, conv2d_s8_packed_rows, Conv2dParams, PackedConv2dParams,
+};
+use ctadepth_runtime::kernels::{Conv2dShape, KernelError, OutputRange, Padding};
+use ctadepth_runtime::quant::Multiplier;
+use proptest::prelude::*;
+
+/// One random convolution problem.
+#[derive(Debug, Clone)]
+pub struct Case {
+    pub shape: Conv2dShape,
+    pub input: Vec<i8>,
+    pub weights: Vec<i8>,
+    pub bias: Vec<i32>,
+    pub multipliers: Vec<Multiplier>,
+    pub z_in: i32,
+    pub z_out: i32,
+    pub relu: bool,
+    pub split: f64,
+    /// The byte the scratch holds before the first part (and, stale, before the second).
+    pub fill: u8,
+}
+
+pub fn code(kind: u8, r: u32) -> i8 {
+    match kind {
+        0 => -128,
+        1 => 127,
+        _ => (r % 256) as u8 as i8,
+    }
+}
+
+/// A small xorshift generator (the data of a case from one seed).
+pub fn rng(seed: u64) -> impl FnMut() -> u32 {
+    let mut s = seed | 1;
+    move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as u32
+    }
+}
+
+/// The exact accumulators `bias[c] + Σ w · (x − z_in)` of every output pixel (the definition,
+/// for choosing multipliers that keep the outputs inside the clamp); `max[c] = max |acc|`.
+pub fn max_acc(shape: &Conv2dShape, input: &[i8], weights: &[i8], bias: &[i32], z_in: i32) -> Vec<i64> {
+    let (oh, ow) = shape.output_dims().unwrap();
+    let k = shape.kernel_h * shape.kernel_w * shape.in_c;
+    let p = shape.padding;
+    let mut max = vec![0i64; shape.out_c];
+    for oy in 0..oh {
+        for ox in 0..ow {
+            for (c, m) in max.iter_mut().enumerate() {
+                let mut acc = bias[c] as i64;
+                for ky in 0..shape.kernel_h {
+                    let py = oy * shape.stride_h + ky * shape.dilation_h;
+                    if py < p.top || py - p.top >= shape.in_h {
+                        continue;
+                    }
+                    for kx in 0..shape.kernel_w {
+                        let px = ox * shape.stride_w + kx * shape.dilation_w;
+                        if px < p.left || px - p.left >= shape.in_w {
+                            continue;
+                        }
+                        let at = ((py - p.top) * shape.in_w + px - p.left) * shape.in_c;
+                        let w0 = c * k + (ky * shape.kernel_w + kx) * shape.in_c;
+                        for ic in 0..shape.in_c {
+                            acc += weights[w0 + ic] as i64 * (input[at + ic] as i64 - z_in as i64);
+                        }
+                    }
+                }
+                *m = (*m).max(acc.abs());
+            }
+        }
+    }
+    max
+}
+
+/// Multiplier kinds: 0..=3 scaled to the channel's largest accumulator (`|acc · m|` up to about
+/// 2^(5..9): outputs mostly inside the clamp, so the rounding is visible; small accumulators
+/// give multipliers of 1/2 and more, the 64-bit epilogue), 4 `from_real` near `2^exp`, 5 a raw
+/// valid multiplier with any shift in `[-31, 30]` (saturating outputs), 6 zero.
+pub fn multiplier(kind: u8, exp: i32, max_acc: i64, next: &mut impl FnMut() -> u32) -> Multiplier {
+    let f = 0.5 + (next() % 1000) as f64 / 2000.0;
+    match kind {
+        5 => Multiplier {
+            mantissa: (1 << 30) + (next() % (1 << 30)) as i32,
+            shift: (next() % 62) as i32 - 31,
+        },
+        6 => Multiplier { mantissa: 0, shift: 0 },
+        4 => Multiplier::from_real(f * 2f64.powi(exp - (next() % 3) as i32)).unwrap(),
+        _ => {
+            let target = 2f64.powi(5 + (next() % 5) as i32);
+            let m = (f * target / max_acc.max(1) as f64).min(2f64.powi(29));
+            Multiplier::from_real(m).unwrap()
+        }
+    }
+}
+
+/// A case from the strategies' values (`None` if the output is empty). One case in four (by the
+/// seed) has small data unless `plain`; the scratch fill comes from the seed.
+#[allow(clippy::type_complexity, clippy::too_many_arguments)]
+fn build_with(
+    plain: bool,
+    (kh, kw): (usize, usize),
+    (in_h, in_w, in_c, out_c): (usize, usize, usize, usize),
+    (sh, sw, dh, dw): (usize, usize, usize, usize),
+    (pt, pb, pl, pr): (usize, usize, usize, usize),
+    (xk, wk, mk, seed): (u8, u8, u8, u64),
+    (z_in, z_out, relu): (i32, i32, bool),
+    (exp, split, big_bias): (i32, f64, bool),
+) -> Option<Case> {
+    let shape = Conv2dShape::new(in_h, in_w, in_c, out_c, kh, kw)
+        .with_stride(sh, sw)
+        .with_dilation(dh, dw)
+        .with_padding(Padding {
+            top: pt,
+            bottom: pb,
+            left: pl,
+            right: pr,
+        });
+    shape.output_dims().ok()?;
+    let mut next = rng(seed);
+    // One case in four has small data (codes near z_in, weights in [-3, 3], small bias): small
+    // accumulators, so multipliers reach 1/2 and above with informative outputs.
+    let small = !plain && (seed >> 40) % 4 == 0;
+    let input: Vec<i8> = (0..in_h * in_w * in_c)
+        .map(|_| {
+            let r = next();
+            if small {
+                return (z_in + (r % 9) as i32 - 4).clamp(-128, 127) as i8;
+            }
+            code(if xk < 2 { xk } else { (r % 7) as u8 }, r >> 3)
+        })
+        .collect();
+    let k = kh * kw * in_c;
+    let weights: Vec<i8> = (0..out_c * k)
+        .map(|_| {
+            let r = next();
+            if small {
+                return ((r % 7) as i32 - 3) as i8;
+            }
+            match if wk < 2 { wk } else { (r % 9) as u8 } {
+                0 => -127,
+                1 => 127,
+                _ => (((r >> 4) % 255) as i32 - 127) as i8,
+            }
+        })
+        .map(|w| if w == i8::MIN { -127 } else { w })
+        .collect();
+    let bias: Vec<i32> = (0..out_c)
+        .map(|_| {
+            if small {
+                (next() % 101) as i32 - 50
+            } else if big_bias {
+                (next() as i32) >> 1 // up to ±2^30: near the accumulator bound
+            } else {
+                (next() % 200_001) as i32 - 100_000
+            }
+        })
+        .collect();
+    let max = max_acc(&shape, &input, &weights, &bias, z_in);
+    let multipliers: Vec<Multiplier> = max
+        .iter()
+        .map(|&a| {
+            let kind = if mk < 7 { mk } else { (next() % 7) as u8 };
+            multiplier(kind, exp, a, &mut next)
+        })
+        .collect();
+    Some(Case {
+        shape,
+        input,
+        weights,
+        bias,
+        multipliers,
+        z_in,
+        z_out,
+        relu,
+        split,
+        fill: (seed >> 56) as u8,
+    })
+}
+
+/// A case from the strategies' values (`None` if the output is empty), one in four (by the seed)
+/// with small data.
+#[allow(clippy::type_complexity)]
+pub fn build(
+    kernel: (usize, usize),
+    dims: (usize, usize, usize, usize),
+    stride_dilation: (usize, usize, usize, usize),
+    padding: (usize, usize, usize, usize),
+    kinds_seed: (u8, u8, u8, u64),
+    zero_points_relu: (i32, i32, bool),
+    exp_split_big_bias: (i32, f64, bool),
+) -> Option<Case> {
+    build_with(
+        false,
+        kernel,
+        dims,
+        stride_dilation,
+        padding,
+        kinds_seed,
+        zero_points_relu,
+        exp_split_big_bias,
+    )
+}
+
+fn kernel_sizes() -> impl Strategy<Value = (usize, usize)> {
+    prop_oneof![
+        Just((1usize, 1usize)),
+        Just((3, 3)),
+        Just((7, 7)),
+        Just((1, 5)),
+        Just((5, 1)),
+        Just((2, 3)),
+    ]
+}
+
+/// The plain cases: full-range data (extreme codes and weights by kind), `in_c` up to 37, any
+/// stride and dilation, multipliers `from_real` between `2^(exp-3)` and `2^exp` (exp ≤ 1, some
+/// per-channel spread), moderate bias, and a scratch filled with `0x5a`.
+pub fn plain_case() -> impl Strategy<Value = Case> {
+    (
+        kernel_sizes(),
+        (1usize..=10, 1usize..=11, 1usize..=37, 1usize..=41),
+        (1usize..=3, 1usize..=3, 1usize..=2, 1usize..=2),
+        (0usize..=3, 0usize..=3, 0usize..=3, 0usize..=3),
+        (0u8..6, 0u8..6, any::<u64>()),
+        (
+            prop_oneof![Just(-128), Just(127), -128i32..=127],
+            -128i32..=127,
+            any::<bool>(),
+        ),
+        (-30i32..=1, 0.0f64..1.0),
+    )
+        .prop_filter_map("output empty", |(a, b, c, d, (xk, wk, seed), f, (exp, split))| {
+            let case = build_with(true, a, b, c, d, (xk, wk, 4, seed), f, (exp, split, false))?;
+            Some(Case { fill: 0x5a, ..case })
+        })
+}
+
+/// The full cases: [`plain_case`]'s shapes plus `in_c` of 60..=140, stride and padding of 1 and
+/// 0 more often, both zero points at the ends, every multiplier kind of [`multiplier`], bias near
+/// the accumulator bound, small data, and a scratch fill from the seed.
+pub fn case() -> impl Strategy<Value = Case> {
+    (
+        kernel_sizes(),
+        (
+            1usize..=10,
+            1usize..=11,
+            prop_oneof![1usize..=37, 60usize..=140],
+            1usize..=41,
+        ),
+        prop_oneof![
+            Just((1usize, 1usize, 1usize, 1usize)),
+            (1usize..=3, 1usize..=3, 1usize..=2, 1usize..=2)
+        ],
+        prop_oneof![
+            Just((0usize, 0usize, 0usize, 0usize)),
+            (0usize..=3, 0usize..=3, 0usize..=3, 0usize..=3)
+        ],
+        (0u8..6, 0u8..6, 0u8..=9, any::<u64>()),
+        (
+            prop_oneof![Just(-128), Just(127), -128i32..=127],
+            prop_oneof![Just(-128), Just(127), -128i32..=127],
+            any::<bool>(),
+        ),
+        (-30i32..=1, 0.0f64..1.0, prop::bool::weighted(0.15)),
+    )
+        .prop_filter_map("output empty", |(a, b, c, d, e, f, g)| build(a, b, c, d, e, f, g))
+}
+
+/// Tiny reductions (1x1 over 1..=8 channels, or 1x2 over 1..=2) to many output channels: the
+/// constants table does not fit the scratch, so they are computed per panel.
+pub fn wide_case() -> impl Strategy<Value = Case> {
+    (
+        prop_oneof![Just((1usize, 1usize)), Just((1, 2))],
+        (1usize..=9, 1usize..=13, 1usize..=8, 40usize..=100),
+        (prop_oneof![Just(1usize), 1usize..=2], 1usize..=2),
+        (0usize..=2, 0usize..=1),
+        (0u8..6, 0u8..6, 0u8..=9, any::<u64>()),
+        (-128i32..=127, -128i32..=127, any::<bool>()),
+        (-20i32..=1, 0.0f64..1.0),
+    )
+        .prop_filter_map(
+            "output empty",
+            |((kh, kw), (h, w, in_c, out_c), (sh, sw), (pt, pl), e, f, (exp, split))| {
+                let in_c = if kw == 2 { in_c.min(2) } else { in_c };
+                // pt == 2: no padding (with stride 1, the pointwise panel path).
+                let pad = if pt == 2 {
+                    (0, 0, 0, 0)
+                } else {
+                    (pt, 1 - pt, pl, 1 - pl)
+                };
+                build(
+                    (kh, kw),
+                    (h, w, in_c, out_c),
+                    (sh, sw, 1, 1),
+                    pad,
+                    e,
+                    f,
+                    (exp, split, false),
+                )
+            },
+        )
+}
+
+/// The network's biggest reduction (the PPM bottleneck, 3x3 over 1536 channels to 20) with
+/// all-extreme codes, each with the scratch filled with `fill`.
+pub fn wide_reduction_cases(fill: u8) -> impl Iterator<Item = Case> {
+    let shape = Conv2dShape::new(3, 4, 1536, 20, 3, 3).with_padding(Padding::hw(1, 1));
+    [(-128i8, 127i8, 127), (127, -127, -128), (127, 127, -128)]
+        .into_iter()
+        .map(move |(x, w, z_in)| {
+            let k = 9 * 1536;
+            Case {
+                shape,
+                input: vec![x; 12 * 1536],
+                weights: (0..20 * k)
+                    .map(|i| if (i + i / k) % 3 == 0 { w } else { -w / 2 })
+                    .collect(),
+                bias: vec![0; 20],
+                multipliers: vec![Multiplier::from_real(3e-7).unwrap(); 20],
+                z_in,
+                z_out: 0,
+                relu: false,
+                split: 0.5,
+                fill,
+            }
+        })
+}
+
+/// The OHWI weights of `c` in the packed layout.
+pub fn packed(c: &Case) -> Vec<i8> {
+    let layout = PackedLayout::of(&c.shape).unwrap();
+    let mut p = vec![0i8; layout.len().unwrap()];
+    pack_weights(&layout, &c.weights, &mut p).unwrap();
+    p
+}
+
+pub fn range(c: &Case) -> OutputRange {
+    if c.relu {
+        OutputRange::relu(c.z_out)
+    } else {
+        OutputRange::FULL
+    }
+}
+
+pub fn params<'a>(c: &'a Case, packed: &'a [i8]) -> PackedConv2dParams<'a> {
+    PackedConv2dParams {
+        weights: packed,
+        bias: &c.bias,
+        multipliers: &c.multipliers,
+        input_zero_point: c.z_in,
+        output_zero_point: c.z_out,
+        range: range(c),
+    }
+}
+
+/// The OHWI reference on the whole output.
+pub fn reference_ohwi(c: &Case) -> Result<Vec<i8>, KernelError> {
+    let mut out = vec![0i8; c.shape.output_len().unwrap()];
+    let p = Conv2dParams {
+        weights: &c.weights,
+        bias: &c.bias,
+        multipliers: &c.multipliers,
+        input_zero_point: c.z_in,
+        output_zero_point: c.z_out,
+        range: range(c),
+    };
+    conv2d_s8(&c.shape, &p, &c.input, &mut out, &mut [])?;
+    Ok(out)
+}
+
+/// A conv kernel on one part: params, pixel range, output part, scratch.
+pub type PartKernel<'k> =
+    &'k dyn Fn(&PackedConv2dParams<'_>, std::ops::Range<usize>, &mut [i8], &mut [u8]) -> Result<(), KernelError>;
+
+/// Runs `kernel` on two parts split at `c.split` (with stale scratch between them) and
+/// concatenates them; `None` if the weights fail `check_packed_weights` (the accumulator bound).
+pub fn run_split(c: &Case, packed: &[i8], scratch_len: usize, kernel: PartKernel<'_>) -> Option<Vec<i8>> {
+    let (oh, ow) = c.shape.output_dims().unwrap();
+    let pixels = oh * ow;
+    let cut = ((pixels as f64) * c.split) as usize;
+    let p = params(c, packed);
+    match check_packed_weights(&c.shape, &p) {
+        Ok(()) => {}
+        Err(KernelError::AccumulatorOverflow { .. }) => return None,
+        Err(e) => panic!("{e}"),
+    }
+    let mut out = vec![0x33i8; pixels * c.shape.out_c];
+    let (a, b) = out.split_at_mut(cut * c.shape.out_c);
+    let mut scratch = vec![c.fill; scratch_len];
+    kernel(&p, 0..cut, a, &mut scratch).unwrap();
+    kernel(&p, cut..pixels, b, &mut scratch).unwrap();
+    Some(out)
+}
+
+/// The packed reference on the parts of [`run_split`] (it needs no scratch).
+pub fn reference(c: &Case, w: &[i8]) -> Option<Vec<i8>> {
+    run_split(c, w, 0, &|p, r, o, s| {
+        conv2d_s8_packed_rows(&c.shape, p, &c.input, r, o, s)
+    })
+}
