@@ -170,7 +170,73 @@ impl fmt::Display for Error {
                  threads (or convert for more)"
             ),
             Error::Kernel { op, error } => write!(f, "op {op}: kernel refused: {error}"),
-            other => write!(f, "{other:?}"),
+            Error::HeaderDecode => write!(f, "blob: the program header does not decode"),
+            Error::TooManyTensors(n) => write!(f, "blob: {n} tensors, more than the {MAX_TENSORS} the runtime takes"),
+            Error::TensorTableTruncated => write!(f, "blob: the tensor table runs past the program bytes"),
+            Error::TensorDtype(t) => write!(f, "blob: tensor {t} has an unknown element type"),
+            Error::TensorMisaligned(t) => write!(f, "blob: tensor {t}'s offset is not a multiple of its element size"),
+            Error::TensorOutOfArena(t) => write!(f, "blob: tensor {t} ends past the arena"),
+            Error::TensorSize(t) => write!(f, "blob: tensor {t}'s byte length does not match its shape"),
+            Error::OpDecode(op) => write!(f, "blob: op {op} does not decode"),
+            Error::TrailingProgramBytes => write!(f, "blob: bytes left after the last op"),
+            Error::TensorIndex { op, tensor } => write!(f, "blob: op {op} names tensor {tensor}, past the table"),
+            Error::Dtype { op, tensor, expected } => {
+                write!(f, "blob: op {op}: tensor {tensor} is not of element type {expected:?}")
+            }
+            Error::Shape { op, tensor } => {
+                write!(
+                    f,
+                    "blob: op {op}: tensor {tensor}'s shape does not match the op's parameters"
+                )
+            }
+            Error::ReadBeforeWrite { op, tensor } => {
+                write!(
+                    f,
+                    "blob: op {op} reads tensor {tensor} before any op or input writes it"
+                )
+            }
+            Error::OutputOverlapsInput { op, tensor } => {
+                write!(
+                    f,
+                    "blob: op {op}'s output shares arena bytes with its input tensor {tensor}"
+                )
+            }
+            Error::NoStorage { op, tensor } => write!(f, "blob: op {op} uses tensor {tensor}, which has no storage"),
+            Error::Item { op, error } => write!(f, "blob: op {op}: invalid data item: {error}"),
+            Error::ItemLength { op, expected, found } => {
+                write!(f, "blob: op {op}: data item of {found} bytes, expected {expected}")
+            }
+            Error::Multiplier(op) => write!(f, "blob: op {op} has an invalid requantization multiplier"),
+            Error::Param(op) => write!(f, "blob: op {op} has a parameter out of range"),
+            Error::Region => write!(
+                f,
+                "blob: the scratch or staging region leaves the arena or overlaps a tensor"
+            ),
+            Error::StagingTooSmall(op) => write!(f, "blob: the staging region is too small for op {op}"),
+            Error::Inputs => write!(
+                f,
+                "blob: the header's inputs (frames, intrinsics, outputs) are inconsistent"
+            ),
+            Error::ArenaTooSmall { needed, found } => {
+                write!(f, "the arena has {found} bytes, the blob needs {needed}")
+            }
+            Error::ArenaMisaligned => write!(f, "the arena's first byte is not aligned as the blob requires"),
+            Error::Frames => write!(f, "the frames given do not match the model's frame offsets"),
+            Error::FrameSize {
+                offset,
+                expected,
+                found,
+            } => write!(
+                f,
+                "frame {offset} has {found} bytes, the model takes {expected} (H x W x 3 u8 RGB)"
+            ),
+            Error::BadIntrinsics => write!(f, "intrinsics not finite or with a zero focal length"),
+            Error::OutputSize { expected, found } => {
+                write!(
+                    f,
+                    "an output buffer has {found} values, the model writes {expected} (H x W)"
+                )
+            }
         }
     }
 }
@@ -874,4 +940,54 @@ pub(crate) fn conv_shape(
     )
     .with_stride(stride.0 as usize, stride.1 as usize)
     .with_padding(Padding::hw(pad.0 as usize, pad.1 as usize))
+}
+
+#[cfg(all(test, feature = "std"))]
+mod tests {
+    use super::*;
+    use std::format;
+
+    /// Every variant says what is wrong in words (not its `Debug` name) and keeps its numbers.
+    #[test]
+    fn errors_display_in_words_with_their_numbers() {
+        let cases = [
+            (Error::Frames, "frame offsets"),
+            (Error::BadIntrinsics, "focal length"),
+            (Error::Inputs, "inconsistent"),
+            (Error::Region, "scratch or staging"),
+            (Error::ArenaMisaligned, "aligned"),
+            (Error::HeaderDecode, "header"),
+            (Error::TrailingProgramBytes, "after the last op"),
+            (
+                Error::ArenaTooSmall {
+                    needed: 4096,
+                    found: 100,
+                },
+                "100 bytes, the blob needs 4096",
+            ),
+            (
+                Error::FrameSize {
+                    offset: -1,
+                    expected: 300,
+                    found: 299,
+                },
+                "frame -1 has 299 bytes, the model takes 300",
+            ),
+            (
+                Error::OutputSize {
+                    expected: 12,
+                    found: 11,
+                },
+                "11 values",
+            ),
+            (Error::TensorIndex { op: 7, tensor: 99 }, "op 7 names tensor 99"),
+            (Error::OpDecode(5), "op 5"),
+            (Error::Param(3), "op 3"),
+        ];
+        for (e, words) in cases {
+            let shown = format!("{e}");
+            assert!(shown.contains(words), "{shown:?} should contain {words:?}");
+            assert_ne!(shown, format!("{e:?}"), "{shown:?} is the Debug form");
+        }
+    }
 }
