@@ -635,8 +635,10 @@ impl<'a> Model<'a> {
                 let (i, y) = (t(*input, I8)?, t(*output, I8)?);
                 let f = *factor as u64;
                 shape(
+                    // `y.c · f²` can exceed u64 for a hostile factor (found by fuzzing); the
+                    // side products cannot (u32 · u32).
                     f > 0
-                        && y.c as u64 * f * f == i.c as u64
+                        && (y.c as u64).checked_mul(f * f) == Some(i.c as u64)
                         && y.h as u64 == i.h as u64 * f
                         && y.w as u64 == i.w as u64 * f,
                     *output,
