@@ -86,7 +86,7 @@ impl Pod for u16 {}
 impl Pod for f32 {}
 
 /// The arena as a raw pointer, handing out per-tensor slices.
-struct Arena {
+pub(crate) struct Arena {
     ptr: *mut u8,
     len: usize,
 }
@@ -117,6 +117,125 @@ impl Arena {
             core::slice::from_raw_parts_mut(self.ptr.add(offset).cast::<T>(), len_bytes / core::mem::size_of::<T>())
         }
     }
+}
+
+impl Arena {
+    /// Writes camera frame `src` (u8 RGB, already checked to be `H·W·3` bytes) into input
+    /// tensor `tensor` as i8 codes.
+    pub(crate) fn write_frame(&self, model: &Model<'_>, tensor: u32, src: &[u8]) -> Result<(), Error> {
+        let d = model.tensor(tensor)?;
+        // SAFETY: a validated input tensor inside the arena (parse), no other slice alive.
+        let dst: &mut [u8] = unsafe { self.slice_mut(d.offset as usize, d.bytes as usize) };
+        for (q, &p) in dst.iter_mut().zip(src) {
+            *q = p ^ 0x80; // u8 − 128 as an i8 code
+        }
+        Ok(())
+    }
+
+    /// Writes the intrinsics (already checked) into their tensor.
+    pub(crate) fn write_intrinsics(&self, model: &Model<'_>, intrinsics: [f32; 4]) -> Result<(), Error> {
+        let d = model.tensor(model.header().intrinsics)?;
+        // SAFETY: validated F32 tensor of 4 elements, offset a multiple of 4, base aligned.
+        let k: &mut [f32] = unsafe { self.slice_mut(d.offset as usize, d.bytes as usize) };
+        k.copy_from_slice(&intrinsics);
+        Ok(())
+    }
+
+    /// Copies `len` bytes from arena offset `from` to arena offset `to`.
+    ///
+    /// # Safety
+    /// Both ranges lie inside the arena and do not overlap (the stream plan's validation: cache
+    /// slots are disjoint from every tensor), and no slice of either is alive.
+    pub(crate) unsafe fn copy_within(&self, from: usize, to: usize, len: usize) {
+        debug_assert!(from + len <= self.len && to + len <= self.len);
+        // SAFETY: see the function's contract.
+        unsafe { core::ptr::copy_nonoverlapping(self.ptr.add(from), self.ptr.add(to), len) }
+    }
+
+    /// Runs ops `ops` of the program (the whole program, or one part of a stream plan), calling
+    /// `observe` after each.
+    pub(crate) fn run_ops(
+        &self,
+        model: &Model<'_>,
+        ops: core::ops::Range<u32>,
+        options: &RunOptions<'_>,
+        out: &mut Output<'_>,
+        observe: &mut impl FnMut(u32, &TensorDesc, &[u8]),
+    ) -> Result<(), Error> {
+        let header = model.header();
+        // SAFETY: the scratch and staging regions are inside the arena and disjoint from every
+        // tensor and from each other (parse), so these are the only slices of their bytes.
+        let slots = unsafe {
+            ScratchSlots::new(
+                self.ptr.add(header.scratch_offset as usize),
+                header.scratch_bytes as usize,
+                header.scratch_slots as usize,
+            )
+        };
+        let staging: &mut [u8] =
+            unsafe { self.slice_mut(header.staging_offset as usize, header.staging_bytes as usize) };
+        for (index, op) in model.ops().enumerate().take(ops.end as usize).skip(ops.start as usize) {
+            let op = op?;
+            let index = index as u32;
+            Engine::exec(model, self, index, &op, options, &slots, staging, out)?;
+            if let Some(o) = op.output() {
+                let d = model.tensor(o)?;
+                // SAFETY: validated tensor; the op's mutable output slice is dead by now.
+                let bytes: &[u8] = unsafe { self.slice(d.offset as usize, d.bytes as usize) };
+                observe(index, &d, bytes);
+            }
+        }
+        Ok(())
+    }
+
+    /// Copies the refined poses out of the arena.
+    pub(crate) fn read_poses(&self, model: &Model<'_>, out: &mut Output<'_>) -> Result<(), Error> {
+        let header = model.header();
+        out.pose_count = header.poses.len();
+        for (i, &(o, t)) in header.poses.iter().enumerate() {
+            let d = model.tensor(t)?;
+            // SAFETY: validated F32 tensor of 6 elements.
+            let p: &[f32] = unsafe { self.slice(d.offset as usize, d.bytes as usize) };
+            out.poses[i].copy_from_slice(&p[..6]);
+            out.pose_offsets[i] = o;
+        }
+        Ok(())
+    }
+}
+
+/// The output slices must be `H·W` long.
+pub(crate) fn check_outputs(pixels: usize, out: &Output<'_>) -> Result<(), Error> {
+    for s in [out.inverse_depth.len(), out.depth.len()] {
+        if s != pixels {
+            return Err(Error::OutputSize {
+                expected: pixels,
+                found: s,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The intrinsics must be finite with non-zero focal lengths.
+pub(crate) fn check_intrinsics(intrinsics: [f32; 4]) -> Result<(), Error> {
+    if Intrinsics::from_array(intrinsics).is_usable() {
+        Ok(())
+    } else {
+        Err(Error::BadIntrinsics)
+    }
+}
+
+/// A camera frame must be `H·W·3` bytes.
+pub(crate) fn check_frame_size(model: &Model<'_>, offset: i32, frame: &[u8]) -> Result<(), Error> {
+    let (h, w) = model.input_size();
+    if frame.len() != h * w * 3 {
+        return Err(Error::FrameSize {
+            offset,
+            expected: h * w * 3,
+            found: frame.len(),
+        });
+    }
+    Ok(())
 }
 
 /// Copies `n` values into the staging region, aligned for `T`, and borrows them.
@@ -191,6 +310,31 @@ impl Engine {
         options: &RunOptions<'_>,
         mut observe: impl FnMut(u32, &TensorDesc, &[u8]),
     ) -> Result<(), Error> {
+        let arena = Self::begin(model, arena, options)?;
+        let (h, w) = model.input_size();
+        check_outputs(h * w, out)?;
+        check_intrinsics(intrinsics)?;
+        let header = model.header();
+        if frames.len() != header.frames.len() {
+            return Err(Error::Frames);
+        }
+        for (i, f) in frames.iter().enumerate() {
+            if frames[..i].iter().any(|g| g.0 == f.0) || !header.frames.iter().any(|g| g.0 == f.0) {
+                return Err(Error::Frames);
+            }
+            check_frame_size(model, f.0, f.1)?;
+        }
+        for &(o, t) in &header.frames {
+            let src = frames.iter().find(|f| f.0 == o).map(|f| f.1).ok_or(Error::Frames)?;
+            arena.write_frame(model, t, src)?;
+        }
+        arena.write_intrinsics(model, intrinsics)?;
+        arena.run_ops(model, 0..header.op_count, options, out, &mut observe)?;
+        arena.read_poses(model, out)
+    }
+
+    /// The checks every run shares (arena length and alignment, worker count), then the arena.
+    pub(crate) fn begin(model: &Model<'_>, arena: &mut [u8], options: &RunOptions<'_>) -> Result<Arena, Error> {
         let needed = model.arena_bytes();
         if arena.len() < needed {
             return Err(Error::ArenaTooSmall {
@@ -201,19 +345,6 @@ impl Engine {
         if !(arena.as_ptr() as usize).is_multiple_of(model.arena_align().max(4)) {
             return Err(Error::ArenaMisaligned);
         }
-        let (h, w) = model.input_size();
-        let pixels = h * w;
-        for s in [out.inverse_depth.len(), out.depth.len()] {
-            if s != pixels {
-                return Err(Error::OutputSize {
-                    expected: pixels,
-                    found: s,
-                });
-            }
-        }
-        if !Intrinsics::from_array(intrinsics).is_usable() {
-            return Err(Error::BadIntrinsics);
-        }
         let header = model.header();
         let workers = options.workers.count();
         if workers == 0 || workers > header.scratch_slots as usize {
@@ -222,73 +353,10 @@ impl Engine {
                 slots: header.scratch_slots as usize,
             });
         }
-        if frames.len() != header.frames.len() {
-            return Err(Error::Frames);
-        }
-        for (i, f) in frames.iter().enumerate() {
-            if frames[..i].iter().any(|g| g.0 == f.0) || !header.frames.iter().any(|g| g.0 == f.0) {
-                return Err(Error::Frames);
-            }
-            if f.1.len() != pixels * 3 {
-                return Err(Error::FrameSize {
-                    offset: f.0,
-                    expected: pixels * 3,
-                    found: f.1.len(),
-                });
-            }
-        }
-        let arena = Arena {
+        Ok(Arena {
             ptr: arena.as_mut_ptr(),
             len: arena.len(),
-        };
-        // Inputs.
-        for &(o, t) in &header.frames {
-            let d = model.tensor(t)?;
-            let src = frames.iter().find(|f| f.0 == o).map(|f| f.1).ok_or(Error::Frames)?;
-            // SAFETY: validated tensor inside the arena (parse), no other slice alive.
-            let dst: &mut [u8] = unsafe { arena.slice_mut(d.offset as usize, d.bytes as usize) };
-            for (q, &p) in dst.iter_mut().zip(src) {
-                *q = p ^ 0x80; // u8 − 128 as an i8 code
-            }
-        }
-        {
-            let d = model.tensor(header.intrinsics)?;
-            // SAFETY: validated F32 tensor of 4 elements, offset a multiple of 4, base aligned.
-            let k: &mut [f32] = unsafe { arena.slice_mut(d.offset as usize, d.bytes as usize) };
-            k.copy_from_slice(&intrinsics);
-        }
-        // SAFETY: the scratch and staging regions are inside the arena and disjoint from every
-        // tensor and from each other (parse), so these are the only slices of their bytes.
-        let slots = unsafe {
-            ScratchSlots::new(
-                arena.ptr.add(header.scratch_offset as usize),
-                header.scratch_bytes as usize,
-                header.scratch_slots as usize,
-            )
-        };
-        let staging: &mut [u8] =
-            unsafe { arena.slice_mut(header.staging_offset as usize, header.staging_bytes as usize) };
-
-        for (index, op) in model.ops().enumerate() {
-            let op = op?;
-            let index = index as u32;
-            Self::exec(model, &arena, index, &op, options, &slots, staging, out)?;
-            if let Some(o) = op.output() {
-                let d = model.tensor(o)?;
-                // SAFETY: validated tensor; the op's mutable output slice is dead by now.
-                let bytes: &[u8] = unsafe { arena.slice(d.offset as usize, d.bytes as usize) };
-                observe(index, &d, bytes);
-            }
-        }
-        out.pose_count = header.poses.len();
-        for (i, &(o, t)) in header.poses.iter().enumerate() {
-            let d = model.tensor(t)?;
-            // SAFETY: validated F32 tensor of 6 elements.
-            let p: &[f32] = unsafe { arena.slice(d.offset as usize, d.bytes as usize) };
-            out.poses[i].copy_from_slice(&p[..6]);
-            out.pose_offsets[i] = o;
-        }
-        Ok(())
+        })
     }
 
     #[allow(clippy::too_many_arguments)]

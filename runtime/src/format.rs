@@ -28,8 +28,11 @@ use crate::config::{ConfigError, ModelConfig};
 /// The first eight bytes of every blob.
 pub const MAGIC: [u8; 8] = *b"CTADEPTH";
 
-/// The format version this runtime reads (and the converter writes).
-pub const FORMAT_VERSION: u16 = 2;
+/// The format version the converter writes (3: the program may carry a stream plan).
+pub const FORMAT_VERSION: u16 = 3;
+
+/// The oldest format version this runtime reads (2: the same program without a stream plan).
+pub const OLDEST_FORMAT_VERSION: u16 = 2;
 
 /// Length of the fixed header; the meta section starts right after it.
 pub const HEADER_LEN: usize = 64;
@@ -338,8 +341,8 @@ impl fmt::Display for FormatError {
             ),
             Self::UnsupportedVersion { found } => write!(
                 f,
-                "blob format version {found}, this runtime reads version {FORMAT_VERSION}: convert the \
-                 model again with a matching converter"
+                "blob format version {found}, this runtime reads versions {OLDEST_FORMAT_VERSION} to \
+                 {FORMAT_VERSION}: convert the model again with a matching converter"
             ),
             Self::UnsupportedRounding { found } => write!(
                 f,
@@ -651,7 +654,7 @@ impl<'a> BlobView<'a> {
             return Err(FormatError::BadMagic { found: magic });
         }
         let header = Header::decode(raw);
-        if header.version != FORMAT_VERSION {
+        if !(OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&header.version) {
             return Err(FormatError::UnsupportedVersion { found: header.version });
         }
         if RoundingMode::from_code(header.rounding).is_none() {

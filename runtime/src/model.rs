@@ -6,7 +6,8 @@ use crate::kernels::packed::PackedLayout;
 use crate::kernels::reference::attention::CONVEX_EXP_LEN;
 use crate::kernels::reference::{check_packed_weights, PackedConv2dParams};
 use crate::kernels::{Conv2dShape, KernelError, Padding, LUT_S16_LEN, LUT_S8_LEN};
-use crate::program::{DType, Op, ProgramHeader, TensorDesc, TENSOR_RECORD_LEN};
+use crate::program::{DType, Op, ProgramHeader, StreamPlan, TensorDesc, TENSOR_RECORD_LEN};
+use crate::stream::StreamPlanError;
 use crate::quant::Multiplier;
 use core::fmt;
 
@@ -145,6 +146,16 @@ pub enum Error {
         /// Given.
         found: usize,
     },
+    /// The blob's stream plan is inconsistent with its program.
+    StreamPlan(StreamPlanError),
+    /// A streaming call on a blob without a stream plan (format 2, or converted without one).
+    NoStreamPlan,
+    /// A streaming reference run needs camera frame `frame` (the reference plus one of the
+    /// model's offsets), which is not in the cache (not encoded yet, or already overwritten).
+    NotCached {
+        /// Sequence number of the missing frame (negative: before the stream's first frame).
+        frame: i64,
+    },
     /// A kernel refused its arguments.
     Kernel {
         /// Op.
@@ -170,6 +181,16 @@ impl fmt::Display for Error {
                  threads (or convert for more)"
             ),
             Error::Kernel { op, error } => write!(f, "op {op}: kernel refused: {error}"),
+            Error::StreamPlan(e) => write!(f, "blob: stream plan: {e}"),
+            Error::NoStreamPlan => write!(
+                f,
+                "the blob has no stream plan (format 2 or older converter): convert the model again to stream"
+            ),
+            Error::NotCached { frame } => write!(
+                f,
+                "camera frame {frame} of this reference is not in the stream's cache (not encoded yet, or \
+                 overwritten by a newer frame)"
+            ),
             Error::HeaderDecode => write!(f, "blob: the program header does not decode"),
             Error::TooManyTensors(n) => write!(f, "blob: {n} tensors, more than the {MAX_TENSORS} the runtime takes"),
             Error::TensorTableTruncated => write!(f, "blob: the tensor table runs past the program bytes"),
@@ -249,6 +270,7 @@ impl std::error::Error for Error {}
 pub struct Model<'a> {
     view: BlobView<'a>,
     header: ProgramHeader,
+    stream: Option<StreamPlan>,
     tensors: &'a [u8],
     ops: &'a [u8],
 }
@@ -283,24 +305,24 @@ impl Iterator for Ops<'_> {
 }
 
 /// Fixed bitset over tensor indices.
-struct Bits([u64; MAX_TENSORS / 64]);
+pub(crate) struct Bits(pub(crate) [u64; MAX_TENSORS / 64]);
 
 impl Bits {
-    fn get(&self, i: u32) -> bool {
+    pub(crate) fn get(&self, i: u32) -> bool {
         let i = i as usize;
         self.0[i / 64] >> (i % 64) & 1 == 1
     }
-    fn set(&mut self, i: u32) {
+    pub(crate) fn set(&mut self, i: u32) {
         let i = i as usize;
         self.0[i / 64] |= 1 << (i % 64);
     }
 }
 
-fn range(t: &TensorDesc) -> (usize, usize) {
+pub(crate) fn range(t: &TensorDesc) -> (usize, usize) {
     (t.offset as usize, t.offset as usize + t.bytes as usize)
 }
 
-fn overlaps(a: (usize, usize), b: (usize, usize)) -> bool {
+pub(crate) fn overlaps(a: (usize, usize), b: (usize, usize)) -> bool {
     a.0 < a.1 && b.0 < b.1 && a.0 < b.1 && b.0 < a.1
 }
 
@@ -311,6 +333,11 @@ impl<'a> Model<'a> {
         let view = BlobView::parse(bytes)?;
         let program = view.program();
         let (header, rest) = postcard::take_from_bytes::<ProgramHeader>(program).map_err(|_| Error::HeaderDecode)?;
+        let (stream, rest) = if view.header().version >= 3 {
+            postcard::take_from_bytes::<Option<StreamPlan>>(rest).map_err(|_| Error::HeaderDecode)?
+        } else {
+            (None, rest)
+        };
         if header.tensor_count as usize > MAX_TENSORS {
             return Err(Error::TooManyTensors(header.tensor_count));
         }
@@ -322,10 +349,14 @@ impl<'a> Model<'a> {
         let model = Self {
             view,
             header,
+            stream,
             tensors,
             ops,
         };
         model.validate()?;
+        if let Some(plan) = &model.stream {
+            crate::stream::validate_plan(&model, plan).map_err(Error::StreamPlan)?;
+        }
         Ok(model)
     }
 
@@ -337,6 +368,11 @@ impl<'a> Model<'a> {
     /// The program header.
     pub fn header(&self) -> &ProgramHeader {
         &self.header
+    }
+
+    /// How the program runs on a camera stream, when the blob has a plan (format 3).
+    pub fn stream_plan(&self) -> Option<&StreamPlan> {
+        self.stream.as_ref()
     }
 
     /// Arena bytes the program needs.

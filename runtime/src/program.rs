@@ -3,7 +3,8 @@
 //! Layout of the program bytes, decoded without allocation:
 //!
 //! ```text
-//! [ProgramHeader, postcard]  [TensorDesc × tensor_count, fixed TENSOR_RECORD_LEN-byte records]
+//! [ProgramHeader, postcard]  [Option<StreamPlan>, postcard; format 3 only]
+//! [TensorDesc × tensor_count, fixed TENSOR_RECORD_LEN-byte records]
 //! [Op × op_count, postcard, one after the other]
 //! ```
 //!
@@ -169,6 +170,55 @@ pub struct ProgramHeader {
     /// Which network module each op belongs to, as spans in op order (for profiles only; the
     /// engine ignores it): span `i` covers ops `first_op[i]..first_op[i + 1]`.
     pub modules: heapless::Vec<ModuleSpan, MAX_MODULE_SPANS>,
+}
+
+/// Most cache slots of a [`StreamPlan`] (a ring over the model's frame-offset span).
+pub const MAX_CACHE_SLOTS: usize = 32;
+
+/// How the program runs on a camera stream (blob format 3; `docs/format.md`, "Stream plan"): the
+/// per-frame part (the MAE encoder) once per camera frame into a ring of cache slots, the
+/// per-reference part (heads, LGE, CTA, refiner, upsampling) from the cache.
+///
+/// Slot `k` is the arena bytes `cache_offset + k·slot_bytes ..` and holds one camera frame: its
+/// input codes (the bytes of the encoder frame's input tensor) followed by its features (the bytes
+/// of the encoder frame's features tensor, at `features_at`). Before the per-reference part, the
+/// engine copies each slot into the input and features tensors of the frame at that offset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StreamPlan {
+    /// The frame offset whose encoder ops are the per-frame program.
+    pub encoder_frame: i32,
+    /// The per-frame program: ops `encoder_ops.0 .. encoder_ops.1`.
+    pub encoder_ops: (u32, u32),
+    /// The per-reference program: ops `reference_first_op .. op_count`.
+    pub reference_first_op: u32,
+    /// Arena offset of slot 0.
+    pub cache_offset: u32,
+    /// Bytes of one slot (a multiple of the arena alignment).
+    pub slot_bytes: u32,
+    /// Slots in the ring (at least the span `max − min + 1` of the frame offsets).
+    pub slots: u32,
+    /// Byte offset of the features inside a slot (after the input codes).
+    pub features_at: u32,
+    /// Per frame offset: its input tensor and its features tensor in the program.
+    pub frames: heapless::Vec<StreamFrame, MAX_FRAMES>,
+}
+
+impl StreamPlan {
+    /// Arena bytes of the whole ring.
+    pub fn cache_bytes(&self) -> usize {
+        (self.slot_bytes as usize).saturating_mul(self.slots as usize)
+    }
+}
+
+/// One frame offset of a [`StreamPlan`]: the tensors a cache slot is copied into.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StreamFrame {
+    /// Frame offset.
+    pub offset: i32,
+    /// Its input tensor (one of [`ProgramHeader::frames`]).
+    pub input: u32,
+    /// Its features tensor (the last output of its encoder).
+    pub features: u32,
 }
 
 /// Most module spans of a program.

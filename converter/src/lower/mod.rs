@@ -17,6 +17,8 @@
 //!   (`requantize_s16_s8`) with the tensor's own calibrated int8 range, or the concat's output
 //!   parameters when it feeds a concat.
 
+mod stream;
+
 use crate::blob::{BlobError, BlobWriter};
 use crate::calibrate::{default_precision, Calibration, ClipMethod, Precision, QuantParams, TensorStats};
 use crate::checkpoint::{fold_batchnorm, Checkpoint, CheckpointError};
@@ -87,6 +89,8 @@ pub struct LowerReport {
     pub scratch_bytes: usize,
     /// Staging bytes.
     pub staging_bytes: usize,
+    /// Bytes of the stream plan's cache ring (one slot per frame of the offsets' span).
+    pub cache_bytes: usize,
     /// Program tensors (graph tensors plus temporaries).
     pub tensors: usize,
     /// Program ops.
@@ -247,7 +251,9 @@ pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMe
     let n = graph.tensors.len();
     let precision = default_precision(graph);
     let base = cal.params(&precision, method);
-    let i8_params = cal.params(&vec![Precision::I8; n], method);
+    let mut i8_params = cal.params(&vec![Precision::I8; n], method);
+    let graph_names: Vec<String> = graph.tensors.iter().map(|t| t.name.clone()).collect();
+    stream::tie_frame_params(&graph_names, &mut i8_params);
     // Shared inverse-depth scale.
     let mut inv_max = 0.0f32;
     for (t, p) in precision.iter().enumerate() {
@@ -279,6 +285,8 @@ pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMe
             shape: info.shape,
         });
     }
+    // One quantization for every frame's encoder (the stream plan needs them alike).
+    stream::tie_frame_quantization(&graph_names, &mut q);
     // Shared feature range for warps and costs.
     let mut shared: Vec<usize> = Vec::new();
     for node in &graph.nodes {
@@ -333,9 +341,15 @@ pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMe
         staging_channels: 0,
     };
     let mut modules: heapless::Vec<ModuleSpan, MAX_MODULE_SPANS> = heapless::Vec::new();
+    let mut encoder_nodes = Vec::new();
     for node in &graph.nodes {
         let first_op = l.ops.len() as u32;
         lower_node(&mut l, node, cal)?;
+        if node.module == "mae" {
+            if let Some((o, _)) = stream::frame_of(&l.names[node.output.0]) {
+                encoder_nodes.push((o, first_op, l.ops.len() as u32));
+            }
+        }
         // The MAE's ResNet18 trunk (tensors `frame<o>/e/...`) gets a span of its own, so
         // profiles can show the encoder that the peers' figures are for.
         let module = match l.names[node.output.0].split('/').nth(1) {
@@ -349,7 +363,8 @@ pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMe
             let _ = modules.push(ModuleSpan { name, first_op });
         }
     }
-    finish(l, graph, ckpt, modules)
+    let encoders = stream::encoder_ranges(&encoder_nodes);
+    finish(l, graph, ckpt, modules, &encoders)
 }
 
 fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Result<(), LowerError> {
@@ -822,6 +837,7 @@ fn finish(
     graph: &Graph,
     ckpt: &Checkpoint,
     modules: heapless::Vec<ModuleSpan, MAX_MODULE_SPANS>,
+    encoders: &std::collections::BTreeMap<i32, (u32, u32)>,
 ) -> Result<Lowered, LowerError> {
     let nt = l.q.len();
     // Which tensors have storage: everything written by an op or fed as an input.
@@ -879,7 +895,21 @@ fn finish(
     let scratch_bytes = up(l.scratch);
     let staging_offset = scratch_offset + scratch_bytes * SCRATCH_SLOTS;
     let staging_bytes = up((l.staging_channels + 1) * STAGING_ENTRY_BYTES);
-    let arena_bytes = staging_offset + staging_bytes;
+    let cache_offset = staging_offset + staging_bytes;
+    let stream_plan = stream::plan(
+        &stream::Program {
+            graph,
+            names: &l.names,
+            q: &l.q,
+            ops: &l.ops,
+            encoders,
+            bytes: &bytes,
+        },
+        cache_offset,
+        ARENA_ALIGN,
+    )?;
+    let cache_bytes = stream_plan.cache_bytes();
+    let arena_bytes = cache_offset + cache_bytes;
 
     let tensors: Vec<TensorDesc> = (0..nt)
         .map(|t| {
@@ -922,6 +952,7 @@ fn finish(
     };
     let postcard_err = |e: postcard::Error| perr("program", e);
     let mut program = postcard::to_allocvec(&header).map_err(postcard_err)?;
+    program.extend_from_slice(&postcard::to_allocvec(&Some(stream_plan)).map_err(postcard_err)?);
     program.reserve(nt * TENSOR_RECORD_LEN);
     for t in &tensors {
         program.extend_from_slice(&t.encode());
@@ -940,6 +971,7 @@ fn finish(
         peak_live_bytes: arena_plan.peak_live_bytes,
         scratch_bytes,
         staging_bytes,
+        cache_bytes,
         tensors: nt,
         ops: l.ops.len(),
     };
