@@ -2,7 +2,10 @@
 //! per-op-kind profile (time, share, MACs, GMAC/s, share of this machine's int8 peak).
 //!
 //! The timed runs call `Engine::run_with` and nothing else; the profile comes from one extra run
-//! through `Engine::run_observed`, timing the gaps between consecutive op callbacks.
+//! through `Engine::run_observed`, timing the gaps between consecutive op callbacks. A blob with a
+//! stream plan is also timed as a camera stream (`Stream::encode_frame` then
+//! `Stream::run_reference` per frame, in steady state), with the same runs alternating between
+//! the two so both see the same machine load.
 
 use anyhow::{anyhow, Context, Result};
 use clap::Args;
@@ -10,6 +13,7 @@ use ctadepth_converter::host::HostArena;
 use ctadepth_runtime::engine::{Engine, Output};
 use ctadepth_runtime::model::Model;
 use ctadepth_runtime::program::{Op, TensorDesc};
+use ctadepth_runtime::stream::Stream;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -81,6 +85,21 @@ struct Report {
     macs: u64,
     profile: Vec<KindRow>,
     modules: Vec<ModuleRow>,
+    stream: Option<StreamReport>,
+}
+
+/// Streaming latency per camera frame (steady state: one encoder, one per-reference part).
+#[derive(Serialize)]
+struct StreamReport {
+    frame_ms: Vec<f64>,
+    encode_ms: Vec<f64>,
+    reference_ms: Vec<f64>,
+    median_frame_ms: f64,
+    median_encode_ms: f64,
+    median_reference_ms: f64,
+    /// Median full run over median streaming frame, from the alternating runs.
+    speedup: f64,
+    cache_bytes: usize,
 }
 
 /// Multiply-accumulates of one op (0 for ops that are not products).
@@ -160,7 +179,42 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         Ok(t.elapsed().as_secs_f64() * 1e3)
     };
     run(None)?; // warm-up: page in the blob and the arena, wake the pool
-    let mut times: Vec<f64> = (0..args.runs).map(|_| run(None)).collect::<Result<_>>()?;
+    let mut stream = model
+        .stream_plan()
+        .map(|_| Stream::new(&model))
+        .transpose()
+        .map_err(|e| anyhow!("stream: {e}"))?;
+    let mut stream_arena = HostArena::new(if stream.is_some() { model.arena_bytes() } else { 0 });
+    let (mut stream_inv, mut stream_depth) = (vec![0f32; h * w], vec![0f32; h * w]);
+    let mut stream_frame = |s: &mut Stream| -> Result<(f64, f64)> {
+        // Camera frames cycle through the synthetic ones; the time does not depend on content.
+        let frame = &frames[(s.next_frame() % frames.len() as u64) as usize].1;
+        let t = Instant::now();
+        s.encode_frame(&model, stream_arena.bytes_mut(), frame, &options)
+            .map_err(|e| anyhow!("stream encoder: {e}"))?;
+        let encode = t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
+        if let Some(r) = s.ready_reference() {
+            let mut out = Output::new(&mut stream_inv, &mut stream_depth);
+            s.run_reference(&model, stream_arena.bytes_mut(), r, k, &mut out, &options)
+                .map_err(|e| anyhow!("stream reference: {e}"))?;
+        }
+        Ok((encode, t.elapsed().as_secs_f64() * 1e3))
+    };
+    let mut stream_times = Vec::new();
+    if let Some(s) = stream.as_mut() {
+        // Warm-up: fill the ring until a reference is ready.
+        while s.ready_reference().is_none() {
+            stream_frame(s)?;
+        }
+    }
+    let mut times = Vec::new();
+    for _ in 0..args.runs {
+        times.push(run(None)?);
+        if let Some(s) = stream.as_mut() {
+            stream_times.push(stream_frame(s)?);
+        }
+    }
     let runs_ms = times.clone();
     times.sort_by(f64::total_cmp);
 
@@ -249,6 +303,35 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         all_macs as f64 / 1e9,
         all_macs as f64 / (med * 1e6)
     );
+    let sorted = |v: Vec<f64>| {
+        let mut v = v;
+        v.sort_by(f64::total_cmp);
+        v
+    };
+    let stream_report = model.stream_plan().filter(|_| !stream_times.is_empty()).map(|plan| {
+        let encode_ms: Vec<f64> = stream_times.iter().map(|t| t.0).collect();
+        let reference_ms: Vec<f64> = stream_times.iter().map(|t| t.1).collect();
+        let frame_ms: Vec<f64> = stream_times.iter().map(|t| t.0 + t.1).collect();
+        let median = |v: &[f64]| percentile(&sorted(v.to_vec()), 0.5);
+        let median_frame_ms = median(&frame_ms);
+        StreamReport {
+            median_encode_ms: median(&encode_ms),
+            median_reference_ms: median(&reference_ms),
+            median_frame_ms,
+            speedup: med / median_frame_ms,
+            frame_ms,
+            encode_ms,
+            reference_ms,
+            cache_bytes: plan.cache_bytes(),
+        }
+    });
+    if let Some(r) = &stream_report {
+        println!(
+            "streaming ms per camera frame: median {:.2} (encoder {:.2} + per-reference part {:.2}); \
+             full run / streaming {:.2}x; cache {} bytes",
+            r.median_frame_ms, r.median_encode_ms, r.median_reference_ms, r.speedup, r.cache_bytes
+        );
+    }
     println!(
         "\nprofile (one observed run, {total:.2} ms; % peak of {peak:.1} GMAC/s = {} x {} GMAC/s)",
         exec.threads(),
@@ -309,6 +392,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             macs: all_macs,
             profile,
             modules,
+            stream: stream_report,
         };
         let text = serde_json::to_string_pretty(&report)? + "\n";
         std::fs::write(tmp, text).with_context(|| format!("{}: cannot write file", path.display()))?;

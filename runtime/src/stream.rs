@@ -111,13 +111,6 @@ fn same_layout(a: &TensorDesc, b: &TensorDesc) -> bool {
 /// Checks `plan` against `model`'s (already validated) program: called by [`Model::parse`].
 pub(crate) fn validate_plan(model: &Model<'_>, plan: &StreamPlan) -> Result<(), StreamPlanError> {
     let header = model.header();
-    let span = offset_span(plan);
-    if plan.slots < span || plan.slots as usize > MAX_CACHE_SLOTS {
-        return Err(StreamPlanError::Slots {
-            slots: plan.slots,
-            span,
-        });
-    }
     // Frames: exactly the program's inputs, each with an int8 features tensor laid out as the
     // encoder frame's (the slot bytes are copied verbatim between frames).
     if plan.frames.len() != header.frames.len() {
@@ -128,6 +121,13 @@ pub(crate) fn validate_plan(model: &Model<'_>, plan: &StreamPlan) -> Result<(), 
         if !input_ok || plan.frames[..i].iter().any(|g| g.offset == f.offset) {
             return Err(StreamPlanError::Frames);
         }
+    }
+    let span = offset_span(plan);
+    if plan.slots < span || plan.slots as usize > MAX_CACHE_SLOTS {
+        return Err(StreamPlanError::Slots {
+            slots: plan.slots,
+            span,
+        });
     }
     let desc = |t: u32| model.tensor(t).map_err(|_| StreamPlanError::Frames);
     let enc = plan
@@ -384,5 +384,91 @@ impl Stream {
         arena.write_intrinsics(model, intrinsics)?;
         arena.run_ops(model, plan.reference_first_op..model.header().op_count, options, out, &mut observe)?;
         arena.read_poses(model, out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+
+    use super::*;
+    use std::vec::Vec;
+
+    /// The exactness fixture's blob in 64-aligned storage.
+    fn blob() -> (Vec<u128>, usize, usize) {
+        let raw = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/exact/tiny.ctd")).unwrap();
+        let mut storage = std::vec![0u128; raw.len().div_ceil(16) + 4];
+        let start = (64 - (storage.as_ptr() as usize % 64)) % 64;
+        // SAFETY: u128 storage viewed as bytes, exclusively borrowed.
+        let bytes = unsafe { core::slice::from_raw_parts_mut(storage.as_mut_ptr().cast::<u8>(), storage.len() * 16) };
+        bytes[start..start + raw.len()].copy_from_slice(&raw);
+        (storage, start, raw.len())
+    }
+
+    /// `validate_plan` on the fixture's plan changed by `edit`.
+    fn check(edit: impl FnOnce(&mut StreamPlan, &Model<'_>)) -> Result<(), StreamPlanError> {
+        let (storage, start, len) = blob();
+        // SAFETY: the storage holds `len` initialised bytes from byte `start` on.
+        let bytes = unsafe { core::slice::from_raw_parts(storage.as_ptr().cast::<u8>().add(start), len) };
+        let model = Model::parse(bytes).unwrap();
+        let mut plan = model.stream_plan().unwrap().clone();
+        edit(&mut plan, &model);
+        validate_plan(&model, &plan)
+    }
+
+    #[test]
+    fn the_converted_plan_is_valid() {
+        assert_eq!(check(|_, _| {}), Ok(()));
+    }
+
+    #[test]
+    fn too_few_slots_for_the_offsets_are_refused() {
+        assert_eq!(
+            check(|p, _| p.slots -= 1),
+            Err(StreamPlanError::Slots { slots: 3, span: 4 })
+        );
+        assert!(matches!(check(|p, _| p.slots = 99), Err(StreamPlanError::Slots { .. })));
+    }
+
+    #[test]
+    fn frames_that_are_not_the_programs_inputs_are_refused() {
+        assert_eq!(check(|p, _| drop(p.frames.pop())), Err(StreamPlanError::Frames));
+        assert_eq!(check(|p, _| p.frames[1].offset = 5), Err(StreamPlanError::Frames));
+        assert_eq!(check(|p, _| p.frames[1].input = p.frames[0].input), Err(StreamPlanError::Frames));
+    }
+
+    #[test]
+    fn features_unlike_the_encoder_frames_are_refused() {
+        let r = check(|p, m| p.frames[1].features = m.header().intrinsics);
+        assert_eq!(r, Err(StreamPlanError::Features { offset: -1 }));
+    }
+
+    #[test]
+    fn a_ring_overlapping_other_memory_is_refused() {
+        assert_eq!(check(|p, _| p.cache_offset = 0), Err(StreamPlanError::Region));
+        assert_eq!(check(|p, _| p.features_at = 0), Err(StreamPlanError::Region));
+        assert_eq!(check(|p, m| p.cache_offset = m.header().staging_offset), Err(StreamPlanError::Region));
+        assert_eq!(check(|p, _| p.slots += 1), Err(StreamPlanError::Region));
+    }
+
+    #[test]
+    fn op_ranges_out_of_order_are_refused() {
+        assert_eq!(
+            check(|p, _| p.encoder_ops = (p.encoder_ops.1, p.encoder_ops.0)),
+            Err(StreamPlanError::OpRange)
+        );
+        assert_eq!(check(|p, m| p.reference_first_op = m.header().op_count), Err(StreamPlanError::OpRange));
+    }
+
+    #[test]
+    fn parts_that_read_what_they_do_not_write_are_refused() {
+        // Skipping the first per-reference op: a later op reads its output.
+        let r = check(|p, _| p.reference_first_op += 1);
+        assert!(matches!(r, Err(StreamPlanError::ReadBeforeWrite { .. })), "{r:?}");
+        // Starting the encoder one op late: its second op reads the skipped op's output.
+        let r = check(|p, _| p.encoder_ops.0 += 1);
+        assert!(matches!(r, Err(StreamPlanError::ReadBeforeWrite { .. })), "{r:?}");
+        // Ending the encoder one op early: the features are never written.
+        assert_eq!(check(|p, _| p.encoder_ops.1 -= 1), Err(StreamPlanError::Outputs));
     }
 }
