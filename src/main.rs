@@ -202,8 +202,21 @@ fn inspect_blob(path: &Path, bytes: &[u8]) -> Result<()> {
     );
     println!(
         "weights      conv weights packed 16x4 (blob format {}; docs/format.md)",
-        ctadepth_runtime::format::FORMAT_VERSION
+        model.view().header().version
     );
+    match model.stream_plan() {
+        Some(p) => println!(
+            "stream       encoder ops {}..{} once per camera frame, per-reference ops {}..{}; cache {} slots x {} bytes = {} bytes (in the arena)",
+            p.encoder_ops.0,
+            p.encoder_ops.1,
+            p.reference_first_op,
+            h.op_count,
+            p.slots,
+            p.slot_bytes,
+            p.cache_bytes()
+        ),
+        None => println!("stream       no stream plan (format 2): full runs only"),
+    }
     println!("program      {n} tensors, {ops} ops");
     for (kind, count) in kinds {
         println!("  {kind:<24} {count:>5}");
