@@ -1,42 +1,37 @@
 //! Build script of the firmware image.
 //!
 //! - Parses the exactness fixture's blob (`tests/fixtures/exact/tiny.ctd`) with the host build of
-//!   `ctadepth-runtime`, so the image's static arena is exactly `arena_bytes` long and the output
-//!   buffers exactly `H·W`.
-//! - Converts the four fixture frames (`tests/fixtures/tiny/frame{-2,-1,0,1}.npy`, float32
-//!   `(3, H, W)` in [0, 1]) to u8 HWC exactly as `runtime/tests/support/fixture.rs` does
-//!   (`round(255 · v)` clamped to 0..=255) and writes them to `OUT_DIR` for `include_bytes!`.
-//! - Parses `tests/fixtures/tiny/intrinsics.txt` as the fixture does (`f32::from_str`) and emits
-//!   the four values bit-exactly.
+//!   `ctadepth-runtime`, so the image's static arena is exactly `arena_bytes` long (the stream
+//!   plan's cache ring included) and the output buffers exactly `H·W`.
+//! - Checks the camera-stream fixture (`tests/fixtures/stream/frames.u8`: u8 RGB HWC frames one
+//!   after the other, linked into the image as they are) against the blob's input size and emits
+//!   the frame count.
+//! - Parses `tests/fixtures/stream/intrinsics.txt` (`f32::from_str`) and emits the four values
+//!   bit-exactly.
 //! - Passes the linker script `link.ld`.
 
 use std::env;
 use std::fmt::Write as _;
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use ctadepth_runtime::model::Model;
-
-/// Frame offsets of the fixture, in the order the engine is given them.
-const OFFSETS: [i32; 4] = [-2, -1, 0, 1];
 
 fn main() {
     let manifest = PathBuf::from(env::var("CARGO_MANIFEST_DIR").unwrap());
     let root = manifest.join("..");
     let exact = root.join("tests/fixtures/exact");
-    let tiny = root.join("tests/fixtures/tiny");
+    let stream = root.join("tests/fixtures/stream");
     let out = PathBuf::from(env::var("OUT_DIR").unwrap());
 
     for p in [
         exact.join("tiny.ctd"),
-        exact.join("tiny-hashes.txt"),
-        tiny.join("intrinsics.txt"),
+        stream.join("frames.u8"),
+        stream.join("hashes.txt"),
+        stream.join("intrinsics.txt"),
         manifest.join("link.ld"),
     ] {
         println!("cargo:rerun-if-changed={}", p.display());
-    }
-    for o in OFFSETS {
-        println!("cargo:rerun-if-changed={}", tiny.join(format!("frame{o}.npy")).display());
     }
     println!("cargo:rerun-if-changed=build.rs");
 
@@ -56,11 +51,14 @@ fn main() {
     );
     let (h, w) = model.input_size();
 
-    for o in OFFSETS {
-        fs::write(out.join(format!("frame{o}.u8")), frame_u8(&tiny, o, h, w)).unwrap();
-    }
+    let frame_bytes = h * w * 3;
+    let frames_len = fs::metadata(stream.join("frames.u8")).unwrap().len() as usize;
+    assert!(
+        frames_len > 0 && frames_len.is_multiple_of(frame_bytes),
+        "frames.u8 holds {frames_len} bytes, not whole {h}x{w} RGB frames"
+    );
 
-    let k: Vec<f32> = fs::read_to_string(tiny.join("intrinsics.txt"))
+    let k: Vec<f32> = fs::read_to_string(stream.join("intrinsics.txt"))
         .unwrap()
         .trim()
         .split(',')
@@ -77,6 +75,8 @@ fn main() {
     writeln!(params, "pub const HEIGHT: usize = {h};").unwrap();
     writeln!(params, "/// Network input width.").unwrap();
     writeln!(params, "pub const WIDTH: usize = {w};").unwrap();
+    writeln!(params, "/// Camera frames in `frames.u8`.").unwrap();
+    writeln!(params, "pub const CAMERA_FRAMES: usize = {};", frames_len / frame_bytes).unwrap();
     writeln!(params, "/// Intrinsics `[fx, fy, cx, cy]` of `intrinsics.txt`, bit-exact.").unwrap();
     writeln!(
         params,
@@ -90,30 +90,4 @@ fn main() {
     fs::write(out.join("params.rs"), params).unwrap();
 
     println!("cargo:rustc-link-arg-bins=-T{}", manifest.join("link.ld").display());
-}
-
-/// Fixture frame `offset` as u8 HWC, `round(255 · v)` clamped: the same arithmetic as
-/// `runtime/tests/support/fixture.rs::frame_u8`.
-fn frame_u8(tiny: &Path, offset: i32, h: usize, w: usize) -> Vec<u8> {
-    let name = format!("frame{offset}.npy");
-    let raw = fs::read(tiny.join(&name)).unwrap();
-    assert_eq!(&raw[..6], b"\x93NUMPY", "{name} is not a .npy file");
-    let header_len = u16::from_le_bytes([raw[8], raw[9]]) as usize;
-    let header = std::str::from_utf8(&raw[10..10 + header_len]).unwrap();
-    assert!(
-        header.contains("'<f4'") && header.contains(&format!("(3, {h}, {w})")),
-        "{name}: {header}"
-    );
-    let data: Vec<f32> = raw[10 + header_len..]
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
-    assert_eq!(data.len(), 3 * h * w, "{name}: wrong element count");
-    let mut out = Vec::with_capacity(3 * h * w);
-    for p in 0..h * w {
-        for c in 0..3 {
-            out.push((255.0 * data[c * h * w + p]).round().clamp(0.0, 255.0) as u8);
-        }
-    }
-    out
 }

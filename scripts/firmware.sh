@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Builds the bare-metal firmware image (firmware/, its own cargo workspace) and boots it on qemu
 # `virt` with two Cortex-A cores; prints the UART output and exits with the image's exit code
-# (0: every hash matches tests/fixtures/exact/tiny-hashes.txt).
+# (0: every reference frame's hashes match tests/fixtures/stream/hashes.txt).
 #
 #   scripts/firmware.sh                          # cortex-a72, NEON path, -icount
 #   FIRMWARE_CPU=cortex-a76 scripts/firmware.sh  # same image on an A76 (still NEON: no_std

@@ -78,7 +78,19 @@ static WAITS0: AtomicU64 = AtomicU64::new(0);
 /// `wfe` wake-ups of core 1 waiting for a job (written by core 1 only).
 static WAITS1: AtomicU64 = AtomicU64::new(0);
 
-/// Counts of the cores' waits so far (for the report: how much time went into waiting).
+/// Virtual-counter ticks core 0 spent running parts of jobs (written by core 0 only).
+static BUSY0: AtomicU64 = AtomicU64::new(0);
+/// Virtual-counter ticks core 1 spent running parts of jobs (written by core 1 only).
+static BUSY1: AtomicU64 = AtomicU64::new(0);
+
+/// Adds the ticks since `t0` to a counter only this core writes.
+#[inline(always)]
+fn add_since(counter: &AtomicU64, t0: u64) {
+    let t = ticks().wrapping_sub(t0);
+    counter.store(counter.load(Ordering::Relaxed).wrapping_add(t), Ordering::Relaxed);
+}
+
+/// Counts of the cores' waits and work so far (for the report: how the time was shared).
 #[derive(Debug, Clone, Copy)]
 pub struct Waits {
     /// Jobs published to core 1.
@@ -87,6 +99,8 @@ pub struct Waits {
     pub core0: u64,
     /// Times core 1 woke from `wfe` waiting for a job.
     pub core1: u64,
+    /// Ticks each core spent inside the engine's tasks (parts of ops).
+    pub busy: [u64; 2],
 }
 
 /// The wait counters now (core 1's may be a little behind: Relaxed).
@@ -95,6 +109,7 @@ pub fn waits() -> Waits {
         jobs: POSTED.load(Ordering::Relaxed) as u64,
         core0: WAITS0.load(Ordering::Relaxed),
         core1: WAITS1.load(Ordering::Relaxed),
+        busy: [BUSY0.load(Ordering::Relaxed), BUSY1.load(Ordering::Relaxed)],
     }
 }
 
@@ -231,11 +246,13 @@ extern "C" fn firmware_secondary_main() -> ! {
             // SAFETY: the pointer was made from the `&dyn Fn` of the `run` in progress on core 0,
             // which does not return before it reads our `DONE = g`, so the closure is alive.
             let task = unsafe { &*task };
+            let t0 = ticks();
             let mut part = 1;
             while part < parts {
                 task(part, 1);
                 part += 2;
             }
+            add_since(&BUSY1, t0);
         }
         seen = g;
         DONE.store(g, Ordering::Release);
@@ -269,9 +286,11 @@ impl Workers for BareCores {
 
     fn run(&self, parts: usize, task: &(dyn Fn(usize, usize) + Sync)) {
         if self.count == 1 || parts <= 1 {
+            let t0 = ticks();
             for part in 0..parts {
                 task(part, 0);
             }
+            add_since(&BUSY0, t0);
             return;
         }
         // Only core 0 publishes jobs (a `BareCores` run from core 1, i.e. from inside a task,
@@ -298,11 +317,13 @@ impl Workers for BareCores {
         POSTED.store(g, Ordering::Release);
         sev();
 
+        let t0 = ticks();
         let mut part = 0;
         while part < parts {
             task(part, 0);
             part += 2;
         }
+        add_since(&BUSY0, t0);
 
         while DONE.load(Ordering::Acquire) != g {
             wfe();

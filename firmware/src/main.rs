@@ -1,11 +1,15 @@
 //! The first bare-metal firmware image of ctadepth, for qemu `virt` with two Cortex-A cores.
 //!
-//! Boots (see [`boot`]), starts core 1 with PSCI, runs the bundled `tiny` exactness fixture
-//! (blob, four frames, intrinsics; all linked into the image) once on one core and once on both,
-//! prints the FNV-1a 64 hashes of the inverse depth and of the poses, the arena size and the
-//! virtual-counter ticks of each run over the PL011 UART, compares the hashes with
-//! `tests/fixtures/exact/tiny-hashes.txt` and exits through semihosting: 0 if every hash
-//! matches, 1 if one differs, 2 on any other failure, 101 on a panic, 102 on an exception.
+//! Boots (see [`boot`]), starts core 1 with PSCI and streams the camera-stream fixture (the
+//! bundled `tiny` blob, six camera frames of the test sequence and their intrinsics, all linked
+//! into the image) through the runtime's [`Stream`]: each camera frame's encoder once into the
+//! cache ring, then the per-reference part for every reference frame whose neighbours are cached;
+//! once on one core and once on both. Over the PL011 UART it prints, per camera frame, the
+//! virtual-counter ticks of the encoder and of the per-reference part, each core's busy ticks and
+//! the FNV-1a 64 hashes of the inverse depth, depth and poses; compares the hashes with
+//! `tests/fixtures/stream/hashes.txt` (full runs of the host engine on the same blob and frames)
+//! and exits through semihosting: 0 if every hash matches, 1 if one differs, 2 on any other
+//! failure, 101 on a panic, 102 on an exception.
 #![no_std]
 #![no_main]
 
@@ -18,9 +22,10 @@ mod uart;
 use core::cell::UnsafeCell;
 use core::panic::PanicInfo;
 
-use ctadepth_runtime::engine::{Engine, Output, RunOptions};
+use ctadepth_runtime::engine::{Output, RunOptions};
 use ctadepth_runtime::kernels::path::{KernelChoice, Kernels};
 use ctadepth_runtime::model::Model;
+use ctadepth_runtime::stream::Stream;
 use ctadepth_runtime::workers::Workers;
 
 use cores::BareCores;
@@ -33,16 +38,11 @@ mod params {
 /// The exactness fixture's blob, 64-aligned in `.rodata`.
 static MODEL_BLOB: &[u8] = ctadepth_runtime::aligned_blob!("../../tests/fixtures/exact/tiny.ctd");
 
-/// The committed hashes of the fixture (made on x86-64 by the reference kernels).
-static HASHES: &str = include_str!("../../tests/fixtures/exact/tiny-hashes.txt");
+/// The committed hashes of the stream's reference frames (full runs of the host engine).
+static HASHES: &str = include_str!("../../tests/fixtures/stream/hashes.txt");
 
-/// The fixture frames as u8 HWC (converted by build.rs), by offset.
-static FRAMES: [(i32, &[u8]); 4] = [
-    (-2, include_bytes!(concat!(env!("OUT_DIR"), "/frame-2.u8"))),
-    (-1, include_bytes!(concat!(env!("OUT_DIR"), "/frame-1.u8"))),
-    (0, include_bytes!(concat!(env!("OUT_DIR"), "/frame0.u8"))),
-    (1, include_bytes!(concat!(env!("OUT_DIR"), "/frame1.u8"))),
-];
+/// The camera frames, u8 RGB HWC at the network size, one after the other.
+static CAMERA: &[u8] = include_bytes!("../../tests/fixtures/stream/frames.u8");
 
 /// Pixels of the network input.
 const PIXELS: usize = params::HEIGHT * params::WIDTH;
@@ -77,12 +77,50 @@ fn hash_f32s<'a>(values: impl Iterator<Item = &'a f32>) -> u64 {
     values.fold(0xcbf2_9ce4_8422_2325, |h, v| fnv1a(h, &v.to_bits().to_le_bytes()))
 }
 
-/// The hash on the line `name <hex>` of `HASHES` (the last such line).
-fn expected(name: &str) -> Option<u64> {
-    HASHES.lines().rev().find_map(|l| {
-        let (key, hex) = l.trim().split_once(' ')?;
-        (key == name).then(|| u64::from_str_radix(hex.trim(), 16).ok())?
+/// Expected hashes of one reference frame: inverse depth, depth, poses.
+#[derive(Clone, Copy, PartialEq, Eq)]
+struct Hashes {
+    inverse_depth: u64,
+    depth: u64,
+    poses: u64,
+}
+
+/// The line `reference <r> inverse_depth <hex> depth <hex> poses <hex>` of `HASHES`.
+fn expected(reference: u64) -> Option<Hashes> {
+    HASHES.lines().find_map(|l| {
+        let mut f = l.split_whitespace();
+        if f.next()? != "reference" || f.next()?.parse::<u64>().ok()? != reference {
+            return None;
+        }
+        let mut field = |name: &str| -> Option<u64> {
+            (f.next()? == name).then_some(())?;
+            u64::from_str_radix(f.next()?, 16).ok()
+        };
+        Some(Hashes {
+            inverse_depth: field("inverse_depth")?,
+            depth: field("depth")?,
+            poses: field("poses")?,
+        })
     })
+}
+
+/// Ticks each core was busy between two snapshots: with one worker the engine runs every op on
+/// core 0 without publishing jobs, so core 0 was busy for the whole `elapsed`.
+fn busy(workers: usize, before: &cores::Waits, after: &cores::Waits, elapsed: u64) -> [u64; 2] {
+    if workers == 1 {
+        [elapsed, 0]
+    } else {
+        [after.busy[0] - before.busy[0], after.busy[1] - before.busy[1]]
+    }
+}
+
+/// `ok` or `MISMATCH`.
+fn verdict(ok: bool) -> &'static str {
+    if ok {
+        "ok"
+    } else {
+        "MISMATCH"
+    }
 }
 
 /// Prints `error: …` and exits with code 2.
@@ -206,52 +244,98 @@ extern "C" fn firmware_main() -> ! {
     };
     println!("kernels: {}", kernels.name());
 
-    let (want_inv, want_poses) = match (expected("inverse_depth"), expected("poses")) {
-        (Some(i), Some(p)) => (i, p),
-        _ => fail!("tiny-hashes.txt has no inverse_depth/poses lines"),
-    };
-
+    let references = HASHES.lines().filter(|l| l.starts_with("reference ")).count();
+    let frame_bytes = PIXELS * 3;
+    println!(
+        "stream: {} camera frames, {} reference frames expected, cache {} bytes",
+        params::CAMERA_FRAMES,
+        references,
+        model.stream_plan().map_or(0, |p| p.cache_bytes())
+    );
     let one = BareCores::one();
     let sets: [&dyn Workers; 2] = [&one, &two];
     let mut all_ok = true;
-    let mut ticks = [0u64; 2];
-    for (i, workers) in sets.into_iter().enumerate() {
-        let mut out = Output::new(&mut inv[..], &mut depth[..]);
+    // Per worker set: total encoder ticks, total per-reference ticks, references checked.
+    let mut totals = [(0u64, 0u64, 0usize); 2];
+    for (set, workers) in sets.into_iter().enumerate() {
+        let n = workers.count();
         let options = RunOptions { kernels, workers };
-        let waits0 = cores::waits();
-        let t0 = cores::ticks();
-        let r = Engine::run_with(&model, &mut arena[..], &FRAMES, params::INTRINSICS, &mut out, &options);
-        let t = cores::ticks() - t0;
-        let waits = cores::waits();
-        if let Err(e) = r {
-            fail!("run with {} worker(s): {e}", workers.count());
+        let mut stream = match Stream::new(&model) {
+            Ok(s) => s,
+            Err(e) => fail!("stream: {e}"),
+        };
+        for i in 0..params::CAMERA_FRAMES {
+            let frame = &CAMERA[i * frame_bytes..(i + 1) * frame_bytes];
+            let w0 = cores::waits();
+            let t0 = cores::ticks();
+            if let Err(e) = stream.encode_frame(&model, &mut arena[..], frame, &options) {
+                fail!("{n} worker(s): encoder of frame {i}: {e}");
+            }
+            let t_enc = cores::ticks() - t0;
+            totals[set].0 += t_enc;
+            let Some(r) = stream.ready_reference() else {
+                let w1 = cores::waits();
+                let busy = busy(n, &w0, &w1, t_enc);
+                println!(
+                    "{n} worker(s) frame {i}: encoder {t_enc} ticks (busy core 0 {} core 1 {}); no reference yet",
+                    busy[0], busy[1]
+                );
+                continue;
+            };
+            let mut out = Output::new(&mut inv[..], &mut depth[..]);
+            let t1 = cores::ticks();
+            if let Err(e) = stream.run_reference(&model, &mut arena[..], r, params::INTRINSICS, &mut out, &options) {
+                fail!("{n} worker(s): reference {r}: {e}");
+            }
+            let t_ref = cores::ticks() - t1;
+            let w1 = cores::waits();
+            totals[set].1 += t_ref;
+            totals[set].2 += 1;
+            let got = Hashes {
+                inverse_depth: hash_f32s(out.inverse_depth.iter()),
+                depth: hash_f32s(out.depth.iter()),
+                poses: hash_f32s(out.poses[..out.pose_count].iter().flatten()),
+            };
+            let want = expected(r);
+            let ok = want == Some(got);
+            all_ok &= ok;
+            let field_ok = |f: fn(&Hashes) -> u64| verdict(want.as_ref().is_some_and(|w| f(w) == f(&got)));
+            let busy = busy(n, &w0, &w1, t_enc + t_ref);
+            println!(
+                "{n} worker(s) frame {i}: encoder {t_enc} ticks, reference {r} {t_ref} ticks (busy core 0 {} core 1 {}, {} jobs, wfe wake-ups {}/{}), inverse_depth {:016x} {}, depth {:016x} {}, poses {:016x} {}",
+                busy[0],
+                busy[1],
+                w1.jobs - w0.jobs,
+                w1.core0 - w0.core0,
+                w1.core1 - w0.core1,
+                got.inverse_depth,
+                field_ok(|h| h.inverse_depth),
+                got.depth,
+                field_ok(|h| h.depth),
+                got.poses,
+                field_ok(|h| h.poses),
+            );
         }
-        ticks[i] = t;
-        let poses = hash_f32s(out.poses[..out.pose_count].iter().flatten());
-        let inv_hash = hash_f32s(out.inverse_depth.iter());
-        let ok = inv_hash == want_inv && poses == want_poses;
-        all_ok &= ok;
+        let (enc, refs, checked) = totals[set];
+        if checked != references {
+            all_ok = false;
+            println!("{n} worker(s): {checked} references ran, hashes.txt has {references}: MISMATCH");
+        }
         println!(
-            "run {} worker(s) {}: {} ticks ({} us), {} jobs, wfe wake-ups core 0 {} core 1 {}, inverse_depth {:016x} {}, poses {:016x} {}",
-            workers.count(),
+            "{n} worker(s) {}: {} frames, encoder {} ticks per frame, per-reference part {} ticks per reference, streaming {} ticks per frame",
             kernels.name(),
-            t,
-            t * 1_000_000 / cores::tick_hz().max(1),
-            waits.jobs - waits0.jobs,
-            waits.core0 - waits0.core0,
-            waits.core1 - waits0.core1,
-            inv_hash,
-            if inv_hash == want_inv { "ok" } else { "MISMATCH" },
-            poses,
-            if poses == want_poses { "ok" } else { "MISMATCH" },
+            params::CAMERA_FRAMES,
+            enc / params::CAMERA_FRAMES as u64,
+            refs / checked.max(1) as u64,
+            enc / params::CAMERA_FRAMES as u64 + refs / checked.max(1) as u64
         );
     }
+    let per_frame = |t: &(u64, u64, usize)| t.0 / params::CAMERA_FRAMES as u64 + t.1 / t.2.max(1) as u64;
+    let (a, b) = (per_frame(&totals[0]), per_frame(&totals[1]));
     println!(
-        "ticks 1 worker / 2 workers: {} / {} ({}.{:02}x)",
-        ticks[0],
-        ticks[1],
-        ticks[0] / ticks[1].max(1),
-        (ticks[0] % ticks[1].max(1)) * 100 / ticks[1].max(1)
+        "ticks per streamed frame 1 worker / 2 workers: {a} / {b} ({}.{:02}x)",
+        a / b.max(1),
+        (a % b.max(1)) * 100 / b.max(1)
     );
     // SAFETY: the stacks are readable memory.
     let (s0, s1) = unsafe {
@@ -262,7 +346,7 @@ extern "C" fn firmware_main() -> ! {
     };
     println!("stack high water: core 0 {s0} bytes (below main's frame), core 1 {s1} bytes");
     println!(
-        "expected inverse_depth {want_inv:016x}, poses {want_poses:016x}: {}",
+        "every reference frame's hashes equal tests/fixtures/stream/hashes.txt: {}",
         if all_ok { "PASS" } else { "FAIL" }
     );
     semihosting::exit(if all_ok { 0 } else { 1 })
