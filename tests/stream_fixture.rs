@@ -28,9 +28,12 @@ fn root() -> PathBuf {
 }
 
 fn fnv1a(values: &[f32]) -> u64 {
-    values.iter().flat_map(|v| v.to_bits().to_le_bytes()).fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
-    })
+    values
+        .iter()
+        .flat_map(|v| v.to_bits().to_le_bytes())
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+        })
 }
 
 /// The sequence's first [`FRAMES`] images as u8 RGB HWC, and its intrinsics.
@@ -103,7 +106,10 @@ fn the_stream_fixture_is_current() {
         return;
     }
     let read = |name: &str| std::fs::read(dir.join(name)).unwrap_or_default();
-    assert!(read("frames.u8") == frames_u8, "frames.u8 is not the sequence's PNGs: run scripts/exact_fixture.sh");
+    assert!(
+        read("frames.u8") == frames_u8,
+        "frames.u8 is not the sequence's PNGs: run scripts/exact_fixture.sh"
+    );
     assert_eq!(String::from_utf8(read("intrinsics.txt")).unwrap(), intrinsics);
     assert_eq!(
         String::from_utf8(read("hashes.txt")).unwrap(),

@@ -17,8 +17,8 @@
 use std::ops::Deref;
 
 use ctadepth_runtime::format::{
-    checksum, is_valid_item_align, BlobMeta, BlobView, FormatError, Header, ItemRef, MetaError, Producer, BLOB_ALIGN,
-    HEADER_LEN, MAX_ITEM_ALIGN, MIN_ITEM_ALIGN,
+    body_checksum, is_valid_item_align, BlobMeta, BlobView, FormatError, Header, ItemRef, MetaError, Producer,
+    BLOB_ALIGN, HEADER_LEN, MAX_ITEM_ALIGN, MIN_ITEM_ALIGN,
 };
 use ctadepth_runtime::{ConfigError, ModelConfig};
 
@@ -177,7 +177,7 @@ impl BlobWriter {
         blob[program_start..program_start + program.len()].copy_from_slice(program);
         let data_start = header.data_offset as usize;
         blob[data_start..].copy_from_slice(&self.data);
-        header.crc32 = checksum(&blob[HEADER_LEN..]);
+        header.crc32 = body_checksum(header.version, &blob[HEADER_LEN..]);
         blob[..HEADER_LEN].copy_from_slice(&header.encode());
 
         BlobView::parse(&AlignedBytes::copy_from(&blob)).map_err(BlobError::SelfCheck)?;

@@ -7,13 +7,15 @@ mod common;
 use ctadepth_converter::blob::{AlignedBytes, BlobWriter};
 use ctadepth_runtime::format::BlobView;
 use ctadepth_runtime::model::{Error, Model};
-use ctadepth_runtime::program::{Op, ProgramHeader, TensorDesc, TENSOR_RECORD_LEN};
+use ctadepth_runtime::program::{Op, ProgramHeader, StreamPlan, TensorDesc, TENSOR_RECORD_LEN};
 use std::sync::OnceLock;
 
 /// A decoded blob: program header, tensors and ops, plus what is needed to rebuild the blob.
 #[derive(Clone)]
 struct Program {
     header: ProgramHeader,
+    /// The stream plan (format 3), re-encoded after the header.
+    stream: Option<StreamPlan>,
     tensors: Vec<TensorDesc>,
     ops: Vec<Op>,
     data: Vec<u8>,
@@ -29,6 +31,7 @@ impl Program {
         let aligned = AlignedBytes::copy_from(blob);
         let view = BlobView::parse(aligned.as_slice()).unwrap();
         let (header, rest) = postcard::take_from_bytes::<ProgramHeader>(view.program()).unwrap();
+        let (stream, rest) = postcard::take_from_bytes::<Option<StreamPlan>>(rest).unwrap();
         let (table, mut rest) = rest.split_at(header.tensor_count as usize * TENSOR_RECORD_LEN);
         let tensors = table
             .chunks_exact(TENSOR_RECORD_LEN)
@@ -43,6 +46,7 @@ impl Program {
         assert!(rest.is_empty());
         Program {
             header,
+            stream,
             tensors,
             ops,
             data: view.data().to_vec(),
@@ -59,6 +63,7 @@ impl Program {
         header.tensor_count = self.tensors.len() as u32;
         header.op_count = self.op_count.unwrap_or(self.ops.len() as u32);
         let mut program = postcard::to_allocvec(&header).unwrap();
+        program.extend_from_slice(&postcard::to_allocvec(&self.stream).unwrap());
         for t in &self.tensors {
             program.extend_from_slice(&t.encode());
         }
@@ -223,4 +228,36 @@ fn header_inputs_inconsistent() {
     let mut p = tiny();
     p.header.frames.pop();
     assert_eq!(p.parse(), Err(Error::Inputs));
+}
+
+#[test]
+fn stream_plan_with_too_few_slots() {
+    let mut p = tiny();
+    p.stream.as_mut().expect("convert writes a stream plan").slots = 2;
+    assert_eq!(
+        p.parse(),
+        Err(Error::StreamPlan(ctadepth_runtime::stream::StreamPlanError::Slots {
+            slots: 2,
+            span: 4
+        }))
+    );
+}
+
+#[test]
+fn stream_plan_ring_over_the_tensors() {
+    let mut p = tiny();
+    p.stream.as_mut().unwrap().cache_offset = 0;
+    assert_eq!(
+        p.parse(),
+        Err(Error::StreamPlan(ctadepth_runtime::stream::StreamPlanError::Region))
+    );
+}
+
+#[test]
+fn a_program_without_a_stream_plan_still_runs_in_full() {
+    let mut p = tiny();
+    p.stream = None;
+    let blob = AlignedBytes::copy_from(&p.encode());
+    let model = Model::parse(blob.as_slice()).unwrap();
+    assert!(model.stream_plan().is_none());
 }

@@ -7,12 +7,12 @@ mod common;
 use ctadepth_converter::blob::{AlignedBytes, BlobWriter};
 use ctadepth_converter::host::HostArena;
 use ctadepth_runtime::engine::{Engine, Output};
-use ctadepth_runtime::format::{checksum, Header, HEADER_LEN};
+use ctadepth_runtime::format::{body_checksum, Header, HEADER_LEN};
 use ctadepth_runtime::model::{Error, Model};
 
 fn recrc(bytes: &mut [u8]) {
     let mut h = Header::decode(bytes[..HEADER_LEN].try_into().unwrap());
-    h.crc32 = checksum(&bytes[HEADER_LEN..]);
+    h.crc32 = body_checksum(h.version, &bytes[HEADER_LEN..]);
     bytes[..HEADER_LEN].copy_from_slice(&h.encode());
 }
 

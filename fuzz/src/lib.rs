@@ -2,7 +2,7 @@
 //! steps): a 64-byte-aligned copy of the input, CRC resealing, and one bounded inference.
 
 use ctadepth_runtime::engine::{Engine, Output, RunOptions};
-use ctadepth_runtime::format::{checksum, HEADER_LEN};
+use ctadepth_runtime::format::{blob_checksum, HEADER_LEN};
 
 /// Byte offset of the header CRC.
 const CRC_AT: usize = 56;
@@ -62,7 +62,7 @@ pub fn reseal(bytes: &mut [u8]) {
     }
     // Only the CRC field (docs/format.md: u32 LE at byte 56); every other header byte stays as
     // the fuzzer made it.
-    let crc = checksum(&bytes[HEADER_LEN..]);
+    let crc = blob_checksum(bytes);
     bytes[CRC_AT..CRC_AT + 4].copy_from_slice(&crc.to_le_bytes());
 }
 

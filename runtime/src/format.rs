@@ -468,7 +468,8 @@ pub struct Header {
     pub data_offset: u64,
     /// Data section length (bytes 48..56).
     pub data_len: u64,
-    /// CRC-32 (IEEE) of every byte after the header (bytes 56..60).
+    /// CRC-32 (IEEE) of the version field and every byte after the header (format 3; of the
+    /// bytes after the header only in format 2): [`body_checksum`]. Bytes 56..60.
     pub crc32: u32,
 }
 
@@ -551,10 +552,34 @@ fn align_up(x: u64, align: u64) -> Option<u64> {
     Some(x.checked_add(align - 1)? & !(align - 1))
 }
 
-/// The CRC-32 (IEEE 802.3, as zlib and crc32fast compute it) the header stores: pass every byte
-/// after the header.
-pub fn checksum(body: &[u8]) -> u32 {
-    crc32fast::hash(body)
+/// The CRC-32 (IEEE 802.3, as zlib and crc32fast compute it) of `bytes`: what a format-2 header
+/// stores for the bytes after the header.
+pub fn checksum(bytes: &[u8]) -> u32 {
+    crc32fast::hash(bytes)
+}
+
+/// The CRC-32 a header of format `version` stores for `body` (every byte after the header): from
+/// format 3 on the CRC runs over the version field's two bytes (little endian) and then the
+/// body, so that a flipped bit in the version cannot turn a blob of one readable format into a
+/// blob of another (3 and 2 differ in one bit); format 2 covers the body only.
+pub fn body_checksum(version: u16, body: &[u8]) -> u32 {
+    if version >= 3 {
+        let mut h = crc32fast::Hasher::new();
+        h.update(&version.to_le_bytes());
+        h.update(body);
+        h.finalize()
+    } else {
+        checksum(body)
+    }
+}
+
+/// [`body_checksum`] of a whole blob (header included), with the version its header names; the
+/// CRC of nothing for fewer than [`HEADER_LEN`] bytes. For tools that patch a blob and reseal it.
+pub fn blob_checksum(blob: &[u8]) -> u32 {
+    match blob.split_first_chunk::<HEADER_LEN>() {
+        Some((header, body)) => body_checksum(le_u16(header, OFF_VERSION), body),
+        None => checksum(&[]),
+    }
 }
 
 /// The record at the start of the meta section (postcard-encoded, field order as declared).
@@ -730,7 +755,7 @@ impl<'a> BlobView<'a> {
         }
 
         let body = bytes.get(HEADER_LEN..).unwrap_or(&[]);
-        let computed = checksum(body);
+        let computed = body_checksum(header.version, body);
         if computed != header.crc32 {
             return Err(FormatError::CrcMismatch {
                 stored: header.crc32,

@@ -7,8 +7,8 @@ use crate::kernels::reference::attention::CONVEX_EXP_LEN;
 use crate::kernels::reference::{check_packed_weights, PackedConv2dParams};
 use crate::kernels::{Conv2dShape, KernelError, Padding, LUT_S16_LEN, LUT_S8_LEN};
 use crate::program::{DType, Op, ProgramHeader, StreamPlan, TensorDesc, TENSOR_RECORD_LEN};
-use crate::stream::StreamPlanError;
 use crate::quant::Multiplier;
+use crate::stream::StreamPlanError;
 use core::fmt;
 
 /// Most tensors a program may have (the validation bitset lives on the stack).

@@ -298,7 +298,13 @@ impl Stream {
         self.slot_frame[slot] = EMPTY;
         arena.write_frame(model, enc.input, frame)?;
         let mut none = Output::new(&mut [], &mut []);
-        arena.run_ops(model, plan.encoder_ops.0..plan.encoder_ops.1, options, &mut none, &mut observe)?;
+        arena.run_ops(
+            model,
+            plan.encoder_ops.0..plan.encoder_ops.1,
+            options,
+            &mut none,
+            &mut observe,
+        )?;
         let base = plan.cache_offset as usize + slot * plan.slot_bytes as usize;
         let (input, features) = (model.tensor(enc.input)?, model.tensor(enc.features)?);
         // SAFETY: parse validated the ring inside the arena, disjoint from every tensor, and each
@@ -382,7 +388,13 @@ impl Stream {
             }
         }
         arena.write_intrinsics(model, intrinsics)?;
-        arena.run_ops(model, plan.reference_first_op..model.header().op_count, options, out, &mut observe)?;
+        arena.run_ops(
+            model,
+            plan.reference_first_op..model.header().op_count,
+            options,
+            out,
+            &mut observe,
+        )?;
         arena.read_poses(model, out)
     }
 }
@@ -432,9 +444,17 @@ mod tests {
 
     #[test]
     fn frames_that_are_not_the_programs_inputs_are_refused() {
-        assert_eq!(check(|p, _| drop(p.frames.pop())), Err(StreamPlanError::Frames));
+        assert_eq!(
+            check(|p, _| {
+                p.frames.pop();
+            }),
+            Err(StreamPlanError::Frames)
+        );
         assert_eq!(check(|p, _| p.frames[1].offset = 5), Err(StreamPlanError::Frames));
-        assert_eq!(check(|p, _| p.frames[1].input = p.frames[0].input), Err(StreamPlanError::Frames));
+        assert_eq!(
+            check(|p, _| p.frames[1].input = p.frames[0].input),
+            Err(StreamPlanError::Frames)
+        );
     }
 
     #[test]
@@ -447,7 +467,10 @@ mod tests {
     fn a_ring_overlapping_other_memory_is_refused() {
         assert_eq!(check(|p, _| p.cache_offset = 0), Err(StreamPlanError::Region));
         assert_eq!(check(|p, _| p.features_at = 0), Err(StreamPlanError::Region));
-        assert_eq!(check(|p, m| p.cache_offset = m.header().staging_offset), Err(StreamPlanError::Region));
+        assert_eq!(
+            check(|p, m| p.cache_offset = m.header().staging_offset),
+            Err(StreamPlanError::Region)
+        );
         assert_eq!(check(|p, _| p.slots += 1), Err(StreamPlanError::Region));
     }
 
@@ -457,7 +480,10 @@ mod tests {
             check(|p, _| p.encoder_ops = (p.encoder_ops.1, p.encoder_ops.0)),
             Err(StreamPlanError::OpRange)
         );
-        assert_eq!(check(|p, m| p.reference_first_op = m.header().op_count), Err(StreamPlanError::OpRange));
+        assert_eq!(
+            check(|p, m| p.reference_first_op = m.header().op_count),
+            Err(StreamPlanError::OpRange)
+        );
     }
 
     #[test]

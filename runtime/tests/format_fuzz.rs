@@ -68,7 +68,7 @@ const CRC: usize = 56;
 
 /// Recomputes the CRC over every byte after the header.
 fn reseal(b: &mut [u8]) {
-    let crc = crc32fast::hash(&b[64..]);
+    let crc = ctadepth_runtime::format::blob_checksum(b);
     put_u32(b, CRC, crc);
 }
 
@@ -519,6 +519,18 @@ fn err_bad_magic() {
 }
 
 #[test]
+fn a_version_bit_flip_between_readable_versions_fails_the_crc() {
+    // 3 -> 2 is one bit: the format-3 CRC covers the version, so the flipped blob is refused.
+    let mut b = valid_blob();
+    assert_eq!(FORMAT_VERSION, 3);
+    put_u16(&mut b, 8, 2);
+    assert!(matches!(parse_err(&b), FormatError::CrcMismatch { .. }));
+    // Resealed as version 2 it is a readable container again.
+    reseal(&mut b);
+    assert!(parse(&b).is_ok());
+}
+
+#[test]
 fn err_unsupported_version() {
     let mut b = valid_blob();
     put_u16(&mut b, 8, FORMAT_VERSION + 1);
@@ -714,8 +726,10 @@ fn err_crc_mismatch() {
     let stored = u32::from_le_bytes(b[CRC..CRC + 4].try_into().unwrap());
     let last = b.len() - 1;
     b[last] ^= 0x10;
-    let computed = crc32fast::hash(&b[64..]);
+    let computed = ctadepth_runtime::format::blob_checksum(&b);
     assert_eq!(parse_err(&b), FormatError::CrcMismatch { stored, computed });
+    // Format 3 covers the version field: the plain CRC of the body is not what it stores.
+    assert_ne!(stored, crc32fast::hash(&valid_blob()[64..]));
     let mut b = valid_blob();
     put_u32(&mut b, CRC, stored ^ 1);
     assert_eq!(

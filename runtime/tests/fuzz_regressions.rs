@@ -14,7 +14,7 @@
 use std::path::{Path, PathBuf};
 
 use ctadepth_runtime::engine::{Engine, Output, RunOptions};
-use ctadepth_runtime::format::{checksum, HEADER_LEN};
+use ctadepth_runtime::format::{blob_checksum, HEADER_LEN};
 use ctadepth_runtime::kernels::path::{KernelChoice, Kernels};
 use ctadepth_runtime::model::Model;
 use ctadepth_runtime::workers::SingleCore;
@@ -61,7 +61,7 @@ impl Aligned {
 
 fn reseal(bytes: &mut [u8]) {
     if bytes.len() >= HEADER_LEN {
-        let crc = checksum(&bytes[HEADER_LEN..]);
+        let crc = blob_checksum(bytes);
         bytes[CRC_AT..CRC_AT + 4].copy_from_slice(&crc.to_le_bytes());
     }
 }

@@ -63,7 +63,11 @@ fn stream_run(model: &Model<'_>, cam: &[Vec<u8>], k: [f32; 4], options: &RunOpti
     for (i, frame) in cam.iter().enumerate() {
         assert_eq!(stream.encode_frame(model, arena, frame, options).unwrap(), i as u64);
         if let Some(r) = stream.ready_reference() {
-            assert_eq!(r + stream.lag(), i as u64, "the reference lags the newest frame by the lag");
+            assert_eq!(
+                r + stream.lag(),
+                i as u64,
+                "the reference lags the newest frame by the lag"
+            );
             let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
             let mut out = Output::new(&mut inv, &mut depth);
             stream.run_reference(model, arena, r, k, &mut out, options).unwrap();
@@ -97,7 +101,10 @@ fn streaming_equals_full_runs_on_every_reference() {
                 workers: &SingleCore,
             };
             let full = full_run(&model, &cam, *r as usize, k, &single);
-            assert!(full == *bytes, "{name}: reference {r}: streaming differs from the full run");
+            assert!(
+                full == *bytes,
+                "{name}: reference {r}: streaming differs from the full run"
+            );
         }
     }
 }
@@ -134,7 +141,9 @@ fn a_reference_whose_frames_are_not_cached_is_refused() {
     // Its +1 neighbour is not encoded yet.
     assert_eq!(
         stream.run_reference(&model, arena, newest, k, &mut out, &o),
-        Err(Error::NotCached { frame: newest as i64 + 1 })
+        Err(Error::NotCached {
+            frame: newest as i64 + 1
+        })
     );
     // Reference 2's neighbours -1 and -2 (frames 1 and 0) were overwritten by the ring; the -1
     // one is found first.

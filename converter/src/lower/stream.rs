@@ -121,7 +121,9 @@ pub(super) fn plan(p: &Program<'_>, cache_offset: usize, align: usize) -> Result
     let reference_first_op = p.encoders.values().map(|r| r.1).max().unwrap_or(0);
     let encoder_ops: u32 = p.encoders.values().map(|r| r.1 - r.0).sum();
     if encoder_ops != reference_first_op || p.encoders.len() != offsets.len() {
-        return Err(err("the encoders are not the program's first ops, one range per frame".into()));
+        return Err(err(
+            "the encoders are not the program's first ops, one range per frame".into()
+        ));
     }
     let mut frames = heapless::Vec::new();
     for &o in &offsets {
@@ -138,7 +140,11 @@ pub(super) fn plan(p: &Program<'_>, cache_offset: usize, align: usize) -> Result
             .ok_or_else(|| err(format!("the encoder of frame {o} does not end in a tensor")))?;
         // Op for op alike the reference frame's encoder.
         if b - a != e1 - e0 {
-            return Err(err(format!("the encoder of frame {o} has {} ops, frame 0's {}", b - a, e1 - e0)));
+            return Err(err(format!(
+                "the encoder of frame {o} has {} ops, frame 0's {}",
+                b - a,
+                e1 - e0
+            )));
         }
         for (i, j) in (a..b).zip(e0..e1) {
             let (x, y) = (&p.ops[i as usize], &p.ops[j as usize]);
@@ -170,7 +176,10 @@ pub(super) fn plan(p: &Program<'_>, cache_offset: usize, align: usize) -> Result
     let up = |x: usize| x.div_ceil(align) * align;
     let features_at = up(p.bytes[enc.input as usize]);
     let slot_bytes = up(features_at + p.bytes[enc.features as usize]);
-    let (min, max) = (offsets.iter().min().copied().unwrap_or(0), offsets.iter().max().copied().unwrap_or(0));
+    let (min, max) = (
+        offsets.iter().min().copied().unwrap_or(0),
+        offsets.iter().max().copied().unwrap_or(0),
+    );
     let slots = (max - min + 1) as usize;
     if slots > MAX_CACHE_SLOTS {
         return Err(err(format!(

@@ -1,0 +1,274 @@
+//! The C API called from Rust (the rlib): exactness with workers written against the C
+//! descriptor, the workers contract checks, and the storage rules.
+
+mod support;
+
+use std::ffi::{c_void, CStr};
+use std::mem::MaybeUninit;
+
+use ctadepth_capi::*;
+use ctadepth_runtime::workers::SingleCore;
+use support::Fixture;
+
+/// A parsed model in fresh storage.
+fn parse(f: &Fixture) -> Box<CtadepthModel> {
+    // SAFETY: CtadepthModel is plain bytes; zero is a valid (unparsed) value.
+    let mut m: Box<CtadepthModel> = Box::new(unsafe { MaybeUninit::zeroed().assume_init() });
+    let blob = f.blob();
+    // SAFETY: the blob outlives the model in every test; no message buffer.
+    let s = unsafe { ctadepth_model_parse(blob.as_ptr(), blob.len(), &mut *m, std::ptr::null_mut(), 0) };
+    assert_eq!(s, CTADEPTH_OK);
+    m
+}
+
+/// Buffers of one run and what it wrote.
+struct Run {
+    arena: Vec<u128>,
+    inv: Vec<f32>,
+    depth: Vec<f32>,
+    out: CtadepthOutput,
+    message: [u8; 256],
+}
+
+impl Run {
+    fn new(m: &CtadepthModel) -> Self {
+        let (mut bytes, mut align, mut h, mut w) = (0, 0, 0, 0);
+        // SAFETY: a parsed model and writable out-values.
+        unsafe {
+            assert_eq!(ctadepth_model_arena(m, &mut bytes, &mut align), CTADEPTH_OK);
+            assert_eq!(ctadepth_model_input_size(m, &mut h, &mut w), CTADEPTH_OK);
+        }
+        assert!(align <= 16);
+        let mut r = Self {
+            arena: vec![0; bytes.div_ceil(16)],
+            inv: vec![0.0; h * w],
+            depth: vec![0.0; h * w],
+            out: CtadepthOutput {
+                inverse_depth: std::ptr::null_mut(),
+                inverse_depth_len: h * w,
+                depth: std::ptr::null_mut(),
+                depth_len: h * w,
+                poses: [[0.0; 6]; CTADEPTH_MAX_POSES],
+                pose_offsets: [0; CTADEPTH_MAX_POSES],
+                pose_count: 0,
+            },
+            message: [0; 256],
+        };
+        r.out.inverse_depth = r.inv.as_mut_ptr();
+        r.out.depth = r.depth.as_mut_ptr();
+        r
+    }
+
+    /// Runs on the auto path with `workers`.
+    fn run(&mut self, m: &CtadepthModel, f: &Fixture, workers: Option<&CtadepthWorkers>) -> CtadepthStatus {
+        let frames: Vec<CtadepthFrame> = f
+            .frames
+            .iter()
+            .map(|(o, rgb)| CtadepthFrame {
+                offset: *o,
+                rgb: rgb.as_ptr(),
+                len: rgb.len(),
+            })
+            .collect();
+        // SAFETY: every buffer is live, sized as passed, and disjoint.
+        unsafe {
+            ctadepth_run(
+                m,
+                frames.as_ptr(),
+                frames.len(),
+                f.intrinsics.as_ptr(),
+                self.arena.as_mut_ptr().cast(),
+                self.arena.len() * 16,
+                &mut self.out,
+                CTADEPTH_KERNELS_AUTO,
+                workers.map_or(std::ptr::null(), |w| w as *const _),
+                self.message.as_mut_ptr().cast(),
+                self.message.len(),
+            )
+        }
+    }
+
+    fn message(&self) -> &str {
+        CStr::from_bytes_until_nul(&self.message).unwrap().to_str().unwrap()
+    }
+
+    fn result(&self) -> support::Result {
+        let n = self.out.pose_count;
+        let poses: Vec<f32> = self.out.poses[..n].iter().flatten().copied().collect();
+        support::Result {
+            inverse_depth: support::le_f32(&self.inv),
+            depth: support::le_f32(&self.depth),
+            poses: support::le_f32(&poses),
+            pose_offsets: self.out.pose_offsets[..n]
+                .iter()
+                .flat_map(|o| o.to_le_bytes())
+                .collect(),
+        }
+    }
+}
+
+/// `run` of a descriptor whose ctx is a `fn(parts, call)` policy: how to call the task.
+type Policy = fn(usize, &(dyn Fn(usize, usize) + Sync));
+
+/// The library's task context, shared with the test's threads.
+#[derive(Clone, Copy)]
+struct TaskCtx(*mut c_void);
+
+// SAFETY: the library builds its task context to be called from several threads at once.
+unsafe impl Sync for TaskCtx {}
+// SAFETY: as above.
+unsafe impl Send for TaskCtx {}
+
+impl TaskCtx {
+    // A method, so that closures capture the whole (Sync) struct, not its raw field.
+    fn get(self) -> *mut c_void {
+        self.0
+    }
+}
+
+unsafe extern "C" fn run_policy(ctx: *mut c_void, parts: usize, task: CtadepthTask, task_ctx: *mut c_void) {
+    // SAFETY: ctx is the `Policy` the test put there.
+    let policy = unsafe { *ctx.cast::<Policy>() };
+    let task_ctx = TaskCtx(task_ctx);
+    // SAFETY: the task and context the library passed, called during its `run`.
+    policy(parts, &move |part, worker| unsafe {
+        task(task_ctx.get(), part, worker)
+    });
+}
+
+fn workers(count: usize, policy: &Policy) -> CtadepthWorkers {
+    CtadepthWorkers {
+        count,
+        ctx: (policy as *const Policy).cast_mut().cast(),
+        run: Some(run_policy),
+    }
+}
+
+/// Worker w runs parts w, w + 2, ... on its own scoped thread (worker 0 on the caller's).
+fn two_threads(parts: usize, call: &(dyn Fn(usize, usize) + Sync)) {
+    std::thread::scope(|s| {
+        s.spawn(|| (1..parts).step_by(2).for_each(|p| call(p, 1)));
+        (0..parts).step_by(2).for_each(|p| call(p, 0));
+    });
+}
+
+#[test]
+fn runs_with_caller_threads_equal_the_rust_api() {
+    let f = Fixture::load();
+    let m = parse(&f);
+    let expected = support::rust_run(&f, &SingleCore);
+    let mut r = Run::new(&m);
+    assert_eq!(r.run(&m, &f, None), CTADEPTH_OK, "{}", r.message());
+    assert_eq!(r.message(), "", "a successful run clears the message");
+    assert!(r.result() == expected, "single core differs from the Rust API");
+    let policy: Policy = two_threads;
+    let mut r = Run::new(&m);
+    assert_eq!(
+        r.run(&m, &f, Some(&workers(2, &policy))),
+        CTADEPTH_OK,
+        "{}",
+        r.message()
+    );
+    assert!(r.result() == expected, "two caller threads differ from the Rust API");
+}
+
+#[test]
+fn workers_that_break_the_contract_fail_the_run() {
+    let f = Fixture::load();
+    let m = parse(&f);
+    let cases: [(&str, Policy); 4] = [
+        ("skips the last part", |parts, call| {
+            (0..parts - 1).for_each(|p| call(p, 0))
+        }),
+        ("runs part 0 twice", |parts, call| {
+            call(0, 0);
+            (0..parts).for_each(|p| call(p, 0))
+        }),
+        ("a part index past parts", |parts, call| {
+            (0..=parts).for_each(|p| call(p, 0))
+        }),
+        ("a worker index past count", |parts, call| {
+            (0..parts).for_each(|p| call(p, 2))
+        }),
+    ];
+    for (what, policy) in cases {
+        let mut r = Run::new(&m);
+        let s = r.run(&m, &f, Some(&workers(2, &policy)));
+        assert_eq!(s, CTADEPTH_ERR_WORKERS, "workers that {what}: {}", r.message());
+        assert!(r.message().contains("contract"), "{what}: {}", r.message());
+        assert_eq!(r.out.pose_count, 0, "{what}: a failed run returns no poses");
+    }
+}
+
+#[test]
+fn a_failed_parse_leaves_no_model_and_misaligned_storage_is_refused() {
+    let f = Fixture::load();
+    let mut m = parse(&f);
+    let blob = f.blob();
+    let mut message = [0u8; 128];
+    // SAFETY: live buffers; the truncated length is inside the blob.
+    let s = unsafe {
+        ctadepth_model_parse(
+            blob.as_ptr(),
+            blob.len() - 64,
+            &mut *m,
+            message.as_mut_ptr().cast(),
+            message.len(),
+        )
+    };
+    assert_eq!(s, CTADEPTH_ERR_BAD_BLOB);
+    let (mut bytes, mut align) = (0, 0);
+    // SAFETY: storage that held a model; writable out-values.
+    assert_eq!(
+        unsafe { ctadepth_model_arena(&*m, &mut bytes, &mut align) },
+        CTADEPTH_ERR_NOT_PARSED
+    );
+
+    // Storage one byte off its alignment (inside a larger, aligned allocation).
+    let mut raw = vec![0u128; std::mem::size_of::<CtadepthModel>() / 16 + 1];
+    let off = raw.as_mut_ptr().cast::<u8>().wrapping_add(1).cast::<CtadepthModel>();
+    // SAFETY: `off` points into `raw` with a CtadepthModel's bytes after it.
+    let s = unsafe { ctadepth_model_parse(blob.as_ptr(), blob.len(), off, std::ptr::null_mut(), 0) };
+    assert_eq!(s, CTADEPTH_ERR_STORAGE_MISALIGNED);
+}
+
+#[test]
+fn an_arena_over_the_blob_or_the_model_is_refused() {
+    let f = Fixture::load();
+    let m = parse(&f);
+    let mut r = Run::new(&m);
+    let frames: Vec<CtadepthFrame> = f
+        .frames
+        .iter()
+        .map(|(o, rgb)| CtadepthFrame {
+            offset: *o,
+            rgb: rgb.as_ptr(),
+            len: rgb.len(),
+        })
+        .collect();
+    let blob = f.blob();
+    let model_bytes = (&*m as *const CtadepthModel).cast::<u8>();
+    for (what, arena, len) in [
+        ("blob", blob.as_ptr().cast_mut(), blob.len()),
+        ("model", model_bytes.cast_mut(), std::mem::size_of::<CtadepthModel>()),
+    ] {
+        // SAFETY: the library refuses the overlap before writing anything to the arena.
+        let s = unsafe {
+            ctadepth_run(
+                &*m,
+                frames.as_ptr(),
+                frames.len(),
+                f.intrinsics.as_ptr(),
+                arena,
+                len,
+                &mut r.out,
+                CTADEPTH_KERNELS_REFERENCE,
+                std::ptr::null(),
+                r.message.as_mut_ptr().cast(),
+                r.message.len(),
+            )
+        };
+        assert_eq!(s, CTADEPTH_ERR_OVERLAP, "arena over the {what}: {}", r.message());
+        assert!(r.message().contains(what), "{}", r.message());
+    }
+}
