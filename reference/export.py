@@ -2,7 +2,7 @@
 """Write a randomly initialised ctadepth checkpoint (safetensors + config metadata).
 
     python reference/export.py --preset tiny|paper --seed S --out W.safetensors
-                               [--dtype f32|f16] [--height H --width W] [--check]
+                               [--dtype f32|f16] [--height H --width W] [--sharp-cta] [--check]
 """
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import torch  # noqa: E402
 
-from ctadepth_ref.checkpoint import (init_random, model_tensors, param_count,  # noqa: E402
-                                     save_checkpoint)
+from ctadepth_ref.checkpoint import (DEFAULT_LAST_LAYER_SCALES, SHARP_CTA_SCALES,  # noqa: E402
+                                     init_random, model_tensors, param_count, save_checkpoint)
 from ctadepth_ref.config import ModelConfig  # noqa: E402
 
 
@@ -30,6 +30,10 @@ def main(argv=None):
     ap.add_argument("--check", action="store_true",
                     help="run one forward on synthetic frames and print invD ranges and the "
                          "fraction of warp sample points inside the image")
+    ap.add_argument("--sharp-cta", action="store_true",
+                    help="scale the CTA query/key projections and the LGE output "
+                         "(SHARP_CTA_SCALES in ctadepth_ref/checkpoint.py) so that the attention "
+                         "rows are sharp, as after training, instead of uniform")
     ap.add_argument("--threads", type=int, default=None)
     args = ap.parse_args(argv)
     if args.threads:
@@ -41,7 +45,10 @@ def main(argv=None):
     if args.width is not None:
         cfg.width = args.width
     cfg.validate()
-    model = init_random(cfg, args.seed)
+    scales = dict(DEFAULT_LAST_LAYER_SCALES)
+    if args.sharp_cta:
+        scales.update(SHARP_CTA_SCALES)
+    model = init_random(cfg, args.seed, scales)
     dtype = torch.float16 if args.dtype == "f16" else torch.float32
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     save_checkpoint(model, args.out, dtype)

@@ -6,6 +6,8 @@
 Writes
   <out>/tiny/         the tiny preset (seed 0): weights.safetensors, frame<o>.npy, intrinsics.txt,
                       expected/<trace name>.npy for every trace entry of the reference forward
+  <out>/tiny-sharp/   the same with sharp CTA attention (export.py --sharp-cta), f16 weights,
+                      tiny/'s frames (not repeated)
   <out>/conventions/  small standalone cases for the PyTorch conventions of spec section 5
 """
 from __future__ import annotations
@@ -21,8 +23,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
-from ctadepth_ref.checkpoint import (init_random, load_checkpoint, param_count,  # noqa: E402
-                                     save_checkpoint)
+from ctadepth_ref.checkpoint import (DEFAULT_LAST_LAYER_SCALES, SHARP_CTA_SCALES,  # noqa: E402
+                                     init_random, load_checkpoint, param_count, save_checkpoint)
 from ctadepth_ref.config import ModelConfig  # noqa: E402
 from ctadepth_ref.geometry import (convex_upsample, feature_intrinsics, inv2depth,  # noqa: E402
                                    pose_to_rt, warp_grid)
@@ -33,6 +35,7 @@ from ctadepth_ref.report import run_with_stats  # noqa: E402
 from ctadepth_ref.synthetic import kitti_like_intrinsics, make_frames  # noqa: E402
 
 TINY_SEED = 0
+SETS = ("tiny", "tiny-sharp", "conventions")
 
 
 def _save(dirname, name, t):
@@ -47,19 +50,22 @@ def format_intrinsics(vals):
 
 
 # --------------------------------------------------------------------------- tiny
-def write_tiny(out_dir):
-    d = os.path.join(out_dir, "tiny")
+def write_tiny(out_dir, name="tiny", scales=None, dtype=torch.float32, frames=True):
+    """The tiny preset at seed 0; `scales` replaces the default last-layer scales of the init;
+    without `frames` the frames are not written (the set reads `tiny/`'s, which are the same)."""
+    d = os.path.join(out_dir, name)
     if os.path.isdir(d):
         shutil.rmtree(d)
     os.makedirs(os.path.join(d, "expected"))
     cfg = ModelConfig.tiny()
-    model = init_random(cfg, TINY_SEED)
+    model = init_random(cfg, TINY_SEED, scales)
     wpath = os.path.join(d, "weights.safetensors")
-    save_checkpoint(model, wpath, torch.float32)
+    save_checkpoint(model, wpath, dtype)
     model, cfg = load_checkpoint(wpath)  # expected values come from the file as written
     frames_np = make_frames(cfg.height, cfg.width, cfg.all_offsets(), TINY_SEED)
-    for o, a in frames_np.items():
-        np.save(os.path.join(d, f"frame{o}.npy"), a)
+    if frames:
+        for o, a in frames_np.items():
+            np.save(os.path.join(d, f"frame{o}.npy"), a)
     text = format_intrinsics(kitti_like_intrinsics(cfg.height, cfg.width))
     with open(os.path.join(d, "intrinsics.txt"), "w") as f:
         f.write(text + "\n")
@@ -71,7 +77,7 @@ def write_tiny(out_dir):
         path = os.path.join(d, "expected", name + ".npy")
         os.makedirs(os.path.dirname(path), exist_ok=True)
         np.save(path, t.detach().to(torch.float32).contiguous().numpy())
-    print(f"tiny: seed {TINY_SEED}, {param_count(cfg)} parameters, intrinsics {text}, "
+    print(f"{name}: seed {TINY_SEED}, {param_count(cfg)} parameters, intrinsics {text}, "
           f"{len(trace)} trace entries, forward {dt:.2f} s")
     for line in lines:
         print("  " + line)
@@ -378,13 +384,22 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--out", required=True, help="fixtures directory, e.g. tests/fixtures")
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--only", choices=SETS, action="append", default=None,
+                    help="write only this set (repeat); default: every set")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     os.makedirs(args.out, exist_ok=True)
-    write_tiny(args.out)
-    write_conventions(args.out)
-    for sub in ("tiny", "conventions"):
+    sets = args.only or list(SETS)
+    if "tiny" in sets:
+        write_tiny(args.out)
+    if "tiny-sharp" in sets:
+        # Sharp CTA attention (SHARP_CTA_SCALES), f16 weights (half the bytes), tiny's frames.
+        write_tiny(args.out, "tiny-sharp", {**DEFAULT_LAST_LAYER_SCALES, **SHARP_CTA_SCALES},
+                   torch.float16, frames=False)
+    if "conventions" in sets:
+        write_conventions(args.out)
+    for sub in sets:
         s, n = dir_size(os.path.join(args.out, sub))
         print(f"{sub}: {n} files, {s / 1e6:.2f} MB")
     s, n = dir_size(args.out)

@@ -27,6 +27,22 @@ DEFAULT_LAST_LAYER_SCALES = {
     "update_block_depth.mask.2": 30.0,
 }
 
+# `--sharp-cta` (export.py) and the `tiny-sharp` fixture: the CTA query/key projections of both
+# update blocks x60 and the LGE's last conv x80 (so the G term weighs in the logits). With the
+# default init the CTA rows are uniform to 1e-4 (row max 1/n), so a broken attention (uniform,
+# transposed, softmax over the wrong axis, no 1/sqrt(dqk), no G) moves the outputs by 1e-6 to
+# 1e-4, under the fixture tolerance. With these scales the tiny preset's row maxima have mean
+# 0.37, median 0.31, p90 0.72 (the trained `models/tiny-sim.safetensors`: mean 0.005 to 0.019,
+# max 0.50; `examples/attention_sharpness.rs`), and each of those mistakes moves the final inverse
+# depth by >= 1e-3 relative L2 (measured on the fixture frames).
+SHARP_CTA_SCALES = {
+    "update_block_depth.cta.theta": 60.0,
+    "update_block_depth.cta.phi": 60.0,
+    "update_block_pose.cta.theta": 60.0,
+    "update_block_pose.cta.phi": 60.0,
+    "lge.phi2": 80.0,
+}
+
 
 # --------------------------------------------------------------------------- contract keys
 def contract_shapes(cfg: ModelConfig) -> "OrderedDict[str, Tuple[int, ...]]":

@@ -1,4 +1,5 @@
-//! Shared by the integer-runtime tests: the `tiny` fixture converted to a blob.
+//! Shared by the integer-runtime tests: the `tiny` fixture (or `tiny-sharp`, the same network with
+//! sharp CTA attention, on `tiny`'s frames) converted to a blob.
 #![allow(dead_code)]
 
 use ctadepth_converter::calibrate::{Calibration, ClipMethod};
@@ -49,7 +50,12 @@ pub struct Fixture {
 }
 
 pub fn convert() -> Fixture {
-    let ckpt = Checkpoint::from_path(&dir().join("weights.safetensors")).unwrap();
+    convert_set("tiny")
+}
+
+/// Fixture set `set` of `tests/fixtures/` (its weights; the frames and intrinsics are `tiny`'s).
+pub fn convert_set(set: &str) -> Fixture {
+    let ckpt = Checkpoint::from_path(&dir().join("..").join(set).join("weights.safetensors")).unwrap();
     let model = FloatModel::new(graph::build(&ckpt.config), &ckpt).unwrap();
     let k = intrinsics();
     let calib: Vec<FloatInputs> = [(0.9f32, 0.05f32), (1.1, -0.05), (1.0, 0.0), (0.8, 0.1)]
