@@ -1,11 +1,17 @@
 //! `ctadepth-sim`: command line of the camera/scene simulator.
 
-use anyhow::{bail, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand};
+use ctadepth_runtime::kernels::path::KernelChoice;
 use ctadepth_sim::dataset::{write_dataset, DatasetConfig};
+use ctadepth_sim::ecu::{self, CountingAlloc, EcuConfig, FrameSource};
 use ctadepth_sim::render::RenderOptions;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
+
+/// Counts allocations on the ECU threads after boot, so that `ecu` fails if its loop allocates.
+#[global_allocator]
+static ALLOC: CountingAlloc = CountingAlloc;
 
 /// Camera and scene simulator of ctadepth: renders KITTI-like street drives (RGB, metric depth,
 /// dynamic-object masks, camera poses and intrinsics).
@@ -23,6 +29,66 @@ enum Command {
     /// Render one frame as a contact sheet PNG (RGB above, depth as grey inverse depth, then the
     /// dynamic mask over a darkened RGB), for a quick look.
     Preview(PreviewArgs),
+    /// Simulate the ECU firmware on the host: boot the runtime on a blob (one arena, two pinned
+    /// worker cores, no allocation after boot), feed it the camera frames of a drive at a fixed
+    /// rate, stream each frame's encoder once into a feature cache and run the per-reference part
+    /// per frame; print latency (min / p50 / p99 / max), deadline misses, dropped frames, per-core
+    /// busy share, memory and a per-op-kind profile.
+    Ecu(EcuArgs),
+}
+
+#[derive(Parser, Debug)]
+struct EcuArgs {
+    /// Integer blob (.ctd from `ctadepth convert`; streaming needs format 3, with a stream plan).
+    /// Default: the bundled tiny model (tests/fixtures/exact/tiny.ctd, built into the binary).
+    #[arg(long, value_name = "M.ctd")]
+    model: Option<PathBuf>,
+    /// Render the drive with the simulator: sequence 0 of the data set with this seed, at the
+    /// model's input size, with KITTI-like intrinsics and ground-truth depth (the default, with
+    /// seed 0, when --images is not given).
+    #[arg(long, value_name = "S", conflicts_with = "images")]
+    seed: Option<u64>,
+    /// Replay a sequence's image folder instead: its PNGs in name order, which must be at the
+    /// model's input size (e.g. models/test-sequence/seq_0000/image); intrinsics from the
+    /// sequence's calib.txt beside the folder, ground truth from its depth/ folder where present.
+    #[arg(long, value_name = "DIR")]
+    images: Option<PathBuf>,
+    /// Camera frames to run (default: 30 rendered frames, or every image of --images).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    frames: Option<u32>,
+    /// Camera rate in frames per second; each frame's deadline is 1/hz after its capture, and a
+    /// frame already past it skips its per-reference part (dropped; its encoder still runs). 0:
+    /// each frame as soon as the previous one is done, no deadline, nothing dropped.
+    #[arg(long, value_name = "HZ", default_value_t = 10.0)]
+    hz: f64,
+    /// Worker cores each op is split over (1 = the ECU thread alone; at most the blob's scratch
+    /// slots, 2 for blobs from `convert`), each pinned to its own CPU where the OS allows it.
+    #[arg(long, value_name = "W", default_value_t = 2, value_parser = clap::value_parser!(u16).range(1..=64))]
+    workers: u16,
+    /// Kernel path: auto (the fastest this CPU has), reference (the scalar oracle), avx2, avx512
+    /// (not built: refused), neon or dotprod. A path this CPU lacks is refused. Every path gives
+    /// the same depth bytes.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "reference", "avx2", "avx512", "neon", "dotprod"])]
+    kernels: String,
+    /// Run the whole network per reference frame (`Engine::run_with`, every neighbour's encoder
+    /// again) instead of streaming, to compare the two latencies; the depth bytes are the same.
+    /// Works with blobs that have no stream plan.
+    #[arg(long)]
+    full: bool,
+    /// Write the report (everything the table shows, the profile and every frame's timing) as
+    /// JSON to this file.
+    #[arg(long, value_name = "R.json")]
+    report: Option<PathBuf>,
+    /// Write a PNG per frame (camera image above, depth as inverse depth on magma, ground truth
+    /// below where known; black: no reference, dark red: dropped) and strip.png, one column of
+    /// thumbnails per frame with a latency bar against the deadline, into this folder.
+    #[arg(long, value_name = "D")]
+    png_dir: Option<PathBuf>,
+    /// Write each computed reference frame's depth as <frame name>.npy (float32 H x W, metres, 0
+    /// = invalid) into this folder: the bytes `ctadepth run --model M --out` writes for that
+    /// frame and its neighbours.
+    #[arg(long, value_name = "O")]
+    out_dir: Option<PathBuf>,
 }
 
 #[derive(Parser, Debug)]
@@ -194,10 +260,86 @@ fn preview(args: PreviewArgs) -> Result<()> {
     Ok(())
 }
 
-fn main() -> Result<()> {
-    match Cli::parse().command {
+fn ecu(args: EcuArgs) -> Result<()> {
+    let kernels =
+        KernelChoice::parse(&args.kernels).ok_or_else(|| anyhow!("--kernels {}: unknown kernel path", args.kernels))?;
+    let cfg = EcuConfig {
+        model: args.model,
+        source: match (args.images, args.seed) {
+            (Some(dir), _) => FrameSource::Images(dir),
+            (None, seed) => FrameSource::Seed(seed.unwrap_or(0)),
+        },
+        frames: args.frames.map(|n| n as usize),
+        hz: args.hz,
+        workers: args.workers as usize,
+        kernels,
+        full: args.full,
+        keep_depth: args.png_dir.is_some() || args.out_dir.is_some(),
+    };
+    // Outputs are made before the run, so that a bad path stops it before boot.
+    for dir in args.png_dir.iter().chain(&args.out_dir) {
+        ecu::images::create_dir(dir)?;
+    }
+    let report_file = args
+        .report
+        .as_ref()
+        .map(|p| std::fs::File::create(p).with_context(|| format!("--report {}: cannot create", p.display())))
+        .transpose()?;
+    let run = ecu::run(&cfg)?;
+    print!("{}", run.report.table());
+    if let (Some(mut file), Some(path)) = (report_file, &args.report) {
+        std::io::Write::write_all(&mut file, run.report.json().as_bytes())
+            .with_context(|| format!("--report {}: cannot write", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(dir) = &args.png_dir {
+        let files = ecu::images::write_pngs(&run, dir)?;
+        println!(
+            "wrote {} PNGs into {} (strip.png: the whole run)",
+            files.len(),
+            dir.display()
+        );
+    }
+    if let Some(dir) = &args.out_dir {
+        let files = ecu::images::write_npys(&run, dir)?;
+        println!("wrote {} depth .npy files into {}", files.len(), dir.display());
+    }
+    Ok(())
+}
+
+fn main() -> std::process::ExitCode {
+    restore_default_sigpipe();
+    let result = match Cli::parse().command {
         Command::Dataset(args) => dataset(args),
         Command::Preview(args) => preview(args),
+        Command::Ecu(args) => ecu(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // The message and its causes, never a backtrace: these are input errors, not bugs.
+            let mut text = format!("Error: {e}");
+            for cause in e.chain().skip(1) {
+                let c = cause.to_string();
+                if !text.contains(&c) {
+                    text.push_str("\n  caused by: ");
+                    text.push_str(&c);
+                }
+            }
+            eprintln!("{text}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// Rust ignores SIGPIPE, so `println!` panics when stdout is a closed pipe (`... | head`); the
+/// default action ends the process quietly, as for any command-line tool.
+fn restore_default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called first thing in main, before any other thread exists; SIG_DFL is a valid
+    // disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 
