@@ -1,4 +1,4 @@
-/* ctadepth C API: parse a blob into caller storage and run it, with no heap. See capi/README.md. */
+/* ctadepth C API: parse a blob into caller storage and run it, in full or as a camera stream, with no heap. See capi/README.md. */
 
 #ifndef CTADEPTH_H
 #define CTADEPTH_H
@@ -8,7 +8,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-/* The storage of a CtadepthModel must be as aligned as the Rust type says (16). */
+/* The storage of a CtadepthModel or CtadepthStream must be as aligned as the Rust type says (16). */
 #if defined(_MSC_VER)
 #define CTADEPTH_ALIGNED(n) __declspec(align(n))
 #else
@@ -24,8 +24,9 @@ void ctadepth_on_panic(void);
 #endif
 
 // Version of this ABI (types, layouts, codes). Compare `ctadepth_abi_version()` with it at start-up
-// to catch a header that does not match the linked library.
-#define CTADEPTH_ABI_VERSION 1
+// to catch a header that does not match the linked library. 2: streaming (`CtadepthStream`, the
+// `ctadepth_stream_*` calls, codes 21 to 23).
+#define CTADEPTH_ABI_VERSION 2
 
 // Bytes of a `CtadepthModel`.
 #define CTADEPTH_MODEL_STORAGE_BYTES 4096
@@ -41,6 +42,9 @@ void ctadepth_on_panic(void);
 
 // Most workers a `CtadepthWorkers` may have.
 #define CTADEPTH_MAX_WORKERS 64
+
+// Bytes of a `CtadepthStream`.
+#define CTADEPTH_STREAM_STORAGE_BYTES 1024
 
 // The result of every fallible call: `CTADEPTH_OK` or one of the `CTADEPTH_ERR_*` codes.
 typedef int32_t CtadepthStatus;
@@ -113,6 +117,15 @@ typedef struct CtadepthWorkers {
   void (*run)(void *ctx, size_t parts, CtadepthTask task, void *task_ctx);
 } CtadepthWorkers;
 
+// Caller storage for a camera stream of one model over one arena. Declare one (static, stack or
+// inside a struct: it is 16-aligned by its type) and fill it with `ctadepth_stream_init`. It holds
+// no resources and needs no release; the frames it has encoded live in the arena's cache ring, so
+// pass the same arena to every call of one stream. A copy is a snapshot of the bookkeeping over
+// that same cache: keep using one copy only.
+typedef struct CTADEPTH_ALIGNED(16) CtadepthStream {
+  uint8_t _storage[CTADEPTH_STREAM_STORAGE_BYTES];
+} CtadepthStream;
+
 // The fastest path this CPU has (AVX2 on x86-64; dot product, else NEON, on Arm64).
 #define CTADEPTH_KERNELS_AUTO 0
 
@@ -143,10 +156,11 @@ typedef struct CtadepthWorkers {
 // The blob's format version, rounding mode or flags are ones this runtime does not read.
 #define CTADEPTH_ERR_UNSUPPORTED_VERSION 4
 
-// The `CtadepthModel` storage is not aligned to 16 bytes.
+// The `CtadepthModel` or `CtadepthStream` storage is not aligned to 16 bytes.
 #define CTADEPTH_ERR_STORAGE_MISALIGNED 5
 
-// The `CtadepthModel` storage does not hold a model (never parsed, or the parse failed).
+// The `CtadepthModel` storage does not hold a model (never parsed, or the parse failed), or the
+// `CtadepthStream` storage no stream (never initialised, or the initialisation failed).
 #define CTADEPTH_ERR_NOT_PARSED 6
 
 // A caller buffer of a query is too small (the needed count is still written).
@@ -192,6 +206,19 @@ typedef struct CtadepthWorkers {
 
 // A Rust panic was caught at the API boundary (a bug in the library: please report it).
 #define CTADEPTH_ERR_PANIC 20
+
+// The blob has no stream plan (format 2, or an older converter): it runs only in full
+// (`ctadepth_run`); convert the model again to stream it.
+#define CTADEPTH_ERR_NO_STREAM_PLAN 21
+
+// A camera frame the reference needs (the reference plus one of the model's frame offsets) is not
+// in the stream's cache: not encoded yet, already overwritten by a newer frame, or its encode
+// failed. Skip this reference; later ones are unaffected.
+#define CTADEPTH_ERR_NOT_CACHED 22
+
+// The stream was initialised from another blob's model, or its frames are cached in another arena
+// (the one of its first encoded frame).
+#define CTADEPTH_ERR_STREAM_MISMATCH 23
 
 #ifdef __cplusplus
 extern "C" {
@@ -292,6 +319,105 @@ CtadepthStatus ctadepth_run(const struct CtadepthModel *model,
 // The static name of `code` (`"CTADEPTH_ERR_ARENA_TOO_SMALL"`), or `"CTADEPTH_ERR_UNKNOWN"` for a
 // value that is not a status. Never NULL; the string lives as long as the program.
 const char *ctadepth_error_name(CtadepthStatus code);
+
+// Writes the bytes of the stream cache ring inside the arena (`ctadepth_model_arena` includes
+// them): 0 for a blob without a stream plan, which runs only in full.
+//
+// # Safety
+// `model` as for `ctadepth_run`; `bytes` writable or NULL.
+CtadepthStatus ctadepth_model_cache_bytes(const struct CtadepthModel *model,
+                                          size_t *bytes);
+
+// Starts a camera stream of `model` in `stream` (no frame encoded; the next frame gets sequence
+// number 0). Calling it again on the same storage starts over. On failure `stream` holds no
+// stream afterwards. `CTADEPTH_ERR_NO_STREAM_PLAN` for a blob without a stream plan.
+//
+// # Safety
+// `model` as for `ctadepth_run`; `stream` writable for a `CtadepthStream` or NULL.
+CtadepthStatus ctadepth_stream_init(const struct CtadepthModel *model,
+                                    struct CtadepthStream *stream);
+
+// Writes whether a reference frame is ready (`*ready` 1 or 0) and, if so, the newest one whose
+// frames at every offset have been encoded (the newest frame minus the lag; 0 when not ready):
+// the reference to pass to `ctadepth_stream_run_reference` after each encode.
+//
+// # Safety
+// `stream` a `CtadepthStream` (initialised, or with any other contents: reported) or NULL;
+// `ready` and `reference` writable or NULL.
+CtadepthStatus ctadepth_stream_ready_reference(const struct CtadepthStream *stream,
+                                               uint8_t *ready,
+                                               uint64_t *reference);
+
+// Writes the frames the reference lags the newest encoded frame (the model's largest positive
+// frame offset): the depth of frame `t - lag` is ready once frame `t` is encoded.
+//
+// # Safety
+// As `ctadepth_stream_ready_reference`; `lag` writable or NULL.
+CtadepthStatus ctadepth_stream_lag(const struct CtadepthStream *stream,
+                                   uint64_t *lag);
+
+// Writes the sequence number the next encoded frame gets (the number of frames encoded so far).
+//
+// # Safety
+// As `ctadepth_stream_ready_reference`; `frame` writable or NULL.
+CtadepthStatus ctadepth_stream_next_frame(const struct CtadepthStream *stream,
+                                          uint64_t *frame);
+
+// Runs the per-frame part (the encoder) on the next camera frame, `rgb_len` bytes of u8 RGB
+// `height · width · 3` (HWC) at the network size, and stores it in the arena's cache ring as the
+// stream's next frame; writes its sequence number into `sequence` (may be NULL). Call it for
+// every camera frame, also for those whose reference you skip. The arena is `ctadepth_model_arena`
+// bytes, aligned as it says, and the same on every call of the stream (its first encoded frame
+// fixes it; another is `CTADEPTH_ERR_STREAM_MISMATCH`). `kernels`, `workers` and `message` as for
+// `ctadepth_run`.
+//
+// A frame refused before the encoder runs (sizes, pointers, alignment) is not counted. On
+// `CTADEPTH_ERR_WORKERS` from a `run` that broke the contract the frame is counted (its number is
+// still written) but not cached: references that need it return `CTADEPTH_ERR_NOT_CACHED`.
+//
+// # Safety
+// `model` as for `ctadepth_run`; `stream` a `CtadepthStream` readable and writable (initialised,
+// or with any other contents: reported); `arena` writable for `arena_len` bytes; `rgb` readable
+// for `rgb_len` bytes; `workers` as for `ctadepth_run`; `sequence` writable or NULL; `message`
+// writable for `message_len` bytes or NULL. NULL pointers, wrong lengths, misalignment and
+// overlapping buffers are error codes, never undefined behaviour.
+CtadepthStatus ctadepth_stream_encode(const struct CtadepthModel *model,
+                                      struct CtadepthStream *stream,
+                                      uint8_t *arena,
+                                      size_t arena_len,
+                                      const uint8_t *rgb,
+                                      size_t rgb_len,
+                                      CtadepthKernels kernels,
+                                      const struct CtadepthWorkers *workers,
+                                      uint64_t *sequence,
+                                      char *message,
+                                      size_t message_len);
+
+// Runs the per-reference part for camera frame `reference` (a sequence number; usually the one
+// `ctadepth_stream_ready_reference` gives) from the cache: exactly the outputs `ctadepth_run`
+// writes for the camera frames `reference + offset`. `CTADEPTH_ERR_NOT_CACHED` when one of those
+// frames is not cached (not encoded yet, overwritten by a newer frame, or its encode failed):
+// skip the reference. The arena must be the stream's (see `ctadepth_stream_encode`); its cache
+// ring is only read, so a failed run leaves the stream as it was. Intrinsics, outputs, kernels,
+// workers and message as for `ctadepth_run`; on failure the outputs are undefined and
+// `pose_count` is 0.
+//
+// # Safety
+// `model` as for `ctadepth_run`; `stream` a readable `CtadepthStream` (initialised, or with any
+// other contents: reported); `arena` writable for `arena_len` bytes; `intrinsics`, `output`,
+// `workers` and `message` as for `ctadepth_run`. NULL pointers, wrong lengths, misalignment and
+// overlapping buffers are error codes, never undefined behaviour.
+CtadepthStatus ctadepth_stream_run_reference(const struct CtadepthModel *model,
+                                             const struct CtadepthStream *stream,
+                                             uint8_t *arena,
+                                             size_t arena_len,
+                                             uint64_t reference,
+                                             const float *intrinsics,
+                                             struct CtadepthOutput *output,
+                                             CtadepthKernels kernels,
+                                             const struct CtadepthWorkers *workers,
+                                             char *message,
+                                             size_t message_len);
 
 // Defined by the firmware: called once on a Rust panic; should not return.
 extern void ctadepth_on_panic(void);

@@ -21,9 +21,10 @@ pub const CTADEPTH_ERR_BLOB_MISALIGNED: CtadepthStatus = 2;
 pub const CTADEPTH_ERR_BAD_BLOB: CtadepthStatus = 3;
 /// The blob's format version, rounding mode or flags are ones this runtime does not read.
 pub const CTADEPTH_ERR_UNSUPPORTED_VERSION: CtadepthStatus = 4;
-/// The `CtadepthModel` storage is not aligned to 16 bytes.
+/// The `CtadepthModel` or `CtadepthStream` storage is not aligned to 16 bytes.
 pub const CTADEPTH_ERR_STORAGE_MISALIGNED: CtadepthStatus = 5;
-/// The `CtadepthModel` storage does not hold a model (never parsed, or the parse failed).
+/// The `CtadepthModel` storage does not hold a model (never parsed, or the parse failed), or the
+/// `CtadepthStream` storage no stream (never initialised, or the initialisation failed).
 pub const CTADEPTH_ERR_NOT_PARSED: CtadepthStatus = 6;
 /// A caller buffer of a query is too small (the needed count is still written).
 pub const CTADEPTH_ERR_BUFFER_TOO_SMALL: CtadepthStatus = 7;
@@ -55,10 +56,23 @@ pub const CTADEPTH_ERR_KERNEL_UNAVAILABLE: CtadepthStatus = 18;
 pub const CTADEPTH_ERR_KERNEL: CtadepthStatus = 19;
 /// A Rust panic was caught at the API boundary (a bug in the library: please report it).
 pub const CTADEPTH_ERR_PANIC: CtadepthStatus = 20;
+/// The blob has no stream plan (format 2, or an older converter): it runs only in full
+/// (`ctadepth_run`); convert the model again to stream it.
+pub const CTADEPTH_ERR_NO_STREAM_PLAN: CtadepthStatus = 21;
+/// A camera frame the reference needs (the reference plus one of the model's frame offsets) is not
+/// in the stream's cache: not encoded yet, already overwritten by a newer frame, or its encode
+/// failed. Skip this reference; later ones are unaffected.
+pub const CTADEPTH_ERR_NOT_CACHED: CtadepthStatus = 22;
+/// The stream was initialised from another blob's model, or its frames are cached in another arena
+/// (the one of its first encoded frame).
+pub const CTADEPTH_ERR_STREAM_MISMATCH: CtadepthStatus = 23;
+
+/// The highest status code.
+const LAST: CtadepthStatus = CTADEPTH_ERR_STREAM_MISMATCH;
 
 /// Every status's name, in code order (`NAMES[code]` is the name of `code`): byte strings with
 /// their NUL, as cbindgen 0.24 cannot parse `c"..."` literals.
-const NAMES: [&[u8]; 21] = [
+const NAMES: [&[u8]; LAST as usize + 1] = [
     b"CTADEPTH_OK\0",
     b"CTADEPTH_ERR_NULL_POINTER\0",
     b"CTADEPTH_ERR_BLOB_MISALIGNED\0",
@@ -80,13 +94,15 @@ const NAMES: [&[u8]; 21] = [
     b"CTADEPTH_ERR_KERNEL_UNAVAILABLE\0",
     b"CTADEPTH_ERR_KERNEL\0",
     b"CTADEPTH_ERR_PANIC\0",
+    b"CTADEPTH_ERR_NO_STREAM_PLAN\0",
+    b"CTADEPTH_ERR_NOT_CACHED\0",
+    b"CTADEPTH_ERR_STREAM_MISMATCH\0",
 ];
 
 /// The name of a value that is no status (a byte string, as `NAMES`).
 const UNKNOWN: &[u8] = b"CTADEPTH_ERR_UNKNOWN\0";
 
 const _: () = {
-    assert!(NAMES.len() as i32 == CTADEPTH_ERR_PANIC + 1);
     assert!(UNKNOWN[UNKNOWN.len() - 1] == 0);
     let mut i = 0;
     while i < NAMES.len() {
@@ -132,10 +148,18 @@ pub(crate) enum WorkersFault {
 pub(crate) enum Failure {
     /// A NULL argument, by name.
     Null(&'static str),
-    /// The model storage is not 16-aligned.
-    StorageMisaligned,
+    /// The storage of a `CtadepthModel` or `CtadepthStream` (by type name) is not 16-aligned.
+    StorageMisaligned(&'static str),
     /// The model storage holds no parsed model.
     NotParsed,
+    /// The stream storage holds no stream.
+    NoStream,
+    /// The stream belongs to another blob (`"model"`) or caches its frames in another arena
+    /// (`"arena"`).
+    StreamMismatch(&'static str),
+    /// Camera frame `frame` took its sequence number, but its encode broke the workers contract,
+    /// so its cache slot holds no usable features.
+    BrokenFrame { frame: u64 },
     /// A query buffer holds `capacity` values, `needed` are needed.
     BufferTooSmall { needed: usize, capacity: usize },
     /// More frames than any model takes.
@@ -169,8 +193,10 @@ impl Failure {
     pub(crate) fn code(&self) -> CtadepthStatus {
         match self {
             Failure::Null(_) => CTADEPTH_ERR_NULL_POINTER,
-            Failure::StorageMisaligned => CTADEPTH_ERR_STORAGE_MISALIGNED,
-            Failure::NotParsed => CTADEPTH_ERR_NOT_PARSED,
+            Failure::StorageMisaligned(_) => CTADEPTH_ERR_STORAGE_MISALIGNED,
+            Failure::NotParsed | Failure::NoStream => CTADEPTH_ERR_NOT_PARSED,
+            Failure::StreamMismatch(_) => CTADEPTH_ERR_STREAM_MISMATCH,
+            Failure::BrokenFrame { .. } => CTADEPTH_ERR_NOT_CACHED,
             Failure::BufferTooSmall { .. } => CTADEPTH_ERR_BUFFER_TOO_SMALL,
             Failure::TooManyFrames { .. } => CTADEPTH_ERR_FRAMES,
             Failure::OutputMisaligned(_) => CTADEPTH_ERR_OUTPUT_MISALIGNED,
@@ -201,6 +227,8 @@ fn model_code(e: &Error) -> CtadepthStatus {
         Error::BadIntrinsics => CTADEPTH_ERR_BAD_INTRINSICS,
         Error::OutputSize { .. } => CTADEPTH_ERR_OUTPUT_SIZE,
         Error::Kernel { .. } => CTADEPTH_ERR_KERNEL,
+        Error::NoStreamPlan => CTADEPTH_ERR_NO_STREAM_PLAN,
+        Error::NotCached { .. } => CTADEPTH_ERR_NOT_CACHED,
         // Every other variant is the runtime refusing the blob itself (container or program
         // validation, or an item the program names), which the caller fixes by converting again.
         // A catch-all rather than a list, so that validation errors the runtime gains later map
@@ -213,11 +241,27 @@ impl fmt::Display for Failure {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
             Failure::Null(arg) => write!(f, "`{arg}` is NULL"),
-            Failure::StorageMisaligned => {
-                f.write_str("the CtadepthModel storage is not aligned to 16 bytes (declare it as a CtadepthModel)")
+            Failure::StorageMisaligned(ty) => {
+                write!(f, "the {ty} storage is not aligned to 16 bytes (declare it as a {ty})")
             }
             Failure::NotParsed => f.write_str(
                 "the CtadepthModel storage holds no model: call ctadepth_model_parse first and check its status",
+            ),
+            Failure::NoStream => f.write_str(
+                "the CtadepthStream storage holds no stream: call ctadepth_stream_init first and check its status",
+            ),
+            Failure::StreamMismatch("model") => f.write_str(
+                "the stream was initialised from another blob's model: pass that model, or call \
+                 ctadepth_stream_init for this one",
+            ),
+            Failure::StreamMismatch(_) => f.write_str(
+                "the stream's frames are cached in another arena (the one of its first encoded frame): pass \
+                 that arena on every call, or call ctadepth_stream_init to start over",
+            ),
+            Failure::BrokenFrame { frame } => write!(
+                f,
+                "camera frame {frame} of this reference is not in the stream's cache: its encode failed (the \
+                 workers broke their contract); later references that do not need it still run"
             ),
             Failure::BufferTooSmall { needed, capacity } => {
                 write!(f, "the buffer holds {capacity} values, {needed} are needed")
@@ -323,15 +367,18 @@ mod tests {
             (CTADEPTH_ERR_NULL_POINTER, "CTADEPTH_ERR_NULL_POINTER"),
             (CTADEPTH_ERR_ARENA_TOO_SMALL, "CTADEPTH_ERR_ARENA_TOO_SMALL"),
             (CTADEPTH_ERR_PANIC, "CTADEPTH_ERR_PANIC"),
+            (CTADEPTH_ERR_NO_STREAM_PLAN, "CTADEPTH_ERR_NO_STREAM_PLAN"),
+            (CTADEPTH_ERR_NOT_CACHED, "CTADEPTH_ERR_NOT_CACHED"),
+            (CTADEPTH_ERR_STREAM_MISMATCH, "CTADEPTH_ERR_STREAM_MISMATCH"),
         ];
         for (c, n) in codes {
             assert_eq!(name(c), n);
         }
         let mut seen = std::collections::HashSet::new();
-        for c in 0..=CTADEPTH_ERR_PANIC {
+        for c in 0..=LAST {
             assert!(seen.insert(name(c)), "code {c} shares its name");
         }
-        for c in [-1, CTADEPTH_ERR_PANIC + 1, i32::MIN, i32::MAX] {
+        for c in [-1, LAST + 1, i32::MIN, i32::MAX] {
             assert_eq!(name(c), "CTADEPTH_ERR_UNKNOWN");
         }
     }
@@ -371,6 +418,8 @@ mod tests {
             (Error::ArenaMisaligned, CTADEPTH_ERR_ARENA_MISALIGNED),
             (Error::TooManyWorkers { requested: 3, slots: 2 }, CTADEPTH_ERR_WORKERS),
             (Error::BadIntrinsics, CTADEPTH_ERR_BAD_INTRINSICS),
+            (Error::NoStreamPlan, CTADEPTH_ERR_NO_STREAM_PLAN),
+            (Error::NotCached { frame: -1 }, CTADEPTH_ERR_NOT_CACHED),
         ];
         for (e, code) in cases {
             assert_eq!(Failure::from(e).code(), code, "{e:?}");

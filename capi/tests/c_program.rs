@@ -1,8 +1,12 @@
-//! The C API from C: builds `tests/c/run_blob.c` with the system C compiler against the static
-//! library, runs it on the tiny exactness fixture and checks that
-//! - its single-core and 2-thread pthread runs write exactly the bytes `Engine::run_with` writes
-//!   through the Rust API (single core and the runtime's `ThreadPool`);
-//! - every error path it drives returns the status class it should, with the runtime's words.
+//! The C API from C: builds the C99 programs of `tests/c/` (with `tests/c/support.c`) with the
+//! system C compiler against the static library and checks that
+//! - `run_blob.c`, on the tiny exactness fixture: its single-core and 2-thread pthread runs write
+//!   exactly the bytes `Engine::run_with` writes through the Rust API (single core and the
+//!   runtime's `ThreadPool`);
+//! - `stream_blob.c`, on the camera-stream fixture: every reference of its streams (single core,
+//!   the pthread pool, and the pool skipping late references) writes exactly the bytes of the Rust
+//!   `Stream`, and its own FNV-1a hashes are those of the full runs in `hashes.txt`;
+//! - every error path they drive returns the status class it should, with the runtime's words.
 //!
 //! The static library: cargo builds this package's `staticlib` beside the rlib this test links
 //! (both are crate types of the one lib target), but only `cargo build` puts it at the stable path
@@ -18,7 +22,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use ctadepth_runtime::workers::{SingleCore, ThreadPool};
-use support::{Fixture, Result};
+use support::{Camera, Fixture, Result};
 
 /// `target/<profile>` of this test binary (`target/<profile>/deps/c_program-<hash>`).
 fn profile_dir() -> PathBuf {
@@ -51,16 +55,17 @@ fn static_library() -> PathBuf {
     lib
 }
 
-/// Compiles `tests/c/run_blob.c` (C99, warnings as errors) into `out`.
-fn compile(out: &Path) -> PathBuf {
+/// Compiles `tests/c/<program>.c` with `tests/c/support.c` (C99, warnings as errors) into `out`.
+fn compile(out: &Path, program: &str) -> PathBuf {
     let lib = static_library();
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let exe = out.join("run_blob");
+    let exe = out.join(program);
     let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
     let output = Command::new(&cc)
         .args(["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-I"])
         .arg(manifest.join("include"))
-        .arg(manifest.join("tests/c/run_blob.c"))
+        .arg(manifest.join(format!("tests/c/{program}.c")))
+        .arg(manifest.join("tests/c/support.c"))
         .arg(&lib)
         .args(["-lpthread", "-ldl", "-lm", "-o"])
         .arg(&exe)
@@ -104,7 +109,7 @@ fn c_program_matches_the_rust_api_and_reports_every_error_path() {
     let f = Fixture::load();
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("capi-c-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let exe = compile(&dir);
+    let exe = compile(&dir, "run_blob");
 
     let blob = dir.join("tiny.ctd");
     std::fs::write(&blob, f.blob()).unwrap();
@@ -146,8 +151,28 @@ fn c_program_matches_the_rust_api_and_reports_every_error_path() {
     }
 
     // Error paths: the status of each, and words of the message where the runtime gives one.
-    let got = checks(&stdout);
-    let expect: &[(&str, &str, &str)] = &[
+    expect_checks(&stdout, expected_run_checks());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Every check line of `stdout` has the status and message words of `expect`, and there is no
+/// other.
+fn expect_checks(stdout: &str, expect: &[(&str, &str, &str)]) {
+    let got = checks(stdout);
+    for &(name, status, words) in expect {
+        let (s, m) = got.get(name).unwrap_or_else(|| panic!("no check {name} in:\n{stdout}"));
+        assert_eq!(s, status, "check {name}: {m}");
+        assert!(
+            m.contains(words),
+            "check {name}: message {m:?} should contain {words:?}"
+        );
+    }
+    assert_eq!(got.len(), expect.len(), "unexpected checks in:\n{stdout}");
+}
+
+/// The check lines of `run_blob.c`.
+fn expected_run_checks() -> &'static [(&'static str, &'static str, &'static str)] {
+    &[
         ("parse_null_blob", "CTADEPTH_ERR_NULL_POINTER", "`blob` is NULL"),
         ("parse_null_model", "CTADEPTH_ERR_NULL_POINTER", "`model` is NULL"),
         ("parse_truncated", "CTADEPTH_ERR_BAD_BLOB", "truncated"),
@@ -191,15 +216,137 @@ fn c_program_matches_the_rust_api_and_reports_every_error_path() {
         ("workers_bad_index", "CTADEPTH_ERR_WORKERS", "contract"),
         ("workers_repeat", "CTADEPTH_ERR_WORKERS", "contract"),
         ("failed_run_pose_count", "CTADEPTH_OK", "0"),
-    ];
-    for &(name, status, words) in expect {
-        let (s, m) = got.get(name).unwrap_or_else(|| panic!("no check {name} in:\n{stdout}"));
-        assert_eq!(s, status, "check {name}: {m}");
-        assert!(
-            m.contains(words),
-            "check {name}: message {m:?} should contain {words:?}"
-        );
+    ]
+}
+
+/// The `stream MODE reference R ...` lines of `stdout`, by mode, as `hashes.txt` lines.
+fn stream_hashes(stdout: &str) -> HashMap<String, Vec<String>> {
+    let mut by_mode: HashMap<String, Vec<String>> = HashMap::new();
+    for l in stdout.lines().filter_map(|l| l.strip_prefix("stream ")) {
+        if let Some((mode, rest)) = l.split_once(' ') {
+            if rest.starts_with("reference ") {
+                by_mode.entry(mode.to_string()).or_default().push(rest.to_string());
+            }
+        }
     }
-    assert_eq!(got.len(), expect.len(), "unexpected checks in:\n{stdout}");
+    by_mode
+}
+
+#[test]
+fn c_stream_matches_the_rust_stream_and_the_full_run_hashes_and_reports_every_error_path() {
+    let f = Fixture::load();
+    let cam = Camera::load(f.size);
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("capi-stream-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let exe = compile(&dir, "stream_blob");
+
+    let blob = dir.join("tiny.ctd");
+    std::fs::write(&blob, f.blob()).unwrap();
+    // A format-2 blob (the fuzz seed): it runs in full but has no stream plan.
+    let no_plan = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus/run/micro.ctd");
+    let output = Command::new(&exe)
+        .arg(&blob)
+        .arg(&no_plan)
+        .arg(&cam.intrinsics_text)
+        .arg(&cam.frames_path)
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    assert!(
+        output.status.success(),
+        "stream_blob failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+
+    // The Rust stream on one core and on the runtime's pool: the same bytes, and the full runs'
+    // hashes.
+    let single = support::rust_stream(&f, &cam, &SingleCore);
+    let pool = ThreadPool::new(2).unwrap();
+    assert!(
+        support::rust_stream(&f, &cam, &pool) == single,
+        "the Rust stream differs between worker counts"
+    );
+    let lines: Vec<String> = single.iter().map(|(r, res)| support::hash_line(*r, res)).collect();
+    assert_eq!(
+        lines, cam.hashes,
+        "the Rust stream differs from the full runs of hashes.txt"
+    );
+    assert_eq!(single.len(), 3, "references 2 to 4 of six frames");
+
+    let c_hashes = stream_hashes(&stdout);
+    for (mode, late) in [("single", false), ("threads", false), ("late", true)] {
+        // "late" skips the odd references (their deadline passed) and runs the others.
+        let expected: Vec<&(u64, Result)> = single.iter().filter(|(r, _)| !late || r % 2 == 0).collect();
+        let expected_hashes: Vec<String> = expected.iter().map(|(r, res)| support::hash_line(*r, res)).collect();
+        assert_eq!(
+            c_hashes.get(mode),
+            Some(&expected_hashes),
+            "{mode}: the C program's own hashes differ from hashes.txt"
+        );
+        for (r, rust) in expected {
+            let c = c_result(&dir, &format!("{mode}.{r}"));
+            assert!(c == *rust, "{mode}: reference {r} differs from the Rust stream");
+        }
+        if late {
+            assert!(stdout.contains("skip late reference 3"), "{stdout}");
+            assert!(
+                !dir.join("late.3.depth.f32").exists(),
+                "a skipped reference wrote outputs"
+            );
+        }
+    }
+
+    let model = ctadepth_runtime::model::Model::parse(f.blob()).unwrap();
+    let cache = model.stream_plan().unwrap().cache_bytes();
+    assert!(cache > 0 && cache < model.arena_bytes());
+    let cache = cache.to_string();
+    let expect: Vec<(&str, &str, &str)> = vec![
+        ("cache_bytes", "CTADEPTH_OK", cache.as_str()),
+        ("cache_bytes_no_plan", "CTADEPTH_OK", "0"),
+        ("init_no_plan", "CTADEPTH_ERR_NO_STREAM_PLAN", ""),
+        ("init_null_model", "CTADEPTH_ERR_NULL_POINTER", ""),
+        ("init_unparsed", "CTADEPTH_ERR_NOT_PARSED", ""),
+        ("init_null_stream", "CTADEPTH_ERR_NULL_POINTER", ""),
+        ("init_misaligned", "CTADEPTH_ERR_STORAGE_MISALIGNED", ""),
+        ("ready_after_failed_init", "CTADEPTH_ERR_NOT_PARSED", ""),
+        ("encode_uninit", "CTADEPTH_ERR_NOT_PARSED", "ctadepth_stream_init"),
+        ("ready_uninit", "CTADEPTH_ERR_NOT_PARSED", ""),
+        ("ready_empty", "CTADEPTH_OK", "0"),
+        ("ready_null_out", "CTADEPTH_ERR_NULL_POINTER", ""),
+        ("lag", "CTADEPTH_OK", "1"),
+        ("encode_null_rgb", "CTADEPTH_ERR_NULL_POINTER", "`rgb` is NULL"),
+        ("encode_null_stream", "CTADEPTH_ERR_NULL_POINTER", "`stream` is NULL"),
+        ("encode_frame_size", "CTADEPTH_ERR_FRAME_SIZE", "H x W x 3"),
+        ("encode_arena_small", "CTADEPTH_ERR_ARENA_TOO_SMALL", "the blob needs"),
+        ("encode_overlap_rgb_arena", "CTADEPTH_ERR_OVERLAP", "`rgb`"),
+        (
+            "encode_overlap_stream_arena",
+            "CTADEPTH_ERR_OVERLAP",
+            "`stream` and `arena`",
+        ),
+        ("encode_other_model", "CTADEPTH_ERR_STREAM_MISMATCH", "another blob"),
+        ("refused_frames_not_counted", "CTADEPTH_OK", "0"),
+        ("ready_before_lag", "CTADEPTH_OK", "0"),
+        ("run_not_yet_encoded", "CTADEPTH_ERR_NOT_CACHED", "camera frame 3 "),
+        ("run_before_first_frame", "CTADEPTH_ERR_NOT_CACHED", "camera frame -"),
+        ("encode_other_arena", "CTADEPTH_ERR_STREAM_MISMATCH", "another arena"),
+        ("run_other_arena", "CTADEPTH_ERR_STREAM_MISMATCH", "another arena"),
+        ("encode_workers_broken", "CTADEPTH_ERR_WORKERS", "contract"),
+        ("broken_frame_sequence", "CTADEPTH_OK", "3"),
+        ("ready_after_broken", "CTADEPTH_OK", "2"),
+        ("run_needs_broken_frame", "CTADEPTH_ERR_NOT_CACHED", "camera frame 3 "),
+        ("run_after_broken", "CTADEPTH_OK", ""),
+        ("run_null_output", "CTADEPTH_ERR_NULL_POINTER", "`output.depth` is NULL"),
+        ("run_bad_intrinsics", "CTADEPTH_ERR_BAD_INTRINSICS", "focal length"),
+        ("run_arena_small", "CTADEPTH_ERR_ARENA_TOO_SMALL", "the blob needs"),
+        ("run_uninit", "CTADEPTH_ERR_NOT_PARSED", "ctadepth_stream_init"),
+        ("run_workers_broken", "CTADEPTH_ERR_WORKERS", "contract"),
+        ("failed_run_pose_count", "CTADEPTH_OK", "0"),
+        ("run_after_failed_run", "CTADEPTH_OK", ""),
+        ("run_evicted", "CTADEPTH_ERR_NOT_CACHED", "not in the stream's cache"),
+        ("late_reference_evicted", "CTADEPTH_ERR_NOT_CACHED", "camera frame 1 "),
+    ];
+    expect_checks(&stdout, &expect);
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -11,217 +11,19 @@
  *   check NAME STATUS_NAME MESSAGE
  *
  * The expectations live in the Rust test that runs this program (capi/tests/c_program.rs). Exits
- * non-zero if a successful run fails or the header does not match the library.
+ * non-zero if a successful run fails or the header does not match the library. Built with
+ * support.c (buffers, file I/O, the pthread pool, contract-breaking workers).
  */
 #define _POSIX_C_SOURCE 200809L
 
 #include <math.h>
-#include <pthread.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "ctadepth.h"
-
-/* A heap buffer whose data pointer is aligned (C99 has no aligned_alloc). */
-typedef struct {
-    void *raw;
-    uint8_t *data;
-    size_t len;
-} Buffer;
-
-static int buffer_alloc(Buffer *b, size_t len, size_t align) {
-    b->raw = malloc(len + align);
-    if (b->raw == NULL) {
-        return 0;
-    }
-    b->data = (uint8_t *)b->raw + (align - (uintptr_t)b->raw % align) % align;
-    b->len = len;
-    return 1;
-}
-
-static int read_file(const char *path, Buffer *b, size_t align) {
-    FILE *f = fopen(path, "rb");
-    long n;
-    if (f == NULL || fseek(f, 0, SEEK_END) != 0 || (n = ftell(f)) < 0 || fseek(f, 0, SEEK_SET) != 0) {
-        fprintf(stderr, "cannot read %s\n", path);
-        return 0;
-    }
-    if (!buffer_alloc(b, (size_t)n, align) || fread(b->data, 1, (size_t)n, f) != (size_t)n) {
-        fprintf(stderr, "cannot read %s\n", path);
-        fclose(f);
-        return 0;
-    }
-    fclose(f);
-    return 1;
-}
-
-/* Writes `n` 32-bit values little-endian whatever the host's byte order. */
-static int write_le32(const char *dir, const char *name, const void *values, size_t n) {
-    char path[4096];
-    FILE *f;
-    size_t i;
-    snprintf(path, sizeof path, "%s/%s", dir, name);
-    f = fopen(path, "wb");
-    if (f == NULL) {
-        fprintf(stderr, "cannot write %s\n", path);
-        return 0;
-    }
-    for (i = 0; i < n; i++) {
-        uint32_t v;
-        unsigned char le[4];
-        memcpy(&v, (const unsigned char *)values + 4 * i, 4);
-        le[0] = (unsigned char)v;
-        le[1] = (unsigned char)(v >> 8);
-        le[2] = (unsigned char)(v >> 16);
-        le[3] = (unsigned char)(v >> 24);
-        fwrite(le, 1, 4, f);
-    }
-    return fclose(f) == 0;
-}
-
-/* ---- A persistent pthread pool as CtadepthWorkers: the caller's thread is worker 0, helper
- * thread i is worker i. Parts are claimed under the mutex, so one worker index only ever runs on
- * its own thread and never twice at once. */
-
-#define POOL_MAX 8
-
-typedef struct Pool Pool;
-
-typedef struct {
-    Pool *pool;
-    size_t worker;
-} Helper;
-
-struct Pool {
-    pthread_mutex_t lock;
-    pthread_cond_t wake; /* helpers: a new job or shutdown */
-    pthread_cond_t idle; /* the caller: every part done */
-    CtadepthTask task;
-    void *task_ctx;
-    size_t parts, next, done;
-    unsigned long generation;
-    int shutdown;
-    size_t helpers;
-    pthread_t thread[POOL_MAX];
-    Helper helper[POOL_MAX];
-};
-
-/* Runs parts until none is left; called and returns with the lock held. */
-static void pool_parts(Pool *p, size_t worker) {
-    while (p->next < p->parts) {
-        size_t part = p->next++;
-        CtadepthTask task = p->task;
-        void *task_ctx = p->task_ctx;
-        pthread_mutex_unlock(&p->lock);
-        task(task_ctx, part, worker);
-        pthread_mutex_lock(&p->lock);
-        if (++p->done == p->parts) {
-            pthread_cond_broadcast(&p->idle);
-        }
-    }
-}
-
-static void *pool_helper(void *arg) {
-    Helper *h = arg;
-    Pool *p = h->pool;
-    unsigned long seen = 0;
-    pthread_mutex_lock(&p->lock);
-    for (;;) {
-        while (!p->shutdown && p->generation == seen) {
-            pthread_cond_wait(&p->wake, &p->lock);
-        }
-        if (p->shutdown) {
-            break;
-        }
-        seen = p->generation;
-        pool_parts(p, h->worker);
-    }
-    pthread_mutex_unlock(&p->lock);
-    return NULL;
-}
-
-/* CtadepthWorkers.run */
-static void pool_run(void *ctx, size_t parts, CtadepthTask task, void *task_ctx) {
-    Pool *p = ctx;
-    pthread_mutex_lock(&p->lock);
-    p->task = task;
-    p->task_ctx = task_ctx;
-    p->parts = parts;
-    p->next = 0;
-    p->done = 0;
-    p->generation++;
-    pthread_cond_broadcast(&p->wake);
-    pool_parts(p, 0);
-    while (p->done < p->parts) {
-        pthread_cond_wait(&p->idle, &p->lock);
-    }
-    pthread_mutex_unlock(&p->lock);
-}
-
-static int pool_start(Pool *p, size_t workers) {
-    size_t i;
-    memset(p, 0, sizeof *p);
-    if (workers < 1 || workers > POOL_MAX + 1) {
-        return 0;
-    }
-    pthread_mutex_init(&p->lock, NULL);
-    pthread_cond_init(&p->wake, NULL);
-    pthread_cond_init(&p->idle, NULL);
-    for (i = 0; i + 1 < workers; i++) {
-        p->helper[i].pool = p;
-        p->helper[i].worker = i + 1;
-        if (pthread_create(&p->thread[i], NULL, pool_helper, &p->helper[i]) != 0) {
-            return 0;
-        }
-        p->helpers++;
-    }
-    return 1;
-}
-
-static void pool_stop(Pool *p) {
-    size_t i;
-    pthread_mutex_lock(&p->lock);
-    p->shutdown = 1;
-    pthread_cond_broadcast(&p->wake);
-    pthread_mutex_unlock(&p->lock);
-    for (i = 0; i < p->helpers; i++) {
-        pthread_join(p->thread[i], NULL);
-    }
-    pthread_cond_destroy(&p->idle);
-    pthread_cond_destroy(&p->wake);
-    pthread_mutex_destroy(&p->lock);
-}
-
-/* ---- Workers that break the contract, for the error paths. */
-
-/* Returns without running any part. */
-static void run_nothing(void *ctx, size_t parts, CtadepthTask task, void *task_ctx) {
-    (void)ctx;
-    (void)parts;
-    (void)task;
-    (void)task_ctx;
-}
-
-/* Runs every part, all as a worker index past the count. */
-static void run_bad_worker(void *ctx, size_t parts, CtadepthTask task, void *task_ctx) {
-    size_t part;
-    (void)ctx;
-    for (part = 0; part < parts; part++) {
-        task(task_ctx, part, 7);
-    }
-}
-
-/* Runs part 0 twice and never the last part. */
-static void run_repeat(void *ctx, size_t parts, CtadepthTask task, void *task_ctx) {
-    size_t part;
-    (void)ctx;
-    task(task_ctx, 0, 0);
-    for (part = 0; part + 1 < parts; part++) {
-        task(task_ctx, part, 0);
-    }
-}
+#include "support.h"
 
 /* ---- The run. */
 
@@ -244,10 +46,6 @@ static CtadepthStatus run(const Run *r, char *message, size_t message_len) {
     return s;
 }
 
-static void check(const char *name, CtadepthStatus status, const char *message) {
-    printf("check %s %s %s\n", name, ctadepth_error_name(status), message);
-}
-
 /* Runs `r` (a copy, changed by the caller) and prints the check line. */
 static void check_run(const char *name, const Run *r) {
     char message[512];
@@ -259,20 +57,6 @@ static void check_parse(const char *name, const uint8_t *blob, size_t len, Ctade
     char message[512];
     CtadepthStatus s = ctadepth_model_parse(blob, len, model, message, sizeof message);
     check(name, s, message);
-}
-
-static int write_outputs(const char *dir, const char *tag, const CtadepthOutput *o) {
-    char name[256];
-    int ok = 1;
-    snprintf(name, sizeof name, "%s.inverse_depth.f32", tag);
-    ok &= write_le32(dir, name, o->inverse_depth, o->inverse_depth_len);
-    snprintf(name, sizeof name, "%s.depth.f32", tag);
-    ok &= write_le32(dir, name, o->depth, o->depth_len);
-    snprintf(name, sizeof name, "%s.poses.f32", tag);
-    ok &= write_le32(dir, name, o->poses, 6 * o->pose_count);
-    snprintf(name, sizeof name, "%s.pose_offsets.i32", tag);
-    ok &= write_le32(dir, name, o->pose_offsets, o->pose_count);
-    return ok;
 }
 
 /* The error paths of the model queries and of parsing (the blob is restored afterwards). */

@@ -1,6 +1,7 @@
 //! The tiny exactness fixture (`tests/fixtures/exact/tiny.ctd` with the `tiny` frames and
 //! intrinsics), loaded as `runtime/tests/support/fixture.rs` does, and the Rust API's run of it:
-//! the reference every C-API run is compared with.
+//! the reference every C-API run is compared with; the camera-stream fixture
+//! (`tests/fixtures/stream/`) and the Rust `Stream`'s run of it, for the streaming calls.
 #![allow(dead_code)]
 
 use std::path::PathBuf;
@@ -8,6 +9,7 @@ use std::path::PathBuf;
 use ctadepth_runtime::engine::{Engine, Output, RunOptions};
 use ctadepth_runtime::kernels::path::{KernelChoice, Kernels};
 use ctadepth_runtime::model::Model;
+use ctadepth_runtime::stream::Stream;
 use ctadepth_runtime::workers::Workers;
 
 /// The repository's `tests/fixtures/`.
@@ -110,32 +112,142 @@ pub fn le_f32(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-/// Runs the fixture through the Rust API (`Engine::run_with`) on the auto kernel path.
-pub fn rust_run(f: &Fixture, workers: &dyn Workers) -> Result {
-    let model = Model::parse(f.blob()).unwrap();
-    let mut arena = vec![0u128; model.arena_bytes().div_ceil(16)];
+/// An arena of `model` (u128 storage: 16-aligned, which every converted blob asks for at most).
+pub fn arena_for(model: &Model<'_>) -> Vec<u128> {
     assert!(
         model.arena_align() <= 16,
         "the blob wants a {}-aligned arena",
         model.arena_align()
     );
-    // SAFETY: u128 storage viewed as bytes.
-    let arena = unsafe { std::slice::from_raw_parts_mut(arena.as_mut_ptr().cast::<u8>(), arena.len() * 16) };
-    let (h, w) = f.size;
-    let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
-    let mut out = Output::new(&mut inv, &mut depth);
-    let options = RunOptions {
-        kernels: Kernels::select(KernelChoice::Auto).unwrap(),
-        workers,
-    };
-    Engine::run_with(&model, arena, &f.frame_refs(), f.intrinsics, &mut out, &options).unwrap();
+    vec![0u128; model.arena_bytes().div_ceil(16)]
+}
+
+/// u128 storage viewed as bytes.
+pub fn bytes_mut(storage: &mut [u128]) -> &mut [u8] {
+    // SAFETY: initialised u128s viewed as bytes, exclusively borrowed, same length in bytes.
+    unsafe { std::slice::from_raw_parts_mut(storage.as_mut_ptr().cast::<u8>(), storage.len() * 16) }
+}
+
+/// What a run wrote, as little-endian bytes.
+pub fn result_of(out: &Output<'_>) -> Result {
     let n = out.pose_count;
     let poses: Vec<f32> = out.poses[..n].iter().flatten().copied().collect();
     let offsets: Vec<u8> = out.pose_offsets[..n].iter().flat_map(|o| o.to_le_bytes()).collect();
     Result {
-        inverse_depth: le_f32(&inv),
-        depth: le_f32(&depth),
+        inverse_depth: le_f32(out.inverse_depth),
+        depth: le_f32(out.depth),
         poses: le_f32(&poses),
         pose_offsets: offsets,
     }
+}
+
+fn options(workers: &dyn Workers) -> RunOptions<'_> {
+    RunOptions {
+        kernels: Kernels::select(KernelChoice::Auto).unwrap(),
+        workers,
+    }
+}
+
+/// Runs the fixture through the Rust API (`Engine::run_with`) on the auto kernel path.
+pub fn rust_run(f: &Fixture, workers: &dyn Workers) -> Result {
+    let model = Model::parse(f.blob()).unwrap();
+    let mut arena = arena_for(&model);
+    let (h, w) = f.size;
+    let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
+    let mut out = Output::new(&mut inv, &mut depth);
+    Engine::run_with(
+        &model,
+        bytes_mut(&mut arena),
+        &f.frame_refs(),
+        f.intrinsics,
+        &mut out,
+        &options(workers),
+    )
+    .unwrap();
+    result_of(&out)
+}
+
+/// The camera-stream fixture: camera frames (u8 RGB HWC at the network size), their intrinsics
+/// and, per reference frame, the FNV-1a 64 hashes of a full host run.
+pub struct Camera {
+    /// The frames of `frames.u8`, in camera order.
+    pub frames: Vec<Vec<u8>>,
+    /// The path of `frames.u8`.
+    pub frames_path: PathBuf,
+    /// `intrinsics.txt` as written (`fx,fy,cx,cy`).
+    pub intrinsics_text: String,
+    /// Its values, parsed with `f32::from_str`.
+    pub intrinsics: [f32; 4],
+    /// The `reference R inverse_depth HEX depth HEX poses HEX` lines of `hashes.txt`.
+    pub hashes: Vec<String>,
+}
+
+impl Camera {
+    /// Reads the fixture for a network input of `size` (height, width).
+    pub fn load(size: (usize, usize)) -> Self {
+        let dir = fixtures().join("stream");
+        let frames_path = dir.join("frames.u8");
+        let raw = std::fs::read(&frames_path).unwrap();
+        let frame_len = size.0 * size.1 * 3;
+        assert_eq!(raw.len() % frame_len, 0, "frames.u8 is not whole frames");
+        let intrinsics_text = std::fs::read_to_string(dir.join("intrinsics.txt"))
+            .unwrap()
+            .trim()
+            .to_string();
+        let k: Vec<f32> = intrinsics_text.split(',').map(|v| v.parse().unwrap()).collect();
+        let hashes = std::fs::read_to_string(dir.join("hashes.txt"))
+            .unwrap()
+            .lines()
+            .filter(|l| l.starts_with("reference "))
+            .map(str::to_string)
+            .collect();
+        Self {
+            frames: raw.chunks_exact(frame_len).map(<[u8]>::to_vec).collect(),
+            frames_path,
+            intrinsics_text,
+            intrinsics: [k[0], k[1], k[2], k[3]],
+            hashes,
+        }
+    }
+}
+
+/// FNV-1a 64 of bytes (`hashes.txt` hashes the little-endian bytes of the f32 bits).
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// The `hashes.txt` line of reference `r`'s result.
+pub fn hash_line(r: u64, res: &Result) -> String {
+    format!(
+        "reference {r} inverse_depth {:016x} depth {:016x} poses {:016x}",
+        fnv1a(&res.inverse_depth),
+        fnv1a(&res.depth),
+        fnv1a(&res.poses)
+    )
+}
+
+/// Streams the camera through the Rust `Stream` on the auto kernel path, running every reference
+/// as soon as it is ready: `(reference, result)` in order.
+pub fn rust_stream(f: &Fixture, cam: &Camera, workers: &dyn Workers) -> Vec<(u64, Result)> {
+    let model = Model::parse(f.blob()).unwrap();
+    let mut storage = arena_for(&model);
+    let arena = bytes_mut(&mut storage);
+    let options = options(workers);
+    let mut stream = Stream::new(&model).unwrap();
+    let (h, w) = f.size;
+    let mut results = Vec::new();
+    for frame in &cam.frames {
+        stream.encode_frame(&model, arena, frame, &options).unwrap();
+        if let Some(r) = stream.ready_reference() {
+            let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
+            let mut out = Output::new(&mut inv, &mut depth);
+            stream
+                .run_reference(&model, arena, r, cam.intrinsics, &mut out, &options)
+                .unwrap();
+            results.push((r, result_of(&out)));
+        }
+    }
+    results
 }
