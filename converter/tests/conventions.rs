@@ -410,6 +410,28 @@ fn softmax_subtracts_the_row_max() {
 }
 
 #[test]
+fn softmax_never_leaves_subnormal_probabilities() {
+    // Gaps below the row maximum from 0 to -200 nats: exp of -87.3 .. -103.9 is subnormal in f32
+    // (slow on many CPUs); entries beyond SOFTMAX_FLUSH (-69) become exactly 0, the rest keep
+    // their exact value.
+    let gaps: Vec<f32> = (0..=400).map(|i| -0.5 * i as f32).collect();
+    let mut r: Vec<f32> = gaps.iter().map(|g| 3.0 + g).collect();
+    kernels::softmax_in_place(&mut r);
+    let sum: f64 = gaps.iter().filter(|&&g| g >= kernels::SOFTMAX_FLUSH).map(|&g| (g as f64).exp()).sum();
+    for (&g, &p) in gaps.iter().zip(&r) {
+        assert!(!p.is_subnormal(), "gap {g}: subnormal {p:e}");
+        if g < kernels::SOFTMAX_FLUSH {
+            assert_eq!(p, 0.0, "gap {g}");
+        } else {
+            let want = ((g as f64).exp() / sum) as f32;
+            assert!((p - want).abs() <= 1e-6 * want, "gap {g}: {p:e} vs {want:e}");
+        }
+    }
+    let total: f64 = r.iter().map(|&p| p as f64).sum();
+    assert!((total - 1.0).abs() < 1e-6, "row sum {total}");
+}
+
+#[test]
 fn cta_attention_is_scaled_single_head_with_residual() {
     let p = |n: &str| vec(npy("cta", n));
     let one = ConvGeom {

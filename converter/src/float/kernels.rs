@@ -8,13 +8,21 @@ use crate::graph::Act;
 use ctadepth_runtime::geometry::{self, Intrinsics, RigidTransform};
 use ndarray::{s, Array3, ArrayView3, Axis};
 
-/// Softmax of one row in place: subtract the row maximum, exponentiate, divide by the sum
-/// (accumulated in f64).
+/// Logit gap below the row maximum under which a softmax entry is flushed to 0: `exp(−69)` is
+/// 1e-30, so a flushed probability moves a consumer's output by at most `1e-30 · N` of its
+/// largest input. Without it a sharp attention row (the trained CTA at 320x960: logit gaps of
+/// hundreds) is mostly subnormal floats, and x86 takes a slow microcode path for every subnormal
+/// operand and result (of `exp` and of the `A·V` product): the `paper` preset ran 4.5x slower.
+pub const SOFTMAX_FLUSH: f32 = -69.0;
+
+/// Softmax of one row in place: subtract the row maximum, exponentiate (0 for gaps beyond
+/// [`SOFTMAX_FLUSH`]), divide by the sum (accumulated in f64).
 pub fn softmax_in_place(row: &mut [f32]) {
     let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
     let mut sum = 0.0f64;
     row.iter_mut().for_each(|v| {
-        *v = (*v - max).exp();
+        let d = *v - max;
+        *v = if d < SOFTMAX_FLUSH { 0.0 } else { d.exp() };
         sum += *v as f64;
     });
     let inv = (1.0 / sum) as f32;
