@@ -417,7 +417,11 @@ fn softmax_never_leaves_subnormal_probabilities() {
     let gaps: Vec<f32> = (0..=400).map(|i| -0.5 * i as f32).collect();
     let mut r: Vec<f32> = gaps.iter().map(|g| 3.0 + g).collect();
     kernels::softmax_in_place(&mut r);
-    let sum: f64 = gaps.iter().filter(|&&g| g >= kernels::SOFTMAX_FLUSH).map(|&g| (g as f64).exp()).sum();
+    let sum: f64 = gaps
+        .iter()
+        .filter(|&&g| g >= kernels::SOFTMAX_FLUSH)
+        .map(|&g| (g as f64).exp())
+        .sum();
     for (&g, &p) in gaps.iter().zip(&r) {
         assert!(!p.is_subnormal(), "gap {g}: subnormal {p:e}");
         if g < kernels::SOFTMAX_FLUSH {
