@@ -21,9 +21,9 @@
 
 use core::fmt;
 
-use crate::engine::{check_frame_size, check_intrinsics, check_outputs, Engine, Output, RunOptions};
+use crate::engine::{check_frame_size, check_intrinsics, check_outputs, Arena, Engine, Output, RunOptions};
 use crate::model::{overlaps, range, Bits, Error, Model, MAX_TENSORS};
-use crate::program::{DType, Op, StreamPlan, TensorDesc, MAX_CACHE_SLOTS};
+use crate::program::{DType, Op, StreamFrame, StreamPlan, TensorDesc, MAX_CACHE_SLOTS};
 
 /// Why a blob's [`StreamPlan`] was refused by [`Model::parse`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -226,6 +226,48 @@ pub(crate) fn validate_plan(model: &Model<'_>, plan: &StreamPlan) -> Result<(), 
     Ok(())
 }
 
+/// Which way [`copy_slot`] copies.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Direction {
+    /// The frame's input and features tensors into the slot (after its encoder).
+    IntoSlot,
+    /// The slot into the frame's input and features tensors (before the per-reference part).
+    OutOfSlot,
+}
+
+/// Copies cache slot `slot` to or from the input and features tensors of `frame`.
+fn copy_slot(
+    model: &Model<'_>,
+    arena: &Arena,
+    plan: &StreamPlan,
+    slot: usize,
+    frame: &StreamFrame,
+    direction: Direction,
+) -> Result<(), Error> {
+    let base = plan.cache_offset as usize + slot * plan.slot_bytes as usize;
+    let (input, features) = (model.tensor(frame.input)?, model.tensor(frame.features)?);
+    let pairs = [
+        (input.offset as usize, base, input.bytes as usize),
+        (
+            features.offset as usize,
+            base + plan.features_at as usize,
+            features.bytes as usize,
+        ),
+    ];
+    for (tensor, cached, len) in pairs {
+        let (from, to) = match direction {
+            Direction::IntoSlot => (tensor, cached),
+            Direction::OutOfSlot => (cached, tensor),
+        };
+        // SAFETY: parse validated the ring inside the arena and disjoint from every tensor, each
+        // slot large enough for the input codes and the features, and every frame's tensors of
+        // the encoder frame's byte lengths; `begin` checked the arena's length; `slot < slots`
+        // (taken modulo the plan's slot count). No slice of the arena is alive between ops.
+        unsafe { arena.copy_within(from, to, len) };
+    }
+    Ok(())
+}
+
 /// Marks a cache slot that holds no frame.
 const EMPTY: u64 = u64::MAX;
 
@@ -305,19 +347,7 @@ impl Stream {
             &mut none,
             &mut observe,
         )?;
-        let base = plan.cache_offset as usize + slot * plan.slot_bytes as usize;
-        let (input, features) = (model.tensor(enc.input)?, model.tensor(enc.features)?);
-        // SAFETY: parse validated the ring inside the arena, disjoint from every tensor, and each
-        // slot large enough for the input codes and the features; `begin` checked the arena's
-        // length. No slice of the arena is alive between ops.
-        unsafe {
-            arena.copy_within(input.offset as usize, base, input.bytes as usize);
-            arena.copy_within(
-                features.offset as usize,
-                base + plan.features_at as usize,
-                features.bytes as usize,
-            );
-        }
+        copy_slot(model, &arena, plan, slot, enc, Direction::IntoSlot)?;
         self.slot_frame[slot] = seq;
         self.next = seq + 1;
         Ok(seq)
@@ -374,18 +404,7 @@ impl Stream {
             slots[i] = slot;
         }
         for (f, &slot) in plan.frames.iter().zip(&slots) {
-            let base = plan.cache_offset as usize + slot * plan.slot_bytes as usize;
-            let (input, features) = (model.tensor(f.input)?, model.tensor(f.features)?);
-            // SAFETY: as in `encode_frame_observed`; every frame's tensors have the encoder
-            // frame's byte lengths (parse).
-            unsafe {
-                arena.copy_within(base, input.offset as usize, input.bytes as usize);
-                arena.copy_within(
-                    base + plan.features_at as usize,
-                    features.offset as usize,
-                    features.bytes as usize,
-                );
-            }
+            copy_slot(model, &arena, plan, slot, f, Direction::OutOfSlot)?;
         }
         arena.write_intrinsics(model, intrinsics)?;
         arena.run_ops(

@@ -8,44 +8,10 @@
 
 use super::run::{EcuRun, FrameTiming, Outcome};
 use super::EcuError;
+use crate::colormap::{magma, FLOOR};
 use image::{imageops, ImageBuffer, Rgb, RgbImage};
 use ndarray_npy::WriteNpyExt;
 use std::path::{Path, PathBuf};
-
-/// Control points of `magma` (entries 0, 16, ..., 255 of its 256-entry table, as in the `ctadepth`
-/// CLI's depth PNGs).
-const MAGMA: [[f32; 3]; 17] = [
-    [0.001462, 0.000466, 0.013866],
-    [0.039608, 0.031090, 0.133515],
-    [0.113094, 0.065492, 0.276784],
-    [0.211718, 0.061992, 0.418647],
-    [0.316654, 0.071690, 0.485380],
-    [0.414709, 0.110431, 0.504662],
-    [0.512831, 0.148179, 0.507648],
-    [0.613617, 0.181811, 0.498536],
-    [0.716387, 0.214982, 0.475290],
-    [0.810855, 0.252861, 0.439305],
-    [0.899552, 0.314616, 0.391037],
-    [0.958464, 0.411324, 0.360014],
-    [0.985693, 0.528148, 0.379371],
-    [0.995810, 0.646344, 0.441361],
-    [0.997019, 0.762398, 0.528821],
-    [0.992831, 0.877168, 0.633109],
-    [0.987053, 0.991438, 0.749504],
-];
-
-/// Where the farthest valid pixels land on the colour map: one step above magma's near-black
-/// start, so that they stay apart from the black of pixels without depth.
-const FLOOR: f32 = 1.0 / 16.0;
-
-/// `magma` at `t` in [0, 1].
-fn magma(t: f32) -> [u8; 3] {
-    let x = t.clamp(0.0, 1.0) * (MAGMA.len() - 1) as f32;
-    let i = (x.floor() as usize).min(MAGMA.len() - 2);
-    let f = x - i as f32;
-    let c = |k: usize| (255.0 * (MAGMA[i][k] * (1.0 - f) + MAGMA[i + 1][k] * f)).round() as u8;
-    [c(0), c(1), c(2)]
-}
 
 /// Inverse depth of a valid depth value.
 fn inverse(d: f32) -> Option<f64> {
@@ -82,7 +48,7 @@ fn colour_depth(depth: &[f32], width: usize, height: usize, range: (f64, f64)) -
         match inverse(depth[y as usize * width + x as usize]) {
             Some(v) => {
                 let t = if span > 0.0 {
-                    ((v - range.0) / span).clamp(0.0, 1.0) as f32
+                    ((v - range.0) / span).clamp(0.0, 1.0)
                 } else {
                     0.5
                 };
