@@ -492,3 +492,82 @@ fn eval_int8_blob_beside_and_without_the_float_network() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--weights"), "{}", text(&o));
 }
+
+#[test]
+fn eval_ablation_rows_score_the_parts_of_the_refiner() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    sim_dataset(&data);
+    let json = tmp.path().join("eval.json");
+    // The sharp-attention fixture: there CTA and LGE move the output (on `tiny` the rows are
+    // uniform and switching them off changes little).
+    let sharp = fixture().join("../tiny-sharp/weights.safetensors");
+    let o = ctadepth(&[
+        "eval",
+        "--weights",
+        sharp.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--split",
+        "test",
+        "--ablations",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let r = read_json(&json);
+    let labels: Vec<&str> = r["predictions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        labels,
+        [
+            "init",
+            "stage1",
+            "stage2",
+            "stage3",
+            "final",
+            "iter0+mask",
+            "iter4+mask",
+            "iter8+mask",
+            "final-cta-off",
+            "final-lge-off"
+        ]
+    );
+    let abs_rel = |p: &str| r["results"][p]["all"]["metrics"]["abs_rel"].as_f64().unwrap();
+    for p in &labels {
+        check_metrics(&r["results"][p]["all"]["metrics"], p);
+    }
+    // Each row is its own prediction: the upsampler changes the initial one, and switching CTA
+    // or LGE off changes the final one.
+    for (a, b) in [
+        ("iter0+mask", "init"),
+        ("final-cta-off", "final"),
+        ("final-lge-off", "final"),
+        ("iter4+mask", "iter0+mask"),
+    ] {
+        assert_ne!(abs_rel(a), abs_rel(b), "{a} scores as {b}");
+    }
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        stdout.lines().filter(|l| l.starts_with("final-cta-off ")).count(),
+        3,
+        "{stdout}"
+    );
+    // Without the float network there is nothing to ablate.
+    let o = ctadepth(&[
+        "eval",
+        "--model",
+        "x.ctd",
+        "--data",
+        "d",
+        "--split",
+        "test",
+        "--ablations",
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("--weights"), "{}", text(&o));
+}

@@ -85,6 +85,14 @@ pub struct EvalArgs {
     /// Evaluate only the first N samples of the split (after any skipped KITTI lines).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
     limit: Option<u64>,
+    /// Also score the float network's ablation rows (needs --weights): the inverse depth after
+    /// k = 0, iters, 2·iters, ... iterations through the final convex upsampler (`iter<k>+mask`;
+    /// `iter0+mask` is the upsampler without any iteration), and the final prediction with CTA
+    /// off (`final-cta-off`: each attention output replaced by its un-attended temporal feature)
+    /// and with LGE off (`final-lge-off`: the geometry embeddings G zeroed). Two more float runs
+    /// per sample.
+    #[arg(long, requires = "weights")]
+    ablations: bool,
 }
 
 /// Averages of one prediction over one region.
@@ -189,6 +197,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         _ => None,
     };
     let mut predictors = Predictors::new(float, int8)?;
+    predictors.ablations = args.ablations;
     let offsets = predictors.offsets();
     let net_size = predictors.size();
 
@@ -493,8 +502,9 @@ fn print_table(report: &Report, dataset: &Dataset) {
             format!(", {} split lines skipped", dataset.skipped.len())
         }
     );
+    let width = report.predictions.iter().map(|l| l.len()).max().unwrap_or(0).max(10);
     let mut header = format!(
-        "{:<10} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "{:<width$} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
         "", "AbsRel", "SqRel", "RMSE", "RMSElog", "d<1.25", "d<1.25^2", "d<1.25^3"
     );
     if adabins {
@@ -518,7 +528,7 @@ fn print_table(report: &Report, dataset: &Dataset) {
                 Region::Static => &p.static_,
                 Region::Dynamic => &p.dynamic,
             };
-            let mut row = format!("{label:<10}");
+            let mut row = format!("{label:<width$}");
             match &r.metrics {
                 Some(m) => {
                     for v in &m.to_array()[..7] {

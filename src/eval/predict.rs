@@ -1,11 +1,20 @@
 //! Where `ctadepth eval` gets its predictions: the float executor (`--weights`: the initial
 //! prediction, every stage and the final one) and/or the integer engine (`--model`: its final
 //! inverse depth, the only depth the engine hands to its caller).
+//!
+//! With `--ablations` the float executor also gives what each part of the refiner contributes:
+//! the inverse depth after `k` iterations (`k = 0`: the initial prediction; every stage ends after
+//! `iters` more) through the final convex upsampler (`iter<k>+mask`: the upsampler without the
+//! later iterations), and the final prediction of the network run with CTA off (every CTA output
+//! replaced by its un-attended temporal feature: `A·σ(F) + F` becomes `F`) and with LGE off (the
+//! geometry embeddings zeroed, so `G = 0` in every attention).
 
 use anyhow::{bail, Context, Result};
 use ctadepth_converter::blob::AlignedBytes;
+use ctadepth_converter::float::kernels;
 use ctadepth_converter::host::{HostArena, HostExec};
 use ctadepth_converter::{graph, Checkpoint, FloatInputs, FloatModel};
+use ctadepth_runtime::config::FEATURE_STRIDE;
 use ctadepth_runtime::model::Model;
 use ctadepth_runtime::ModelConfig;
 use ndarray::{Array2, Array3};
@@ -20,8 +29,34 @@ pub const INT8_FINAL: &str = "final-int8";
 pub enum Source {
     /// A named output of the float executor (`init/invdepth`, `stage<s>/invdepth`, ...).
     Float(String),
+    /// A 1/8-grid inverse depth of the float executor (`init/invdepth`, `stage<s>/invdepth`)
+    /// through the convex upsampler with the final mask (`final/mask`).
+    Upsampled(String),
+    /// The float executor's final inverse depth with one part of the refiner switched off.
+    Ablated(Ablation),
     /// The integer engine's final inverse depth.
     Int8Final,
+}
+
+/// A part of the refiner switched off for an ablation row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Ablation {
+    /// The attention's output replaced by the un-attended temporal features (the `A·σ(F)`
+    /// term of every CTA zeroed).
+    CtaOff,
+    /// The long-range geometry embeddings zeroed (`G = 0`).
+    LgeOff,
+}
+
+impl Ablation {
+    /// Whether the float executor's node writing tensor `name` is switched off (its output
+    /// zeroed): the `A·σ(F)` products of CTA (`<...>/cta.av`), or the LGE outputs `lge/phi<o>`.
+    fn zeroes(self, name: &str) -> bool {
+        match self {
+            Ablation::CtaOff => name.ends_with("/cta.av"),
+            Ablation::LgeOff => name.strip_prefix("lge/phi").is_some_and(|o| o.parse::<i32>().is_ok()),
+        }
+    }
 }
 
 /// The float network of a checkpoint.
@@ -75,6 +110,8 @@ pub struct Predictors<'a> {
     pub float: Option<FloatPredictor>,
     /// The integer blob, from `--model`.
     pub int8: Option<Int8Blob<'a>>,
+    /// Also the ablation rows of the float network (`--ablations`).
+    pub ablations: bool,
 }
 
 impl<'a> Predictors<'a> {
@@ -103,7 +140,11 @@ impl<'a> Predictors<'a> {
             }
             _ => {}
         }
-        Ok(Self { float, int8 })
+        Ok(Self {
+            float,
+            int8,
+            ablations: false,
+        })
     }
 
     /// Network input size `(height, width)`.
@@ -133,6 +174,15 @@ impl<'a> Predictors<'a> {
                 v.push((format!("stage{s}"), Source::Float(format!("stage{s}/invdepth"))));
             }
             v.push(("final".to_string(), Source::Float("final/invdepth".into())));
+            if self.ablations {
+                v.push(("iter0+mask".to_string(), Source::Upsampled("init/invdepth".into())));
+                for s in 1..f.config.stages {
+                    let k = s * f.config.iters;
+                    v.push((format!("iter{k}+mask"), Source::Upsampled(format!("stage{s}/invdepth"))));
+                }
+                v.push(("final-cta-off".to_string(), Source::Ablated(Ablation::CtaOff)));
+                v.push(("final-lge-off".to_string(), Source::Ablated(Ablation::LgeOff)));
+            }
         }
         if self.int8.is_some() {
             v.push((INT8_FINAL.to_string(), Source::Int8Final));
@@ -153,15 +203,40 @@ impl<'a> Predictors<'a> {
             out.push((Source::Int8Final, Array2::from_shape_vec(i.size(), run.inverse_depth)?));
         }
         if let Some(f) = &self.float {
-            let mut outputs = f.model.run(&FloatInputs { frames, intrinsics })?;
+            let inputs = FloatInputs { frames, intrinsics };
+            let outputs = f.model.run(&inputs)?;
+            let output = |key: &str| {
+                outputs
+                    .get(key)
+                    .with_context(|| format!("the float graph has no output {key}"))
+            };
             for (_, source) in self.predictions() {
-                let Source::Float(key) = &source else { continue };
-                let inv = outputs
-                    .remove(key)
-                    .with_context(|| format!("the float graph has no output {key}"))?;
+                let inv = match &source {
+                    Source::Float(key) => output(key)?.clone(),
+                    Source::Upsampled(key) => kernels::convex_upsample(
+                        &output(key)?.view(),
+                        &output("final/mask")?.view(),
+                        FEATURE_STRIDE as usize,
+                    ),
+                    Source::Ablated(ablation) => {
+                        let names = &f.model.graph().tensors;
+                        let mut ablated = f.model.run_hooked(&inputs, |node, out| {
+                            if ablation.zeroes(&names[node.output.0].name) {
+                                out.fill(0.0);
+                            }
+                        })?;
+                        ablated
+                            .remove("final/invdepth")
+                            .context("the float graph has no output final/invdepth")?
+                    }
+                    Source::Int8Final => continue,
+                };
                 let (c, h, w) = inv.dim();
                 if c != 1 {
-                    bail!("the model output {key} has shape {:?}, expected one channel", inv.dim());
+                    bail!(
+                        "the model output for {source:?} has shape {:?}, expected one channel",
+                        inv.dim()
+                    );
                 }
                 out.push((source, inv.into_shape_with_order((h, w))?));
             }
