@@ -39,9 +39,9 @@ from torch.nn.parallel import DistributedDataParallel as DDP  # noqa: E402
 from torch.utils.data import DataLoader  # noqa: E402
 from torch.utils.data.distributed import DistributedSampler  # noqa: E402
 
-from ctadepth_ref.checkpoint import save_checkpoint  # noqa: E402
+from ctadepth_ref.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from ctadepth_ref.data import batch_frames, frame_offsets, make_dataset  # noqa: E402
-from ctadepth_ref.losses import batch_abs_rel, depth_loss, pose_loss  # noqa: E402
+from ctadepth_ref.losses import GAMMA, batch_abs_rel, depth_loss, pose_loss  # noqa: E402
 from ctadepth_ref.train_utils import (CsvLog, SkipSampler, TrainWrapper, build_config,  # noqa
                                       rng_state, set_rng_state, state_hash, state_sum,
                                       train_init)
@@ -87,6 +87,12 @@ def parse_args(argv=None):
     ap.add_argument("--val-every", type=int, default=1, help="validate every K epochs")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
+    ap.add_argument("--init-weights", default=None,
+                    help="start a new run (not --resume) from this safetensors checkpoint's weights; "
+                         "its tensors must have this run's shapes (offsets or image size may differ)")
+    ap.add_argument("--stage-gamma", type=float, default=GAMMA,
+                    help="loss weight decay over the outputs: w_k = gamma^(m-k), normalised "
+                         "(default the spec's 0.85; 1.0 weighs the initial prediction and every stage alike)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=None,
                     help="torch threads per process (default: cores / local processes)")
@@ -147,10 +153,10 @@ def to_device(batch, device):
 def compute_losses(out, batch, cfg, args, dyn_weight=1.0):
     offs = frame_offsets(cfg)[1:]
     ld, ld_per = depth_loss(out["invd_full"], batch["depth"], args.min_depth, args.max_depth,
-                            dyn_mask=batch["mask"], dyn_weight=dyn_weight)
+                            gamma=args.stage_gamma, dyn_mask=batch["mask"], dyn_weight=dyn_weight)
     pmax = args.pose_max_depth if args.pose_max_depth is not None else args.max_depth / 4.0
     lp, lp_per = pose_loss(out["poses"], batch["poses"], offs, batch["has_pose"], batch["depth"],
-                           batch["intrinsics"], args.min_depth, pmax)
+                           batch["intrinsics"], args.min_depth, pmax, gamma=args.stage_gamma)
     return ld + args.pose_weight * lp, ld, ld_per, lp, lp_per
 
 
@@ -225,7 +231,13 @@ def main(argv=None):
                             num_workers=args.workers)
 
     # model / optimiser
-    model = train_init(cfg, args.seed).to(D.device)
+    model = train_init(cfg, args.seed)
+    if args.init_weights is not None and not args.resume:
+        # Fine-tuning: every tensor comes from the checkpoint; load_state_dict is strict about
+        # names and shapes, so only what leaves the weights' shapes alone may differ.
+        start, _ = load_checkpoint(args.init_weights)
+        model.load_state_dict(start.state_dict())
+    model = model.to(D.device)
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=args.lr, betas=(0.9, 0.999),
                            weight_decay=args.weight_decay)
