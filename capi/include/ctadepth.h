@@ -187,7 +187,7 @@ typedef struct CTADEPTH_ALIGNED(16) CtadepthStream {
 // Two buffers that must be disjoint share bytes (arena, outputs, frames, blob, model storage).
 #define CTADEPTH_ERR_OVERLAP 14
 
-// Intrinsics not finite or with a zero focal length.
+// Intrinsics not finite or with a focal length that is not positive.
 #define CTADEPTH_ERR_BAD_INTRINSICS 15
 
 // The workers descriptor is unusable (count 0, above the model's scratch slots or

@@ -42,7 +42,7 @@ pub const CTADEPTH_ERR_OUTPUT_SIZE: CtadepthStatus = 12;
 pub const CTADEPTH_ERR_OUTPUT_MISALIGNED: CtadepthStatus = 13;
 /// Two buffers that must be disjoint share bytes (arena, outputs, frames, blob, model storage).
 pub const CTADEPTH_ERR_OVERLAP: CtadepthStatus = 14;
-/// Intrinsics not finite or with a zero focal length.
+/// Intrinsics not finite or with a focal length that is not positive.
 pub const CTADEPTH_ERR_BAD_INTRINSICS: CtadepthStatus = 15;
 /// The workers descriptor is unusable (count 0, above the model's scratch slots or
 /// `CTADEPTH_MAX_WORKERS`, no `run` function for several workers) or its `run` broke the contract

@@ -216,7 +216,7 @@ pub(crate) fn check_outputs(pixels: usize, out: &Output<'_>) -> Result<(), Error
     Ok(())
 }
 
-/// The intrinsics must be finite with non-zero focal lengths.
+/// The intrinsics must be finite with positive focal lengths.
 pub(crate) fn check_intrinsics(intrinsics: [f32; 4]) -> Result<(), Error> {
     if Intrinsics::from_array(intrinsics).is_usable() {
         Ok(())

@@ -37,10 +37,10 @@ impl Intrinsics {
         [self.fx, self.fy, self.cx, self.cy]
     }
 
-    /// True when every value is finite and both focal lengths are non-zero (the back-projection
-    /// divides by them).
+    /// True when every value is finite and both focal lengths are positive: the back-projection
+    /// divides by them, and a negative one would mirror the image, which no trained model saw.
     pub fn is_usable(&self) -> bool {
-        self.to_array().iter().all(|v| v.is_finite()) && self.fx != 0.0 && self.fy != 0.0
+        self.to_array().iter().all(|v| v.is_finite()) && self.fx > 0.0 && self.fy > 0.0
     }
 
     /// Intrinsics of the same camera after resizing the image from `from` to `to`
@@ -190,6 +190,20 @@ mod tests {
 
     fn close(a: f32, b: f32) -> bool {
         (a - b).abs() <= 1e-6 * (1.0 + b.abs())
+    }
+
+    #[test]
+    fn usable_intrinsics_are_finite_with_positive_focal_lengths() {
+        assert!(Intrinsics::from_array([167.04, 184.32, 144.0, 48.0]).is_usable());
+        for bad in [
+            [0.0, 184.32, 144.0, 48.0],
+            [167.04, -184.32, 144.0, 48.0],
+            [-167.04, 184.32, 144.0, 48.0],
+            [f32::NAN, 184.32, 144.0, 48.0],
+            [167.04, 184.32, f32::INFINITY, 48.0],
+        ] {
+            assert!(!Intrinsics::from_array(bad).is_usable(), "{bad:?}");
+        }
     }
 
     #[test]

@@ -137,7 +137,7 @@ pub enum Error {
         /// Given bytes.
         found: usize,
     },
-    /// Intrinsics not finite or with a zero focal length.
+    /// Intrinsics not finite or with a focal length that is not positive.
     BadIntrinsics,
     /// An output slice has the wrong length (`H·W`).
     OutputSize {
@@ -251,7 +251,7 @@ impl fmt::Display for Error {
                 f,
                 "frame {offset} has {found} bytes, the model takes {expected} (H x W x 3 u8 RGB)"
             ),
-            Error::BadIntrinsics => write!(f, "intrinsics not finite or with a zero focal length"),
+            Error::BadIntrinsics => write!(f, "intrinsics not finite or with a focal length that is not positive"),
             Error::OutputSize { expected, found } => {
                 write!(
                     f,

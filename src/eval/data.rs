@@ -458,7 +458,7 @@ fn parse_numbers(path: &Path, line: usize, s: &str) -> Result<Vec<f32>, DataErro
 /// # Errors
 ///
 /// [`DataError::Read`], [`DataError::Parse`] for malformed numbers, and [`DataError::Format`]
-/// for a missing line, a wrong count or unusable values (zero focal length).
+/// for a missing line, a wrong count or unusable values (a focal length that is not positive).
 pub fn read_intrinsics(calib: &Calib) -> Result<Intrinsics, DataError> {
     let path = calib.path();
     let text = read_text(path)?;

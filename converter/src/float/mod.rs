@@ -49,7 +49,7 @@ pub enum RunError {
         found: [usize; 3],
     },
     /// The intrinsics are not usable.
-    #[error("intrinsics {0:?} must be finite with non-zero focal lengths")]
+    #[error("intrinsics {0:?} must be finite with positive focal lengths")]
     BadIntrinsics([f32; 4]),
 }
 
