@@ -164,7 +164,11 @@ fn a_reference_whose_frames_are_not_cached_is_refused() {
         Err(Error::ArenaTooSmall { .. })
     ));
     // Intrinsics that are not finite or mirror the image are refused, the outputs untouched.
-    for bad in [[-k[0], k[1], k[2], k[3]], [k[0], 0.0, k[2], k[3]], [f32::NAN, k[1], k[2], k[3]]] {
+    for bad in [
+        [-k[0], k[1], k[2], k[3]],
+        [k[0], 0.0, k[2], k[3]],
+        [f32::NAN, k[1], k[2], k[3]],
+    ] {
         out.inverse_depth.fill(-7.0);
         assert_eq!(
             stream.run_reference(&model, arena, newest - 1, bad, &mut out, &o),
