@@ -228,7 +228,9 @@ pub fn read_calib(path: &Path) -> Result<[f32; 4], EcuError> {
         .try_into()
         .map_err(|v: Vec<f32>| bad(format!("expected 4 numbers 'fx fy cx cy', found {}", v.len())))?;
     if !Intrinsics::from_array(k).is_usable() {
-        return Err(bad(format!("intrinsics {k:?} are unusable (not finite, or a focal length that is not positive)")));
+        return Err(bad(format!(
+            "intrinsics {k:?} are unusable (not finite, or a focal length that is not positive)"
+        )));
     }
     Ok(k)
 }
