@@ -19,7 +19,7 @@ use std::time::Duration;
 use criterion::measurement::WallTime;
 use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Throughput};
 
-use ctadepth_runtime::kernels::packed::{conv_scratch_bytes, pack_weights, PackedLayout};
+use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::reference::attention::{
     attention_apply_s8_rows, attention_matrix_s8_rows, attention_matrix_scratch_bytes, window_attention_s8_rows,
     window_attention_scratch_bytes, AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams,
@@ -32,14 +32,15 @@ use ctadepth_runtime::kernels::reference::warp::{
 use ctadepth_runtime::kernels::reference::{
     add_s8, check_packed_weights, conv2d_s8_packed_rows, gru_update_q15, mul_q15, AddParams, PackedConv2dParams,
 };
+use ctadepth_runtime::kernels::scratch::conv2d_bytes;
 use ctadepth_runtime::kernels::{Conv2dShape, ElementwiseShape, OutputRange, Padding};
 use ctadepth_runtime::quant::Multiplier;
 
 #[cfg(target_arch = "x86_64")]
 use ctadepth_runtime::kernels::x86::{
     attention::{
-        attention_apply_avx2_scratch_bytes, attention_apply_s8_rows_avx2, attention_matrix_avx2_scratch_bytes,
-        attention_matrix_s8_rows_avx2, window_attention_avx2_scratch_bytes, window_attention_s8_rows_avx2,
+        attention_apply_packed_bytes, attention_apply_s8_rows_avx2, attention_matrix_packed_bytes,
+        attention_matrix_s8_rows_avx2, window_attention_packed_bytes, window_attention_s8_rows_avx2,
     },
     conv::conv2d_s8_packed_rows_avx2,
     Avx2,
@@ -189,7 +190,7 @@ fn bench_conv(c: &mut Criterion) {
         };
         check_packed_weights(&shape, &params).expect("weights a blob could hold");
         let mut output = vec![0i8; pixels * shape.out_c];
-        let mut scratch = vec![0u8; conv_scratch_bytes(&shape)];
+        let mut scratch = vec![0u8; conv2d_bytes(&shape)];
         let macs = (pixels * shape.out_c * layout.k) as u64;
 
         let mut group = c.benchmark_group(format!("conv/{}", case.name));
@@ -272,7 +273,7 @@ fn bench_attention_matrix(c: &mut Criterion) {
         });
         #[cfg(target_arch = "x86_64")]
         if let Some(cpu) = avx2() {
-            let mut scratch = vec![0u8; attention_matrix_avx2_scratch_bytes(&shape)];
+            let mut scratch = vec![0u8; attention_matrix_packed_bytes(&shape)];
             group.bench_function("avx2", |b| {
                 b.iter(|| {
                     attention_matrix_s8_rows_avx2(
@@ -319,7 +320,7 @@ fn bench_attention_apply(c: &mut Criterion) {
         });
         #[cfg(target_arch = "x86_64")]
         if let Some(cpu) = avx2() {
-            let mut scratch = vec![0u8; attention_apply_avx2_scratch_bytes(&shape)];
+            let mut scratch = vec![0u8; attention_apply_packed_bytes(&shape)];
             group.bench_function("avx2", |b| {
                 b.iter(|| {
                     attention_apply_s8_rows_avx2(
@@ -384,7 +385,7 @@ fn bench_window_attention(c: &mut Criterion) {
             });
             #[cfg(target_arch = "x86_64")]
             if let Some(cpu) = avx2() {
-                let mut scratch = vec![0u8; window_attention_avx2_scratch_bytes(&shape)];
+                let mut scratch = vec![0u8; window_attention_packed_bytes(&shape)];
                 group.bench_function("avx2", |b| {
                     b.iter(|| {
                         window_attention_s8_rows_avx2(

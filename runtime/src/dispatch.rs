@@ -1,6 +1,7 @@
 //! Binds each op family to its kernel for the selected path and splits it over the workers.
 //!
-//! One function per op family: a new ISA adds one match arm in each (and its kernel module), and
+//! One function per op family, calling the selected path's part kernel from its table
+//! ([`crate::kernels::table`]): no function here names an ISA, a new path adds nothing here, and
 //! the engine stays an interpreter of the plan. Splitting follows one rule: a part is a
 //! contiguous range of output rows (pixels, tokens, window bands), every output byte belongs to
 //! exactly one part and is computed with the same arithmetic whichever worker runs it, so any
@@ -11,12 +12,11 @@ use core::ops::Range;
 use core::sync::atomic::{AtomicU8, Ordering};
 
 use crate::kernels::packed::PANEL_MR;
-use crate::kernels::path::{Isa, Kernels};
+use crate::kernels::path::Kernels;
 use crate::kernels::reference::attention::{
-    attention_apply_s8_rows, attention_matrix_s8_rows, window_attention_s8_rows, AttentionApplyParams,
-    AttentionMatrixParams, AttentionShape, WindowAttentionParams, WindowAttentionShape,
+    AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams, WindowAttentionShape,
 };
-use crate::kernels::reference::{check_packed, conv2d_s8_packed_rows, PackedConv2dParams};
+use crate::kernels::reference::{check_packed, PackedConv2dParams};
 use crate::kernels::{Buffer, Conv2dShape, KernelError};
 use crate::workers::Workers;
 
@@ -195,26 +195,6 @@ fn split<T: Send>(
     first.into_result()
 }
 
-/// The one match per op family: the reference part kernel, or the part kernel of the selected
-/// ISA with its CPU token, run through [`split`]. A new ISA adds one arm here.
-macro_rules! bind {
-    ($k:expr, $workers:expr, $scratch:expr, $cut:expr, $out:expr,
-     |$r:ident, $o:ident, $s:ident| $reference:expr, |$cpu:ident| $avx2:expr, |$neon:ident| $arm:expr) => {
-        match $k.isa() {
-            Isa::Reference => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $reference),
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2($cpu) => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $avx2),
-            #[cfg(target_arch = "aarch64")]
-            Isa::Neon($neon) => split($workers, $scratch, $cut, $out, &|$r, $o, $s| $arm),
-            #[cfg(target_arch = "aarch64")]
-            Isa::Dotprod(d) => {
-                let $neon = d.neon();
-                split($workers, $scratch, $cut, $out, &|$r, $o, $s| $arm)
-            }
-        }
-    };
-}
-
 /// Work (in MAC equivalents) of one output element of a memory-bound op, for [`parts_for`]:
 /// such ops are only worth splitting from about 25 000 elements.
 const ELEMENT_WORK: usize = 8;
@@ -257,23 +237,10 @@ pub(crate) fn conv(
         parts,
         unit,
     };
-    match kernels.isa() {
-        Isa::Reference => split(workers, scratch, cut, output, &|r, o, s| {
-            conv2d_s8_packed_rows(shape, params, input, r, o, s)
-        }),
-        #[cfg(target_arch = "aarch64")]
-        Isa::Neon(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
-            crate::kernels::aarch64::conv::conv2d_s8_packed_rows_neon(cpu, shape, params, input, r, o, s)
-        }),
-        #[cfg(target_arch = "aarch64")]
-        Isa::Dotprod(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
-            crate::kernels::aarch64::conv_dotprod::conv2d_s8_packed_rows_dotprod(cpu, shape, params, input, r, o, s)
-        }),
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
-            crate::kernels::x86::conv::conv2d_s8_packed_rows_avx2(cpu, shape, params, input, r, o, s)
-        }),
-    }
+    let part = kernels.table().conv2d;
+    split(workers, scratch, cut, output, &|r, o, s| {
+        part(shape, params, input, r, o, s)
+    })
 }
 
 /// `A = softmax(Q Kᵀ)` (CTA), split by query rows.
@@ -296,23 +263,8 @@ pub(crate) fn attention_matrix(
         parts: parts_for(workers, macs, n),
         unit: 1,
     };
-    match kernels.isa() {
-        Isa::Reference => split(workers, scratch, cut, a, &|r, o, s| {
-            attention_matrix_s8_rows(shape, params, q, k, r, o, s)
-        }),
-        #[cfg(target_arch = "aarch64")]
-        Isa::Neon(cpu) => split(workers, scratch, cut, a, &|r, o, s| {
-            crate::kernels::aarch64::attention::attention_matrix_s8_rows_neon(cpu, shape, params, q, k, r, o, s)
-        }),
-        #[cfg(target_arch = "aarch64")]
-        Isa::Dotprod(cpu) => split(workers, scratch, cut, a, &|r, o, s| {
-            crate::kernels::aarch64::attention::attention_matrix_s8_rows_dotprod(cpu, shape, params, q, k, r, o, s)
-        }),
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2(cpu) => split(workers, scratch, cut, a, &|r, o, s| {
-            crate::kernels::x86::attention::attention_matrix_s8_rows_avx2(cpu, shape, params, q, k, r, o, s)
-        }),
-    }
+    let part = kernels.table().attention_matrix;
+    split(workers, scratch, cut, a, &|r, o, s| part(shape, params, q, k, r, o, s))
 }
 
 /// `out = A · V` (CTA), split by query rows.
@@ -335,23 +287,10 @@ pub(crate) fn attention_apply(
         parts: parts_for(workers, macs, n),
         unit: 1,
     };
-    match kernels.isa() {
-        Isa::Reference => split(workers, scratch, cut, output, &|r, o, s| {
-            attention_apply_s8_rows(shape, params, a, v, r, o, s)
-        }),
-        #[cfg(target_arch = "aarch64")]
-        Isa::Neon(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
-            crate::kernels::aarch64::attention::attention_apply_s8_rows_neon(cpu, shape, params, a, v, r, o, s)
-        }),
-        #[cfg(target_arch = "aarch64")]
-        Isa::Dotprod(d) => split(workers, scratch, cut, output, &|r, o, s| {
-            crate::kernels::aarch64::attention::attention_apply_s8_rows_neon(d.neon(), shape, params, a, v, r, o, s)
-        }),
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
-            crate::kernels::x86::attention::attention_apply_s8_rows_avx2(cpu, shape, params, a, v, r, o, s)
-        }),
-    }
+    let part = kernels.table().attention_apply;
+    split(workers, scratch, cut, output, &|r, o, s| {
+        part(shape, params, a, v, r, o, s)
+    })
 }
 
 /// Window attention (MAE), split by pixel rows of the padded map.
@@ -379,50 +318,22 @@ pub(crate) fn window_attention(
         parts: parts_for(workers, macs, shape.height),
         unit: 1,
     };
-    match kernels.isa() {
-        Isa::Reference => split(workers, scratch, cut, output, &|r, o, s| {
-            window_attention_s8_rows(shape, params, qk, v, r, o, s)
-        }),
-        #[cfg(target_arch = "aarch64")]
-        Isa::Neon(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
-            crate::kernels::aarch64::attention::window_attention_s8_rows_neon(cpu, shape, params, qk, v, r, o, s)
-        }),
-        #[cfg(target_arch = "aarch64")]
-        Isa::Dotprod(d) => split(workers, scratch, cut, output, &|r, o, s| {
-            crate::kernels::aarch64::attention::window_attention_s8_rows_neon(d.neon(), shape, params, qk, v, r, o, s)
-        }),
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2(cpu) => split(workers, scratch, cut, output, &|r, o, s| {
-            crate::kernels::x86::attention::window_attention_s8_rows_avx2(cpu, shape, params, qk, v, r, o, s)
-        }),
-    }
+    let part = kernels.table().window_attention;
+    split(workers, scratch, cut, output, &|r, o, s| {
+        part(shape, params, qk, v, r, o, s)
+    })
 }
 
 // ---------------------------------------------------------------------------------------------
 // Memory-bound families: elementwise ops split by element ranges, the others by pixels or rows.
 
-#[cfg(target_arch = "aarch64")]
-use crate::kernels::aarch64::{elementwise as ae, movement as am, norm_warp as an};
-use crate::kernels::reference::add::add_s8_part;
-use crate::kernels::reference::attention::{convex_upsample_s16_part, ConvexUpsampleParams, ConvexUpsampleShape};
-use crate::kernels::reference::gru::{
-    add_s16_part, gru_update_q15_part, lut_s8_to_s16_part, mul_q15_part, AddS16Params,
-};
-use crate::kernels::reference::lut::lut_s8_part;
-use crate::kernels::reference::movement::{
-    concat_channels_s8_part, pixel_shuffle_s8_part, requantize_s16_s8_part, requantize_s8_s8_part,
-    resize_bilinear_s8_part, slice_channels_s8_part,
-};
-use crate::kernels::reference::norm::layer_norm_s8_part;
-use crate::kernels::reference::warp::{
-    squared_diff_mean_s8_part, warp_s8_part, SquaredDiffMeanParams, WarpParams, WarpShape,
-};
+use crate::kernels::reference::attention::{ConvexUpsampleParams, ConvexUpsampleShape};
+use crate::kernels::reference::gru::AddS16Params;
+use crate::kernels::reference::warp::{SquaredDiffMeanParams, WarpParams, WarpShape};
 use crate::kernels::reference::{
     AddParams, ConcatInput, ConcatShape, LayerNormShape, NormParams, PixelShuffleShape, RequantS16S8Params,
     RequantS8Params, ResampleShape, SliceShape,
 };
-#[cfg(target_arch = "x86_64")]
-use crate::kernels::x86::{elementwise as xe, norm_warp as xn};
 use crate::kernels::{ElementwiseShape, LUT_S8_LEN};
 
 /// The cut of an elementwise op over `shape`.
@@ -450,16 +361,10 @@ impl Memory<'_> {
         out: &mut [i8],
     ) -> Result<(), KernelError> {
         let c = elementwise_cut(self.workers, shape);
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| add_s8_part(shape, p, a, b, r, o, s),
-            |cpu| xe::add_s8_part_avx2(cpu, shape, p, a, b, r, o, s),
-            |neon| ae::add_s8_part_neon(neon, shape, p, a, b, r, o, s)
-        )
+        let part = self.kernels.table().add_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, p, a, b, r, o, s)
+        })
     }
 
     pub(crate) fn requant_s8(
@@ -470,16 +375,10 @@ impl Memory<'_> {
         out: &mut [i8],
     ) -> Result<(), KernelError> {
         let c = elementwise_cut(self.workers, shape);
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| requantize_s8_s8_part(shape, p, x, r, o, s),
-            |cpu| xe::requantize_s8_s8_part_avx2(cpu, shape, p, x, r, o, s),
-            |neon| ae::requantize_s8_s8_part_neon(neon, shape, p, x, r, o, s)
-        )
+        let part = self.kernels.table().requantize_s8_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, p, x, r, o, s)
+        })
     }
 
     pub(crate) fn requant_s16_s8(
@@ -490,16 +389,10 @@ impl Memory<'_> {
         out: &mut [i8],
     ) -> Result<(), KernelError> {
         let c = elementwise_cut(self.workers, shape);
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| requantize_s16_s8_part(shape, p, x, r, o, s),
-            |cpu| xe::requantize_s16_s8_part_avx2(cpu, shape, p, x, r, o, s),
-            |neon| ae::requantize_s16_s8_part_neon(neon, shape, p, x, r, o, s)
-        )
+        let part = self.kernels.table().requantize_s16_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, p, x, r, o, s)
+        })
     }
 
     pub(crate) fn lut_s8(
@@ -510,16 +403,10 @@ impl Memory<'_> {
         out: &mut [i8],
     ) -> Result<(), KernelError> {
         let c = elementwise_cut(self.workers, shape);
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| lut_s8_part(shape, t, x, r, o, s),
-            |cpu| xe::lut_s8_part_avx2(cpu, shape, t, x, r, o, s),
-            |neon| ae::lut_s8_part_neon(neon, shape, t, x, r, o, s)
-        )
+        let part = self.kernels.table().lut_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, t, x, r, o, s)
+        })
     }
 
     pub(crate) fn lut_s8_to_s16(
@@ -530,16 +417,10 @@ impl Memory<'_> {
         out: &mut [i16],
     ) -> Result<(), KernelError> {
         let c = elementwise_cut(self.workers, shape);
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| lut_s8_to_s16_part(shape, t, x, r, o, s),
-            |cpu| xe::lut_s8_to_s16_part_avx2(cpu, shape, t, x, r, o, s),
-            |neon| ae::lut_s8_to_s16_part_neon(neon, shape, t, x, r, o, s)
-        )
+        let part = self.kernels.table().lut_s8_to_s16;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, t, x, r, o, s)
+        })
     }
 
     pub(crate) fn mul_q15(
@@ -550,16 +431,10 @@ impl Memory<'_> {
         out: &mut [i16],
     ) -> Result<(), KernelError> {
         let c = elementwise_cut(self.workers, shape);
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| mul_q15_part(shape, a, b, r, o, s),
-            |cpu| xe::mul_q15_part_avx2(cpu, shape, a, b, r, o, s),
-            |neon| ae::mul_q15_part_neon(neon, shape, a, b, r, o, s)
-        )
+        let part = self.kernels.table().mul_q15;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, a, b, r, o, s)
+        })
     }
 
     pub(crate) fn add_s16(
@@ -571,16 +446,10 @@ impl Memory<'_> {
         out: &mut [i16],
     ) -> Result<(), KernelError> {
         let c = elementwise_cut(self.workers, shape);
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| add_s16_part(shape, p, a, b, r, o, s),
-            |cpu| xe::add_s16_part_avx2(cpu, shape, p, a, b, r, o, s),
-            |neon| ae::add_s16_part_neon(neon, shape, p, a, b, r, o, s)
-        )
+        let part = self.kernels.table().add_s16;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, p, a, b, r, o, s)
+        })
     }
 
     pub(crate) fn gru_update(
@@ -592,16 +461,10 @@ impl Memory<'_> {
         out: &mut [i16],
     ) -> Result<(), KernelError> {
         let c = elementwise_cut(self.workers, shape);
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| gru_update_q15_part(shape, h, z, q, r, o, s),
-            |cpu| xe::gru_update_q15_part_avx2(cpu, shape, h, z, q, r, o, s),
-            |neon| ae::gru_update_q15_part_neon(neon, shape, h, z, q, r, o, s)
-        )
+        let part = self.kernels.table().gru_update_q15;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, h, z, q, r, o, s)
+        })
     }
 
     pub(crate) fn concat(
@@ -618,16 +481,8 @@ impl Memory<'_> {
             out_c,
             pixels.saturating_mul(out_c).saturating_mul(ELEMENT_WORK),
         );
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| concat_channels_s8_part(shape, ins, r, o, s),
-            |cpu| xe::concat_channels_s8_part_avx2(cpu, shape, ins, r, o, s),
-            |neon| am::concat_channels_s8_part_neon(neon, shape, ins, r, o, s)
-        )
+        let part = self.kernels.table().concat_channels_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| part(shape, ins, r, o, s))
     }
 
     pub(crate) fn slice(
@@ -644,16 +499,10 @@ impl Memory<'_> {
             shape.len,
             pixels.saturating_mul(shape.len).saturating_mul(ELEMENT_WORK),
         );
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| slice_channels_s8_part(shape, rq, x, r, o, s),
-            |cpu| xe::slice_channels_s8_part_avx2(cpu, shape, rq, x, r, o, s),
-            |neon| am::slice_channels_s8_part_neon(neon, shape, rq, x, r, o, s)
-        )
+        let part = self.kernels.table().slice_channels_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, rq, x, r, o, s)
+        })
     }
 
     pub(crate) fn layer_norm(
@@ -672,16 +521,10 @@ impl Memory<'_> {
                 .saturating_mul(shape.channels)
                 .saturating_mul(3 * ELEMENT_WORK),
         );
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| layer_norm_s8_part(shape, p, x, r, o, s),
-            |cpu| xn::layer_norm_s8_part_avx2(cpu, shape, p, x, r, o, s),
-            |neon| an::layer_norm_s8_part_neon(neon, shape, p, x, r, o, s)
-        )
+        let part = self.kernels.table().layer_norm_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, p, x, r, o, s)
+        })
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -702,16 +545,10 @@ impl Memory<'_> {
             shape.channels,
             pixels.saturating_mul(shape.channels).saturating_mul(4 * ELEMENT_WORK),
         );
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| warp_s8_part(shape, p, f, d, pose, k, r, o, s),
-            |cpu| xn::warp_s8_part_avx2(cpu, shape, p, f, d, pose, k, r, o, s),
-            |neon| an::warp_s8_part_neon(neon, shape, p, f, d, pose, k, r, o, s)
-        )
+        let part = self.kernels.table().warp_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, p, f, d, pose, k, r, o, s)
+        })
     }
 
     pub(crate) fn squared_diff_mean(
@@ -729,16 +566,10 @@ impl Memory<'_> {
             .saturating_mul(warped.len())
             .saturating_mul(ELEMENT_WORK);
         let c = cut(self.workers, pixels, out_c, work);
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| squared_diff_mean_s8_part(shape, p, reference, warped, r, o, s),
-            |cpu| xn::squared_diff_mean_s8_part_avx2(cpu, shape, p, reference, warped, r, o, s),
-            |neon| an::squared_diff_mean_s8_part_neon(neon, shape, p, reference, warped, r, o, s)
-        )
+        let part = self.kernels.table().squared_diff_mean_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, p, reference, warped, r, o, s)
+        })
     }
 
     pub(crate) fn resize_bilinear(&self, shape: &ResampleShape, x: &[i8], out: &mut [i8]) -> Result<(), KernelError> {
@@ -749,16 +580,8 @@ impl Memory<'_> {
             row,
             shape.out_h.saturating_mul(row).saturating_mul(4 * ELEMENT_WORK),
         );
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| resize_bilinear_s8_part(shape, x, r, o, s),
-            |cpu| xn::resize_bilinear_s8_part_avx2(cpu, shape, x, r, o, s),
-            |neon| an::resize_bilinear_s8_part_neon(neon, shape, x, r, o, s)
-        )
+        let part = self.kernels.table().resize_bilinear_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| part(shape, x, r, o, s))
     }
 
     pub(crate) fn pixel_shuffle(&self, shape: &PixelShuffleShape, x: &[i8], out: &mut [i8]) -> Result<(), KernelError> {
@@ -771,16 +594,8 @@ impl Memory<'_> {
             row,
             rows.saturating_mul(row).saturating_mul(ELEMENT_WORK),
         );
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| pixel_shuffle_s8_part(shape, x, r, o, s),
-            |cpu| xn::pixel_shuffle_s8_part_avx2(cpu, shape, x, r, o, s),
-            |neon| an::pixel_shuffle_s8_part_neon(neon, shape, x, r, o, s)
-        )
+        let part = self.kernels.table().pixel_shuffle_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| part(shape, x, r, o, s))
     }
 
     pub(crate) fn convex_upsample(
@@ -799,15 +614,9 @@ impl Memory<'_> {
             row,
             rows.saturating_mul(row).saturating_mul(9 * ELEMENT_WORK),
         );
-        bind!(
-            self.kernels,
-            self.workers,
-            self.scratch,
-            c,
-            out,
-            |r, o, s| convex_upsample_s16_part(shape, p, mask, inv, r, o, s),
-            |cpu| xn::convex_upsample_s16_part_avx2(cpu, shape, p, mask, inv, r, o, s),
-            |neon| an::convex_upsample_s16_part_neon(neon, shape, p, mask, inv, r, o, s)
-        )
+        let part = self.kernels.table().convex_upsample_s16;
+        split(self.workers, self.scratch, c, out, &|r, o, s| {
+            part(shape, p, mask, inv, r, o, s)
+        })
     }
 }

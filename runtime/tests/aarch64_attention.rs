@@ -23,8 +23,8 @@ use ctadepth_runtime::kernels::reference::attention::{
     window_attention_s8_rows, window_attention_scratch_bytes, AttentionApplyParams, AttentionMatrixParams,
     AttentionShape, WindowAttentionParams, WindowAttentionShape,
 };
-use ctadepth_runtime::kernels::x86::attention_layout::{
-    attention_apply_avx2_scratch_bytes, attention_matrix_avx2_scratch_bytes, window_attention_avx2_scratch_bytes,
+use ctadepth_runtime::kernels::scratch::{
+    attention_apply_packed_bytes, attention_matrix_packed_bytes, window_attention_packed_bytes,
 };
 use ctadepth_runtime::kernels::{KernelError, OutputRange};
 use ctadepth_runtime::quant::Multiplier;
@@ -61,7 +61,7 @@ fn check_apply(case: &ApplyCase) {
     let (want, full) = apply_reference(case);
     for part in parts(n, &case.cuts) {
         let mut out = vec![0x55i8; part.len() * c];
-        let mut s = scratch(attention_apply_avx2_scratch_bytes(shape), case.offset);
+        let mut s = scratch(attention_apply_packed_bytes(shape), case.offset);
         let got = attention_apply_s8_rows_neon(
             neon(),
             shape,
@@ -118,7 +118,7 @@ fn apply_row_sum_overflow_in_part() {
         attention_apply_s8_rows(&shape, &p, &a, &v, 0..100, &mut part, &mut []),
         Ok(())
     );
-    let mut s = scratch(attention_apply_avx2_scratch_bytes(&shape), 0);
+    let mut s = scratch(attention_apply_packed_bytes(&shape), 0);
     let mut part2 = vec![7i8; 100 * 3];
     assert_eq!(
         attention_apply_s8_rows_neon(neon(), &shape, &p, &a, &v, 650..750, &mut part2, &mut s),
@@ -144,7 +144,7 @@ fn check_matrix(case: &MatrixCase, dot: Option<Dotprod>) {
     let (full, _) = matrix_reference(case);
     for part in parts(n, &case.cuts) {
         let want = &full[part.start * n..part.end * n];
-        let mut s = scratch(attention_matrix_avx2_scratch_bytes(shape), case.offset);
+        let mut s = scratch(attention_matrix_packed_bytes(shape), case.offset);
         let mut out = vec![0x5555u16; part.len() * n];
         attention_matrix_s8_rows_neon(
             neon(),
@@ -159,7 +159,7 @@ fn check_matrix(case: &MatrixCase, dot: Option<Dotprod>) {
         .unwrap();
         assert_eq!(out, want, "neon, part {part:?}");
         if let Some(dot) = dot {
-            let mut s = scratch(attention_matrix_avx2_scratch_bytes(shape), case.offset);
+            let mut s = scratch(attention_matrix_packed_bytes(shape), case.offset);
             let mut out = vec![0x5555u16; part.len() * n];
             attention_matrix_s8_rows_dotprod(
                 dot,
@@ -240,7 +240,7 @@ fn matrix_saturated_logits() {
             let mut want = vec![0u16; n * n];
             let mut s = scratch(attention_matrix_scratch_bytes(&shape), 0);
             attention_matrix_s8(&shape, &p, &q, &k, &mut want, &mut s).unwrap();
-            let mut s = scratch(attention_matrix_avx2_scratch_bytes(&shape), 0);
+            let mut s = scratch(attention_matrix_packed_bytes(&shape), 0);
             let mut out = vec![0u16; n * n];
             attention_matrix_s8_rows_neon(neon(), &shape, &p, &q, &k, 0..n, &mut out, &mut s).unwrap();
             assert_eq!(out, want, "neon {h}x{w}x{d} {p:?}");
@@ -264,7 +264,7 @@ fn check_window(case: &WindowCase) {
     let (full, _) = window_reference(case);
     for part in parts(shape.height, &case.cuts) {
         let mut out = vec![0x55i8; part.len() * row];
-        let mut s = scratch(window_attention_avx2_scratch_bytes(shape), case.offset);
+        let mut s = scratch(window_attention_packed_bytes(shape), case.offset);
         window_attention_s8_rows_neon(
             neon(),
             shape,
@@ -316,7 +316,7 @@ fn network_sized_cta() {
         out,
     } = network_cta();
 
-    let mut s = scratch(attention_matrix_avx2_scratch_bytes(&mshape), 0);
+    let mut s = scratch(attention_matrix_packed_bytes(&mshape), 0);
     let mut a2 = vec![0u16; n * n];
     let (top, bottom) = a2.split_at_mut(200 * n);
     attention_matrix_s8_rows_neon(neon(), &mshape, &mp, &q, &k, 0..200, top, &mut s).unwrap();
@@ -331,7 +331,7 @@ fn network_sized_cta() {
     }
     let mut out2 = vec![0i8; n * c];
     let (top, bottom) = out2.split_at_mut(217 * c);
-    let mut s = scratch(attention_apply_avx2_scratch_bytes(&ashape), 0);
+    let mut s = scratch(attention_apply_packed_bytes(&ashape), 0);
     attention_apply_s8_rows_neon(neon(), &ashape, &ap, &a, &v, 0..217, top, &mut s).unwrap();
     attention_apply_s8_rows_neon(neon(), &ashape, &ap, &a, &v, 217..n, bottom, &mut s).unwrap();
     assert_eq!(out, out2);
@@ -356,7 +356,7 @@ fn network_sized_window() {
         let p = network_window_params(&bias, hd);
         let mut out2 = vec![0i8; pixels * e];
         let (top, bottom) = out2.split_at_mut(10 * 42 * e);
-        let mut s = scratch(window_attention_avx2_scratch_bytes(&shape), 0);
+        let mut s = scratch(window_attention_packed_bytes(&shape), 0);
         window_attention_s8_rows_neon(neon(), &shape, &p, &qk, &v, 0..10, top, &mut s).unwrap();
         window_attention_s8_rows_neon(neon(), &shape, &p, &qk, &v, 10..28, bottom, &mut s).unwrap();
         assert!(out == out2, "shift {shift}: window attention differs");
@@ -387,7 +387,7 @@ fn errors_match_reference() {
     let mut am = vec![9u16; 2 * n];
 
     // Application.
-    let mut s = scratch(attention_apply_avx2_scratch_bytes(&shape), 0);
+    let mut s = scratch(attention_apply_packed_bytes(&shape), 0);
     assert_eq!(
         attention_apply_s8_rows_neon(cpu, &shape, &ap, &a, &v, 12..16, &mut out, &mut s),
         part_err(12, 16, 15)
@@ -402,7 +402,7 @@ fn errors_match_reference() {
         attention_apply_s8_rows_neon(cpu, &shape, &ap, &a, &v, 0..3, &mut out, &mut s),
         attention_apply_s8_rows(&shape, &ap, &a, &v, 0..3, &mut out, &mut [])
     );
-    let need = attention_apply_avx2_scratch_bytes(&shape);
+    let need = attention_apply_packed_bytes(&shape);
     assert_eq!(
         attention_apply_s8_rows_neon(cpu, &shape, &ap, &a, &v, 0..4, &mut out, &mut s[..need - 1]),
         Err(KernelError::ScratchTooSmall {
@@ -475,7 +475,7 @@ fn errors_match_reference() {
     for (name, f) in &kernels {
         for sh in [shape, AttentionShape::new(3, 5, 2)] {
             let qk = vec![1i8; n * sh.channels];
-            let need = attention_matrix_avx2_scratch_bytes(&sh);
+            let need = attention_matrix_packed_bytes(&sh);
             let mut s = scratch(need, 0);
             assert_eq!(
                 f(&sh, &mp, &qk, &qk, 14..16, &mut am, &mut s),
@@ -535,7 +535,7 @@ fn errors_match_reference() {
     // Window attention.
     let wp = error_window_params(&bias);
     let mut wout = vec![9i8; 16 * 2];
-    let need = window_attention_avx2_scratch_bytes(&wshape);
+    let need = window_attention_packed_bytes(&wshape);
     let mut s = scratch(need, 0);
     let mut ws = scratch(window_attention_scratch_bytes(&wshape), 0);
     assert_eq!(

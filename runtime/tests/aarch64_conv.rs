@@ -14,8 +14,9 @@ mod support;
 use ctadepth_runtime::kernels::aarch64::conv::conv2d_s8_packed_rows_neon;
 use ctadepth_runtime::kernels::aarch64::conv_dotprod::conv2d_s8_packed_rows_dotprod;
 use ctadepth_runtime::kernels::aarch64::{Dotprod, Neon};
-use ctadepth_runtime::kernels::packed::{conv_scratch_bytes, pack_weights, PackedLayout};
+use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::reference::{conv2d_s8_packed_rows, PackedConv2dParams};
+use ctadepth_runtime::kernels::scratch::conv2d_bytes;
 use ctadepth_runtime::kernels::{Conv2dShape, KernelError, OutputRange, Padding};
 use ctadepth_runtime::quant::Multiplier;
 use proptest::prelude::*;
@@ -49,7 +50,7 @@ fn check_case(c: &Case) -> Result<(), TestCaseError> {
     let Some(want) = reference(c, &w) else {
         return Ok(());
     };
-    let need = conv_scratch_bytes(&c.shape);
+    let need = conv2d_bytes(&c.shape);
     let cpu = neon();
     let got = run_split(c, &w, need, &|p, r, o, s| {
         conv2d_s8_packed_rows_neon(cpu, &c.shape, p, &c.input, r, o, s)
@@ -101,7 +102,7 @@ fn arm64_wide_reduction_extremes() {
 }
 
 /// Every bad call gets the reference's error (the reference needs no scratch, so the kernels
-/// get the scratch they need); a scratch below `conv_scratch_bytes` is `ScratchTooSmall`; and
+/// get the scratch they need); a scratch below `conv2d_bytes` is `ScratchTooSmall`; and
 /// nothing is written before the checks.
 #[test]
 fn arm64_conv_refuses_bad_calls() {
@@ -157,7 +158,7 @@ fn arm64_conv_refuses_bad_calls() {
             ..good
         },
     ];
-    let need = conv_scratch_bytes(&shape);
+    let need = conv2d_bytes(&shape);
     let cpu = neon();
     let dp = dotprod();
     type Call<'a> = (
@@ -181,7 +182,7 @@ fn arm64_conv_refuses_bad_calls() {
     for (p, x, r, out_len, sh) in calls {
         let mut out = vec![0x11i8; out_len];
         let want = conv2d_s8_packed_rows(&sh, p, x, r.clone(), &mut out, &mut []).unwrap_err();
-        let mut scratch = vec![0u8; conv_scratch_bytes(&sh)];
+        let mut scratch = vec![0u8; conv2d_bytes(&sh)];
         let got = conv2d_s8_packed_rows_neon(cpu, &sh, p, x, r.clone(), &mut out, &mut scratch);
         assert_eq!(got, Err(want), "neon {sh:?} {r:?}");
         if let Some(d) = dp {
@@ -266,7 +267,7 @@ fn arm64_conv_ignores_layout_padding() {
             fill: 0,
         };
         let want = reference(&c, &w).unwrap();
-        let need = conv_scratch_bytes(&shape);
+        let need = conv2d_bytes(&shape);
         let cpu = neon();
         let got = run_split(&c, &w, need, &|p, r, o, s| {
             conv2d_s8_packed_rows_neon(cpu, &c.shape, p, &c.input, r, o, s)

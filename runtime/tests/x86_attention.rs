@@ -15,8 +15,8 @@ use ctadepth_runtime::kernels::reference::attention::{
 };
 #[cfg(target_arch = "x86_64")]
 use ctadepth_runtime::kernels::x86::attention::{
-    attention_apply_avx2_scratch_bytes, attention_apply_s8_rows_avx2, attention_matrix_avx2_scratch_bytes,
-    attention_matrix_s8_rows_avx2, window_attention_avx2_scratch_bytes, window_attention_s8_rows_avx2,
+    attention_apply_packed_bytes, attention_apply_s8_rows_avx2, attention_matrix_packed_bytes,
+    attention_matrix_s8_rows_avx2, window_attention_packed_bytes, window_attention_s8_rows_avx2,
 };
 use ctadepth_runtime::kernels::x86::Avx2;
 use ctadepth_runtime::kernels::{KernelError, OutputRange};
@@ -55,7 +55,7 @@ fn check_apply(case: &ApplyCase, cpu: Option<Avx2>) {
         #[cfg(target_arch = "x86_64")]
         if let Some(cpu) = cpu {
             let mut out = vec![0x55i8; part.len() * c];
-            let mut s = scratch(attention_apply_avx2_scratch_bytes(shape), case.offset);
+            let mut s = scratch(attention_apply_packed_bytes(shape), case.offset);
             let got = attention_apply_s8_rows_avx2(
                 cpu,
                 shape,
@@ -119,7 +119,7 @@ fn apply_row_sum_overflow_in_part() {
     );
     #[cfg(target_arch = "x86_64")]
     if let Some(cpu) = cpu("apply_row_sum_overflow_in_part") {
-        let mut s = scratch(attention_apply_avx2_scratch_bytes(&shape), 0);
+        let mut s = scratch(attention_apply_packed_bytes(&shape), 0);
         let mut part2 = vec![7i8; 100 * 3];
         assert_eq!(
             attention_apply_s8_rows_avx2(cpu, &shape, &p, &a, &v, 650..750, &mut part2, &mut s),
@@ -153,7 +153,7 @@ fn check_matrix(case: &MatrixCase, cpu: Option<Avx2>) {
         #[cfg(target_arch = "x86_64")]
         if let Some(cpu) = cpu {
             let mut out = vec![0x5555u16; part.len() * n];
-            let mut s = scratch(attention_matrix_avx2_scratch_bytes(shape), case.offset);
+            let mut s = scratch(attention_matrix_packed_bytes(shape), case.offset);
             attention_matrix_s8_rows_avx2(
                 cpu,
                 shape,
@@ -208,7 +208,7 @@ fn check_window(case: &WindowCase, cpu: Option<Avx2>) {
         #[cfg(target_arch = "x86_64")]
         if let Some(cpu) = cpu {
             let mut out = vec![0x55i8; part.len() * row];
-            let mut s = scratch(window_attention_avx2_scratch_bytes(shape), case.offset);
+            let mut s = scratch(window_attention_packed_bytes(shape), case.offset);
             window_attention_s8_rows_avx2(
                 cpu,
                 shape,
@@ -259,13 +259,13 @@ fn network_sized_cta() {
     if let Some(cpu) = cpu("network_sized_cta") {
         let mut a2 = vec![0u16; n * n];
         let (top, bottom) = a2.split_at_mut(200 * n);
-        let mut s = scratch(attention_matrix_avx2_scratch_bytes(&mshape), 0);
+        let mut s = scratch(attention_matrix_packed_bytes(&mshape), 0);
         attention_matrix_s8_rows_avx2(cpu, &mshape, &mp, &q, &k, 0..200, top, &mut s).unwrap();
         attention_matrix_s8_rows_avx2(cpu, &mshape, &mp, &q, &k, 200..n, bottom, &mut s).unwrap();
         assert!(a == a2, "attention matrix differs");
         let mut out2 = vec![0i8; n * c];
         let (top, bottom) = out2.split_at_mut(217 * c);
-        let mut s = scratch(attention_apply_avx2_scratch_bytes(&ashape), 0);
+        let mut s = scratch(attention_apply_packed_bytes(&ashape), 0);
         attention_apply_s8_rows_avx2(cpu, &ashape, &ap, &a, &v, 0..217, top, &mut s).unwrap();
         attention_apply_s8_rows_avx2(cpu, &ashape, &ap, &a, &v, 217..n, bottom, &mut s).unwrap();
         assert_eq!(out, out2);
@@ -296,7 +296,7 @@ fn network_sized_window() {
         if let Some(cpu) = cpu {
             let mut out2 = vec![0i8; pixels * e];
             let (top, bottom) = out2.split_at_mut(10 * 42 * e);
-            let mut s = scratch(window_attention_avx2_scratch_bytes(&shape), 0);
+            let mut s = scratch(window_attention_packed_bytes(&shape), 0);
             window_attention_s8_rows_avx2(cpu, &shape, &p, &qk, &v, 0..10, top, &mut s).unwrap();
             window_attention_s8_rows_avx2(cpu, &shape, &p, &qk, &v, 10..28, bottom, &mut s).unwrap();
             assert!(out == out2, "shift {shift}: window attention differs");
@@ -387,7 +387,7 @@ fn errors_match_reference() {
 
     #[cfg(target_arch = "x86_64")]
     if let Some(cpu) = cpu("errors_match_reference") {
-        let mut s = scratch(attention_apply_avx2_scratch_bytes(&shape), 0);
+        let mut s = scratch(attention_apply_packed_bytes(&shape), 0);
         assert_eq!(
             attention_apply_s8_rows_avx2(cpu, &shape, &ap, &a, &v, 12..16, &mut out, &mut s),
             part_err(12, 16, 15)
@@ -396,7 +396,7 @@ fn errors_match_reference() {
             attention_apply_s8_rows_avx2(cpu, &shape, &ap, &a, &v, reversed, &mut [], &mut s),
             part_err(5, 4, 15)
         );
-        let need = attention_apply_avx2_scratch_bytes(&shape);
+        let need = attention_apply_packed_bytes(&shape);
         assert_eq!(
             attention_apply_s8_rows_avx2(cpu, &shape, &ap, &a, &v, 0..4, &mut out, &mut s[..need - 1]),
             Err(KernelError::ScratchTooSmall {
@@ -412,12 +412,12 @@ fn errors_match_reference() {
             attention_apply_s8_rows_avx2(cpu, &shape, &bad, &a, &v, 0..4, &mut out, &mut s),
             attention_apply_s8_rows(&shape, &bad, &a, &v, 0..4, &mut out, &mut [])
         );
-        let mut s = scratch(attention_matrix_avx2_scratch_bytes(&shape), 0);
+        let mut s = scratch(attention_matrix_packed_bytes(&shape), 0);
         assert_eq!(
             attention_matrix_s8_rows_avx2(cpu, &shape, &mp, &qk, &qk, 14..16, &mut am, &mut s),
             part_err(14, 16, 15)
         );
-        let need = attention_matrix_avx2_scratch_bytes(&shape);
+        let need = attention_matrix_packed_bytes(&shape);
         assert_eq!(
             attention_matrix_s8_rows_avx2(cpu, &shape, &mp, &qk, &qk, 0..2, &mut am, &mut s[..need - 1]),
             Err(KernelError::ScratchTooSmall {
@@ -433,12 +433,12 @@ fn errors_match_reference() {
             attention_matrix_s8_rows_avx2(cpu, &shape, &bad, &qk, &qk, 0..2, &mut am, &mut s),
             attention_matrix_s8_rows(&shape, &bad, &qk, &qk, 0..2, &mut am, &mut s)
         );
-        let mut s = scratch(window_attention_avx2_scratch_bytes(&wshape), 0);
+        let mut s = scratch(window_attention_packed_bytes(&wshape), 0);
         assert_eq!(
             window_attention_s8_rows_avx2(cpu, &wshape, &wp, &wqk, &wv, 3..5, &mut wout, &mut s),
             part_err(3, 5, 4)
         );
-        let need = window_attention_avx2_scratch_bytes(&wshape);
+        let need = window_attention_packed_bytes(&wshape);
         assert_eq!(
             window_attention_s8_rows_avx2(cpu, &wshape, &wp, &wqk, &wv, 0..2, &mut wout, &mut s[..need - 1]),
             Err(KernelError::ScratchTooSmall {

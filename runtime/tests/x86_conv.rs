@@ -7,8 +7,9 @@
 
 mod support;
 
-use ctadepth_runtime::kernels::packed::{conv_scratch_bytes, pack_weights, PackedLayout};
+use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::reference::{check_packed_weights, conv2d_s8_packed_rows, PackedConv2dParams};
+use ctadepth_runtime::kernels::scratch::conv2d_bytes;
 use ctadepth_runtime::kernels::x86::conv::conv2d_s8_packed_rows_avx2;
 use ctadepth_runtime::kernels::x86::Avx2;
 use ctadepth_runtime::kernels::{Conv2dShape, KernelError, OutputRange};
@@ -42,7 +43,7 @@ proptest! {
             Err(e) => panic!("{e}"),
         };
         let w = packed(&c);
-        let got = run_split(&c, &w, conv_scratch_bytes(&c.shape), &|p, r, o, s| {
+        let got = run_split(&c, &w, conv2d_bytes(&c.shape), &|p, r, o, s| {
             conv2d_s8_packed_rows_avx2(cpu, &c.shape, p, &c.input, r, o, s)
         });
         prop_assert_eq!(got, Some(want));
@@ -60,7 +61,7 @@ fn avx2_wide_reduction_extremes() {
     for c in wide_reduction_cases(0x5a) {
         let want = reference_ohwi(&c).unwrap();
         let p = packed(&c);
-        let got = run_split(&c, &p, conv_scratch_bytes(&c.shape), &|pp, r, o, s| {
+        let got = run_split(&c, &p, conv2d_bytes(&c.shape), &|pp, r, o, s| {
             conv2d_s8_packed_rows_avx2(cpu, &c.shape, pp, &c.input, r, o, s)
         });
         assert_eq!(got, Some(want));
@@ -107,7 +108,7 @@ fn packed_checks_refuse_bad_calls() {
         Err(KernelError::PartRange { .. })
     ));
     if let Some(cpu) = Avx2::detect() {
-        let mut scratch = vec![0u8; conv_scratch_bytes(&shape)];
+        let mut scratch = vec![0u8; conv2d_bytes(&shape)];
         assert!(matches!(
             conv2d_s8_packed_rows_avx2(cpu, &shape, &params, &[0; 12], 0..5, &mut out, &mut scratch),
             Err(KernelError::PartRange { .. })

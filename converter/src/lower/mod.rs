@@ -25,11 +25,8 @@ use crate::checkpoint::{fold_batchnorm, Checkpoint, CheckpointError};
 use crate::graph::{Act, Graph, GraphInput, Op as GOp};
 use crate::plan::{self, Buffer};
 use ctadepth_runtime::format::ItemRef;
-use ctadepth_runtime::kernels::packed::{conv_scratch_bytes, pack_weights, PackedLayout};
-use ctadepth_runtime::kernels::reference::attention::{
-    attention_matrix_scratch_bytes, build_convex_exp_table, window_attention_scratch_bytes, AttentionShape,
-    WindowAttentionShape,
-};
+use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
+use ctadepth_runtime::kernels::reference::attention::{build_convex_exp_table, AttentionShape, WindowAttentionShape};
 use ctadepth_runtime::kernels::reference::softmax::{
     logit_from_real, logit_multiplier, prob_output_multiplier, MASK_LOGIT,
 };
@@ -37,9 +34,8 @@ use ctadepth_runtime::kernels::reference::warp::SquaredDiffMeanParams;
 use ctadepth_runtime::kernels::reference::{
     build_lut_s8, build_lut_s8_to_s16, AddParams, AddS16Params, NormChannel, NormParams,
 };
-use ctadepth_runtime::kernels::x86::attention_layout::{
-    attention_apply_avx2_scratch_bytes, attention_matrix_avx2_scratch_bytes, window_attention_avx2_scratch_bytes,
-};
+use ctadepth_runtime::kernels::scratch::conv2d_bytes;
+use ctadepth_runtime::kernels::scratch::{attention_apply_bytes, attention_matrix_bytes, window_attention_bytes};
 use ctadepth_runtime::kernels::{Conv2dShape, Padding};
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
 use ctadepth_runtime::program::{
@@ -441,7 +437,7 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
             let layout = PackedLayout::of(&kshape).map_err(|e| perr(&name, e))?;
             let mut packed = vec![0i8; layout.len().map_err(|e| perr(&name, e))?];
             pack_weights(&layout, &wq, &mut packed).map_err(|e| perr(&name, e))?;
-            l.scratch = l.scratch.max(conv_scratch_bytes(&kshape));
+            l.scratch = l.scratch.max(conv2d_bytes(&kshape));
             let weights = l.item(packed.iter().map(|&v| v as u8).collect())?;
             let bias = l.item_i32(&bias)?;
             let multipliers = l.item_i32(&mults)?;
@@ -716,10 +712,7 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
                 window: *window,
                 shift: *shift,
             };
-            l.scratch = l
-                .scratch
-                .max(window_attention_scratch_bytes(&shape))
-                .max(window_attention_avx2_scratch_bytes(&shape));
+            l.scratch = l.scratch.max(window_attention_bytes(&shape));
             l.ops.push(Op::WindowAttention {
                 qk,
                 v,
@@ -783,10 +776,7 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
             let (qa, qb) = (l.q[a as usize], l.q[b as usize]);
             let m = logit_multiplier(*scale as f64, qa.scale as f64, qb.scale as f64).map_err(|e| perr(&name, e))?;
             let shape = AttentionShape::new(qa.shape[1], qa.shape[2], qa.shape[0]);
-            l.scratch = l
-                .scratch
-                .max(attention_matrix_scratch_bytes(&shape))
-                .max(attention_matrix_avx2_scratch_bytes(&shape));
+            l.scratch = l.scratch.max(attention_matrix_bytes(&shape));
             l.ops.push(Op::AttentionMatrix {
                 q: a,
                 k: b,
@@ -800,7 +790,7 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
                 .map_err(|e| perr(&name, e))?;
             let vs = l.q[v as usize].shape;
             let shape = AttentionShape::new(vs[1], vs[2], vs[0]);
-            l.scratch = l.scratch.max(attention_apply_avx2_scratch_bytes(&shape));
+            l.scratch = l.scratch.max(attention_apply_bytes(&shape));
             l.ops.push(Op::AttentionApply {
                 a: ins[0] as u32,
                 v,

@@ -23,6 +23,8 @@ pub mod aarch64;
 pub mod packed;
 pub mod path;
 pub mod reference;
+pub mod scratch;
+pub mod table;
 pub mod x86;
 
 pub use reference::{

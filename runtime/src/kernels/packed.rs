@@ -111,16 +111,3 @@ pub const fn panel_pixels(k_padded: usize) -> usize {
         p
     }
 }
-
-/// Scratch bytes of one GEMM-path convolution call (per worker): the i16 im2col panel,
-/// `panel_pixels · k_padded · 2`, plus 32 bytes to align it. The reference path needs none; the
-/// plan reserves this for every path so one blob runs on all of them.
-pub fn conv_scratch_bytes(shape: &Conv2dShape) -> usize {
-    match PackedLayout::of(shape) {
-        Ok(l) => panel_pixels(l.k_padded())
-            .saturating_mul(l.k_padded())
-            .saturating_mul(2)
-            .saturating_add(32),
-        Err(_) => 0,
-    }
-}

@@ -8,6 +8,8 @@
 
 use core::fmt;
 
+use super::table::{PartKernels, REFERENCE};
+
 #[cfg(target_arch = "aarch64")]
 use super::aarch64::{Dotprod, Neon};
 #[cfg(target_arch = "x86_64")]
@@ -94,82 +96,72 @@ impl fmt::Display for PathError {
     }
 }
 
-/// The instruction set the selected kernels use (with the proof that the CPU has it).
-#[derive(Clone, Copy, Debug)]
-pub enum Isa {
-    /// Scalar reference kernels.
-    Reference,
-    /// AVX2 kernels.
-    #[cfg(target_arch = "x86_64")]
-    Avx2(Avx2),
-    /// NEON kernels.
-    #[cfg(target_arch = "aarch64")]
-    Neon(Neon),
-    /// NEON kernels with the conv GEMM and attention QKᵀ on the dot product.
-    #[cfg(target_arch = "aarch64")]
-    Dotprod(Dotprod),
-}
-
-/// The selected kernel path of one engine.
+/// The selected kernel path of one engine: its table of part kernels.
 #[derive(Clone, Copy, Debug)]
 pub struct Kernels {
-    isa: Isa,
+    table: &'static PartKernels,
 }
 
 impl Kernels {
     /// The reference kernels.
-    pub const REFERENCE: Self = Self { isa: Isa::Reference };
+    pub const REFERENCE: Self = Self { table: &REFERENCE };
 
     /// Selects the path for `choice`.
     pub fn select(choice: KernelChoice) -> Result<Self, PathError> {
-        let isa = match choice {
-            KernelChoice::Reference => Isa::Reference,
+        let table = match choice {
+            KernelChoice::Reference => &REFERENCE,
+            KernelChoice::Auto => return Ok(Self::available().last().unwrap_or(Self::REFERENCE)),
             #[cfg(target_arch = "x86_64")]
-            KernelChoice::Auto => Avx2::detect().map_or(Isa::Reference, Isa::Avx2),
-            #[cfg(target_arch = "x86_64")]
-            KernelChoice::Avx2 => Isa::Avx2(Avx2::detect().ok_or(PathError::CpuLacks(choice))?),
-            #[cfg(not(target_arch = "x86_64"))]
-            KernelChoice::Avx2 => return Err(PathError::CpuLacks(choice)),
+            KernelChoice::Avx2 => Avx2::detect().ok_or(PathError::CpuLacks(choice))?.part_kernels(),
             #[cfg(target_arch = "aarch64")]
-            KernelChoice::Auto => match (Dotprod::detect(), Neon::detect()) {
-                (Some(d), _) => Isa::Dotprod(d),
-                (None, Some(n)) => Isa::Neon(n),
-                (None, None) => Isa::Reference,
-            },
+            KernelChoice::Neon => Neon::detect().ok_or(PathError::CpuLacks(choice))?.part_kernels(),
             #[cfg(target_arch = "aarch64")]
-            KernelChoice::Neon => Isa::Neon(Neon::detect().ok_or(PathError::CpuLacks(choice))?),
-            #[cfg(target_arch = "aarch64")]
-            KernelChoice::Dotprod => Isa::Dotprod(Dotprod::detect().ok_or(PathError::CpuLacks(choice))?),
-            #[cfg(not(target_arch = "aarch64"))]
-            KernelChoice::Neon | KernelChoice::Dotprod => return Err(PathError::CpuLacks(choice)),
-            #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
-            KernelChoice::Auto => Isa::Reference,
+            KernelChoice::Dotprod => Dotprod::detect().ok_or(PathError::CpuLacks(choice))?.part_kernels(),
             KernelChoice::Avx512 => {
                 if !avx512_detected() {
                     return Err(PathError::CpuLacks(choice));
                 }
                 return Err(PathError::NotBuilt(choice));
             }
+            #[allow(unreachable_patterns)]
+            _ => return Err(PathError::CpuLacks(choice)),
         };
-        Ok(Self { isa })
+        Ok(Self { table })
     }
 
-    /// The instruction set.
-    pub fn isa(&self) -> Isa {
-        self.isa
+    /// Every path this CPU runs, slowest first: the reference, then each SIMD path whose
+    /// instructions the CPU has (what `auto` picks is the last). Tests run over all of them.
+    pub fn available() -> impl Iterator<Item = Self> {
+        let simd: [Option<&'static PartKernels>; 3] = [
+            #[cfg(target_arch = "x86_64")]
+            Avx2::detect().map(Avx2::part_kernels),
+            #[cfg(not(target_arch = "x86_64"))]
+            None,
+            #[cfg(target_arch = "aarch64")]
+            Neon::detect().map(Neon::part_kernels),
+            #[cfg(not(target_arch = "aarch64"))]
+            None,
+            #[cfg(target_arch = "aarch64")]
+            Dotprod::detect().map(Dotprod::part_kernels),
+            #[cfg(not(target_arch = "aarch64"))]
+            None,
+        ];
+        core::iter::once(Self::REFERENCE).chain(simd.into_iter().flatten().map(|table| Self { table }))
+    }
+
+    /// The path's part kernels.
+    pub fn table(&self) -> &'static PartKernels {
+        self.table
     }
 
     /// The path's name (`reference`, `avx2`, `neon`, `dotprod`).
     pub fn name(&self) -> &'static str {
-        match self.isa {
-            Isa::Reference => "reference",
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2(_) => "avx2",
-            #[cfg(target_arch = "aarch64")]
-            Isa::Neon(_) => "neon",
-            #[cfg(target_arch = "aarch64")]
-            Isa::Dotprod(_) => "dotprod",
-        }
+        self.table.name
+    }
+
+    /// Whether this is the scalar reference path.
+    pub fn is_reference(&self) -> bool {
+        core::ptr::eq(self.table, &REFERENCE)
     }
 }
 

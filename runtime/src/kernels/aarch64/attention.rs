@@ -61,7 +61,7 @@
 //!
 //! # Scratch
 //!
-//! The regions of the AVX2 layouts ([`crate::kernels::x86::attention_layout`]), carved the same
+//! The regions of the packed layouts ([`crate::kernels::scratch`]), carved the same
 //! way; each packed operand here needs at most the bytes of its AVX2 region. Nothing allocates.
 
 use core::arch::aarch64::*;
@@ -76,9 +76,9 @@ use crate::kernels::reference::attention::{
 use crate::kernels::reference::softmax::{
     exp_q31, EXP_HI_LEN, EXP_HI_MANTISSA, EXP_HI_SHIFT, EXP_LO, EXP_LO_LEN, EXP_RANGE, PROB_ONE, RECIP_SHIFT,
 };
-use crate::kernels::x86::attention_layout::{
-    attention_apply_avx2_scratch_bytes, attention_matrix_avx2_scratch_bytes, window_attention_avx2_scratch_bytes,
-    ApplyLayout, Carver, MatrixLayout, WindowLayout, MR,
+use crate::kernels::scratch::{
+    attention_apply_packed_bytes, attention_matrix_packed_bytes, window_attention_packed_bytes, ApplyLayout, Carver,
+    MatrixLayout, WindowLayout, MR,
 };
 use crate::kernels::KernelError;
 use crate::quant::{scale_rounded, Multiplier};
@@ -478,7 +478,7 @@ fn softmax_neon(row: &mut [i32], len: usize, m: i32, out: &mut [u16], xor: u16) 
 
 /// NEON [`attention_apply_s8_rows`](crate::kernels::reference::attention::attention_apply_s8_rows):
 /// output rows `rows` of `out = A · V` into `out_rows` (`rows.len() · C` codes), `a` the whole
-/// `[N][N]` matrix, with at least [`attention_apply_avx2_scratch_bytes`] bytes of `scratch`. The
+/// `[N][N]` matrix, with at least [`attention_apply_packed_bytes`] bytes of `scratch`. The
 /// same checks (row sums of the part's rows included), errors and bytes as the reference.
 #[allow(clippy::too_many_arguments)]
 pub fn attention_apply_s8_rows_neon(
@@ -491,7 +491,7 @@ pub fn attention_apply_s8_rows_neon(
     out_rows: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    let need = attention_apply_avx2_scratch_bytes(shape);
+    let need = attention_apply_packed_bytes(shape);
     let actual = scratch.len();
     let n = check_attention_apply(shape, params, a, v, &rows, out_rows.len(), (need, actual))?;
     if rows.is_empty() {
@@ -607,7 +607,7 @@ unsafe fn apply_neon(
 
 /// NEON [`attention_matrix_s8_rows`](crate::kernels::reference::attention::attention_matrix_s8_rows):
 /// rows `rows` of `A` into `a_rows` (`rows.len() · N` probabilities), with at least
-/// [`attention_matrix_avx2_scratch_bytes`] bytes of `scratch`. The same checks, errors and bytes as
+/// [`attention_matrix_packed_bytes`] bytes of `scratch`. The same checks, errors and bytes as
 /// the reference.
 #[allow(clippy::too_many_arguments)]
 pub fn attention_matrix_s8_rows_neon(
@@ -620,7 +620,7 @@ pub fn attention_matrix_s8_rows_neon(
     a_rows: &mut [u16],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    let need = attention_matrix_avx2_scratch_bytes(shape);
+    let need = attention_matrix_packed_bytes(shape);
     let actual = scratch.len();
     let n = check_attention_matrix(shape, params, q, k, &rows, a_rows.len(), (need, actual))?;
     if rows.is_empty() {
@@ -819,7 +819,7 @@ pub fn attention_matrix_s8_rows_dotprod(
     if d < 3 {
         return attention_matrix_s8_rows_neon(cpu.neon(), shape, params, q, k, rows, a_rows, scratch);
     }
-    let need = attention_matrix_avx2_scratch_bytes(shape);
+    let need = attention_matrix_packed_bytes(shape);
     let actual = scratch.len();
     let n = check_attention_matrix(shape, params, q, k, &rows, a_rows.len(), (need, actual))?;
     if rows.is_empty() {
@@ -946,7 +946,7 @@ unsafe fn matrix_dotprod(
 
 /// NEON [`window_attention_s8_rows`](crate::kernels::reference::attention::window_attention_s8_rows):
 /// the output pixel rows `rows` (original, un-rolled rows of the padded map) into `out_rows`
-/// (`rows.len() · Wp · E` codes), with at least [`window_attention_avx2_scratch_bytes`] bytes of
+/// (`rows.len() · Wp · E` codes), with at least [`window_attention_packed_bytes`] bytes of
 /// `scratch`. The same split, checks, errors and bytes as the reference.
 #[allow(clippy::too_many_arguments)]
 pub fn window_attention_s8_rows_neon(
@@ -959,7 +959,7 @@ pub fn window_attention_s8_rows_neon(
     out_rows: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    let need = window_attention_avx2_scratch_bytes(shape);
+    let need = window_attention_packed_bytes(shape);
     let actual = scratch.len();
     check_window_attention(shape, params, qk, v, &rows, out_rows.len(), (need, actual))?;
     if rows.is_empty() {

@@ -55,9 +55,10 @@ use core::arch::aarch64::*;
 use core::ops::Range;
 
 use super::Neon;
-use crate::kernels::packed::{conv_scratch_bytes, PackedLayout, PACK_KR, PACK_NR};
+use crate::kernels::packed::{PackedLayout, PACK_KR, PACK_NR};
 use crate::kernels::reference::conv2d::check_packed;
 use crate::kernels::reference::PackedConv2dParams;
+use crate::kernels::scratch::conv2d_bytes;
 use crate::kernels::{Conv2dShape, KernelError, Padding};
 
 /// Bytes of one packed weight line (16 channels × 4 taps).
@@ -69,7 +70,7 @@ pub(crate) const PANEL_STEP: usize = 4;
 
 /// NEON convolution with packed weights: output pixels `pixels` (flat `oy · out_w + ox`) into
 /// `output` (`pixels.len() · out_c` codes), with at least
-/// [`conv_scratch_bytes`](crate::kernels::packed::conv_scratch_bytes) bytes of `scratch`. The
+/// [`conv2d_bytes`](crate::kernels::scratch::conv2d_bytes) bytes of `scratch`. The
 /// same contract and the same bytes as the reference `conv2d_s8_packed_rows`.
 pub fn conv2d_s8_packed_rows_neon(
     _cpu: Neon,
@@ -80,7 +81,7 @@ pub fn conv2d_s8_packed_rows_neon(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    let need = conv_scratch_bytes(shape);
+    let need = conv2d_bytes(shape);
     let (_, out_w) = check_packed(shape, params, input, &pixels, output, (need, scratch.len()))?;
     // SAFETY: `_cpu` proves NEON; `check_packed` proved every length the kernel indexes by
     // (input, packed weights, bias, multipliers, the output part, `need` bytes of scratch).
@@ -130,10 +131,10 @@ pub(crate) struct Plan {
     pub(crate) panel: *mut i8,
 }
 
-/// Lays out `scratch` (exactly `conv_scratch_bytes(shape)` bytes, so `panel_pixels(Kp) · Kp · 2
+/// Lays out `scratch` (exactly `conv2d_bytes(shape)` bytes, so `panel_pixels(Kp) · Kp · 2
 /// + 32`): a 16-byte aligned table of [`BlockConsts`] if it leaves room for a 4-row panel, then
 /// the panel with as many rows as fit. `None` only if not even 4 rows fit, which the size of
-/// `conv_scratch_bytes` rules out (see the body).
+/// `conv2d_bytes` rules out (see the body).
 ///
 /// # Safety
 /// The shape valid (checked: `K` does not overflow).
@@ -648,7 +649,7 @@ unsafe fn tile_16x2(
 }
 
 /// # Safety
-/// NEON, and every length checked by `check_packed`; `scratch` is `conv_scratch_bytes` long.
+/// NEON, and every length checked by `check_packed`; `scratch` is `conv2d_bytes` long.
 #[target_feature(enable = "neon")]
 unsafe fn conv_neon(
     shape: &Conv2dShape,
@@ -664,7 +665,7 @@ unsafe fn conv_neon(
     }
     // SAFETY: the shape is valid (checked).
     let Some(plan) = (unsafe { plan(shape, scratch) }) else {
-        return; // unreachable: conv_scratch_bytes always leaves room for 4 rows
+        return; // unreachable: conv2d_bytes always leaves room for 4 rows
     };
     let (kq, rs, out_c) = (plan.kq, plan.rs, shape.out_c);
     let blocks = out_c.div_ceil(PACK_NR);

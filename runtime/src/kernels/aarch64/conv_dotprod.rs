@@ -29,9 +29,10 @@ use core::ops::Range;
 
 use super::conv::{block_consts, fill_panel, out_at, plan, store_codes, BlockConsts, Requant, LINE, PANEL_STEP};
 use super::Dotprod;
-use crate::kernels::packed::{conv_scratch_bytes, PackedLayout, PACK_NR};
+use crate::kernels::packed::{PackedLayout, PACK_NR};
 use crate::kernels::reference::conv2d::check_packed;
 use crate::kernels::reference::PackedConv2dParams;
+use crate::kernels::scratch::conv2d_bytes;
 use crate::kernels::{Conv2dShape, KernelError};
 
 /// Pixels of one micro-kernel tile.
@@ -39,7 +40,7 @@ const MR: usize = PANEL_STEP;
 
 /// Dot-product convolution with packed weights: output pixels `pixels` (flat `oy · out_w + ox`)
 /// into `output` (`pixels.len() · out_c` codes), with at least
-/// [`conv_scratch_bytes`](crate::kernels::packed::conv_scratch_bytes) bytes of `scratch`. The
+/// [`conv2d_bytes`](crate::kernels::scratch::conv2d_bytes) bytes of `scratch`. The
 /// same contract and the same bytes as the reference `conv2d_s8_packed_rows`.
 pub fn conv2d_s8_packed_rows_dotprod(
     _cpu: Dotprod,
@@ -50,7 +51,7 @@ pub fn conv2d_s8_packed_rows_dotprod(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    let need = conv_scratch_bytes(shape);
+    let need = conv2d_bytes(shape);
     let (_, out_w) = check_packed(shape, params, input, &pixels, output, (need, scratch.len()))?;
     // SAFETY: `_cpu` proves NEON and the dot product; `check_packed` proved every length the
     // kernel indexes by (input, packed weights, bias, multipliers, the output part, `need`
@@ -214,7 +215,7 @@ unsafe fn tile_16x4(
 
 /// # Safety
 /// NEON and dotprod, and every length checked by `check_packed`; `scratch` is
-/// `conv_scratch_bytes` long.
+/// `conv2d_bytes` long.
 #[target_feature(enable = "neon,dotprod")]
 unsafe fn conv_dotprod(
     shape: &Conv2dShape,
@@ -230,7 +231,7 @@ unsafe fn conv_dotprod(
     }
     // SAFETY: the shape is valid (checked).
     let Some(plan) = (unsafe { plan(shape, scratch) }) else {
-        return; // unreachable: conv_scratch_bytes always leaves room for 4 rows
+        return; // unreachable: conv2d_bytes always leaves room for 4 rows
     };
     let (kq, rs, out_c) = (plan.kq, plan.rs, shape.out_c);
     let blocks = out_c.div_ceil(PACK_NR);

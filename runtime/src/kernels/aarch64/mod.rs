@@ -14,6 +14,8 @@
 //! `sdot` is reached through stable inline assembly inside `#[target_feature(enable =
 //! "dotprod")]` functions (`vdotq_s32` is not stable yet).
 
+use crate::kernels::table::PartKernels;
+
 #[cfg(target_arch = "aarch64")]
 pub mod attention;
 #[cfg(target_arch = "aarch64")]
@@ -91,4 +93,92 @@ impl Dotprod {
     pub fn neon(self) -> Neon {
         self.0
     }
+}
+
+impl Neon {
+    /// The NEON path's part kernels (the token proves the CPU runs them).
+    pub fn part_kernels(self) -> &'static PartKernels {
+        #[cfg(target_arch = "aarch64")]
+        {
+            &table::NEON
+        }
+        #[cfg(not(target_arch = "aarch64"))]
+        {
+            &crate::kernels::table::REFERENCE // unreachable: no token exists off Arm64
+        }
+    }
+}
+
+impl Dotprod {
+    /// The dot-product path's part kernels: NEON's, with the convolution GEMM and the attention
+    /// QKᵀ on `sdot`.
+    pub fn part_kernels(self) -> &'static PartKernels {
+        #[cfg(target_arch = "aarch64")]
+        {
+            &table::DOTPROD
+        }
+        #[cfg(not(target_arch = "aarch64"))]
+        {
+            &crate::kernels::table::REFERENCE // unreachable: no token exists off Arm64
+        }
+    }
+}
+
+#[cfg(target_arch = "aarch64")]
+mod table {
+    use super::{attention, conv, conv_dotprod, elementwise, movement, norm_warp, Dotprod, Neon};
+    use crate::kernels::table::PartKernels;
+
+    /// The tokens inside the tables: each table is only handed out by its token's
+    /// `part_kernels`.
+    const CPU: Neon = Neon(());
+    const DOT: Dotprod = Dotprod(CPU);
+
+    pub(super) static NEON: PartKernels = PartKernels {
+        name: "neon",
+        conv2d: |s, p, i, r, o, x| conv::conv2d_s8_packed_rows_neon(CPU, s, p, i, r, o, x),
+        attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_neon(CPU, s, p, q, k, r, o, x),
+        attention_apply: |s, p, a, v, r, o, x| attention::attention_apply_s8_rows_neon(CPU, s, p, a, v, r, o, x),
+        window_attention: |s, p, qk, v, r, o, x| attention::window_attention_s8_rows_neon(CPU, s, p, qk, v, r, o, x),
+        add_s8: |s, p, a, b, r, o, x| elementwise::add_s8_part_neon(CPU, s, p, a, b, r, o, x),
+        requantize_s8_s8: |s, p, i, r, o, x| elementwise::requantize_s8_s8_part_neon(CPU, s, p, i, r, o, x),
+        requantize_s16_s8: |s, p, i, r, o, x| elementwise::requantize_s16_s8_part_neon(CPU, s, p, i, r, o, x),
+        lut_s8: |s, t, i, r, o, x| elementwise::lut_s8_part_neon(CPU, s, t, i, r, o, x),
+        lut_s8_to_s16: |s, t, i, r, o, x| elementwise::lut_s8_to_s16_part_neon(CPU, s, t, i, r, o, x),
+        mul_q15: |s, a, b, r, o, x| elementwise::mul_q15_part_neon(CPU, s, a, b, r, o, x),
+        add_s16: |s, p, a, b, r, o, x| elementwise::add_s16_part_neon(CPU, s, p, a, b, r, o, x),
+        gru_update_q15: |s, h, z, q, r, o, x| elementwise::gru_update_q15_part_neon(CPU, s, h, z, q, r, o, x),
+        concat_channels_s8: |s, i, r, o, x| movement::concat_channels_s8_part_neon(CPU, s, i, r, o, x),
+        slice_channels_s8: |s, p, i, r, o, x| movement::slice_channels_s8_part_neon(CPU, s, p, i, r, o, x),
+        layer_norm_s8: |s, p, i, r, o, x| norm_warp::layer_norm_s8_part_neon(CPU, s, p, i, r, o, x),
+        warp_s8: |s, p, f, d, t, k, r, o, x| norm_warp::warp_s8_part_neon(CPU, s, p, f, d, t, k, r, o, x),
+        squared_diff_mean_s8: |s, p, f, w, r, o, x| norm_warp::squared_diff_mean_s8_part_neon(CPU, s, p, f, w, r, o, x),
+        resize_bilinear_s8: |s, i, r, o, x| norm_warp::resize_bilinear_s8_part_neon(CPU, s, i, r, o, x),
+        pixel_shuffle_s8: |s, i, r, o, x| norm_warp::pixel_shuffle_s8_part_neon(CPU, s, i, r, o, x),
+        convex_upsample_s16: |s, p, m, d, r, o, x| norm_warp::convex_upsample_s16_part_neon(CPU, s, p, m, d, r, o, x),
+    };
+
+    pub(super) static DOTPROD: PartKernels = PartKernels {
+        name: "dotprod",
+        conv2d: |s, p, i, r, o, x| conv_dotprod::conv2d_s8_packed_rows_dotprod(DOT, s, p, i, r, o, x),
+        attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_dotprod(DOT, s, p, q, k, r, o, x),
+        attention_apply: |s, p, a, v, r, o, x| attention::attention_apply_s8_rows_neon(CPU, s, p, a, v, r, o, x),
+        window_attention: |s, p, qk, v, r, o, x| attention::window_attention_s8_rows_neon(CPU, s, p, qk, v, r, o, x),
+        add_s8: |s, p, a, b, r, o, x| elementwise::add_s8_part_neon(CPU, s, p, a, b, r, o, x),
+        requantize_s8_s8: |s, p, i, r, o, x| elementwise::requantize_s8_s8_part_neon(CPU, s, p, i, r, o, x),
+        requantize_s16_s8: |s, p, i, r, o, x| elementwise::requantize_s16_s8_part_neon(CPU, s, p, i, r, o, x),
+        lut_s8: |s, t, i, r, o, x| elementwise::lut_s8_part_neon(CPU, s, t, i, r, o, x),
+        lut_s8_to_s16: |s, t, i, r, o, x| elementwise::lut_s8_to_s16_part_neon(CPU, s, t, i, r, o, x),
+        mul_q15: |s, a, b, r, o, x| elementwise::mul_q15_part_neon(CPU, s, a, b, r, o, x),
+        add_s16: |s, p, a, b, r, o, x| elementwise::add_s16_part_neon(CPU, s, p, a, b, r, o, x),
+        gru_update_q15: |s, h, z, q, r, o, x| elementwise::gru_update_q15_part_neon(CPU, s, h, z, q, r, o, x),
+        concat_channels_s8: |s, i, r, o, x| movement::concat_channels_s8_part_neon(CPU, s, i, r, o, x),
+        slice_channels_s8: |s, p, i, r, o, x| movement::slice_channels_s8_part_neon(CPU, s, p, i, r, o, x),
+        layer_norm_s8: |s, p, i, r, o, x| norm_warp::layer_norm_s8_part_neon(CPU, s, p, i, r, o, x),
+        warp_s8: |s, p, f, d, t, k, r, o, x| norm_warp::warp_s8_part_neon(CPU, s, p, f, d, t, k, r, o, x),
+        squared_diff_mean_s8: |s, p, f, w, r, o, x| norm_warp::squared_diff_mean_s8_part_neon(CPU, s, p, f, w, r, o, x),
+        resize_bilinear_s8: |s, i, r, o, x| norm_warp::resize_bilinear_s8_part_neon(CPU, s, i, r, o, x),
+        pixel_shuffle_s8: |s, i, r, o, x| norm_warp::pixel_shuffle_s8_part_neon(CPU, s, i, r, o, x),
+        convex_upsample_s16: |s, p, m, d, r, o, x| norm_warp::convex_upsample_s16_part_neon(CPU, s, p, m, d, r, o, x),
+    };
 }

@@ -62,10 +62,9 @@
 use core::arch::x86_64::*;
 use core::ops::Range;
 
-use super::attention_layout::*;
-pub use super::attention_layout::{
-    attention_apply_avx2_scratch_bytes, attention_matrix_avx2_scratch_bytes, window_attention_avx2_scratch_bytes,
-};
+use crate::kernels::scratch::*;
+/// Columns of one micro-kernel tile (two registers of 8 i32 lanes).
+const NR: usize = 16;
 use super::Avx2;
 use crate::kernels::reference::attention::{
     check_attention_apply, check_attention_matrix, check_window_attention, AttentionApplyParams, AttentionMatrixParams,
@@ -73,6 +72,9 @@ use crate::kernels::reference::attention::{
 };
 use crate::kernels::reference::softmax::{
     exp_q31, EXP_HI_LEN, EXP_HI_MANTISSA, EXP_HI_SHIFT, EXP_LO, EXP_LO_LEN, EXP_RANGE, PROB_ONE, RECIP_SHIFT,
+};
+pub use crate::kernels::scratch::{
+    attention_apply_packed_bytes, attention_matrix_packed_bytes, window_attention_packed_bytes,
 };
 use crate::kernels::KernelError;
 use crate::quant::Multiplier;
@@ -533,7 +535,7 @@ unsafe fn softmax_avx2(row: &mut [i32], len: usize, out: &mut [u16], xor: u16) {
 
 /// AVX2 [`attention_apply_s8_rows`](crate::kernels::reference::attention::attention_apply_s8_rows):
 /// output rows `rows` of `out = A · V` into `out_rows` (`rows.len() · C` codes), `a` the whole
-/// `[N][N]` matrix, with at least [`attention_apply_avx2_scratch_bytes`] bytes of `scratch`. The
+/// `[N][N]` matrix, with at least [`attention_apply_packed_bytes`] bytes of `scratch`. The
 /// same checks (row sums of the part's rows included), errors and bytes as the reference.
 #[allow(clippy::too_many_arguments)]
 pub fn attention_apply_s8_rows_avx2(
@@ -546,7 +548,7 @@ pub fn attention_apply_s8_rows_avx2(
     out_rows: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    let need = attention_apply_avx2_scratch_bytes(shape);
+    let need = attention_apply_packed_bytes(shape);
     let actual = scratch.len();
     let n = check_attention_apply(shape, params, a, v, &rows, out_rows.len(), (need, actual))?;
     if rows.is_empty() {
@@ -654,7 +656,7 @@ unsafe fn apply_avx2(
 
 /// AVX2 [`attention_matrix_s8_rows`](crate::kernels::reference::attention::attention_matrix_s8_rows):
 /// rows `rows` of `A` into `a_rows` (`rows.len() · N` probabilities), with at least
-/// [`attention_matrix_avx2_scratch_bytes`] bytes of `scratch`. The same checks, errors and bytes as
+/// [`attention_matrix_packed_bytes`] bytes of `scratch`. The same checks, errors and bytes as
 /// the reference.
 #[allow(clippy::too_many_arguments)]
 pub fn attention_matrix_s8_rows_avx2(
@@ -667,7 +669,7 @@ pub fn attention_matrix_s8_rows_avx2(
     a_rows: &mut [u16],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    let need = attention_matrix_avx2_scratch_bytes(shape);
+    let need = attention_matrix_packed_bytes(shape);
     let actual = scratch.len();
     let n = check_attention_matrix(shape, params, q, k, &rows, a_rows.len(), (need, actual))?;
     if rows.is_empty() {
@@ -764,7 +766,7 @@ unsafe fn matrix_avx2(
 
 /// AVX2 [`window_attention_s8_rows`](crate::kernels::reference::attention::window_attention_s8_rows):
 /// the output pixel rows `rows` (original, un-rolled rows of the padded map) into `out_rows`
-/// (`rows.len() · Wp · E` codes), with at least [`window_attention_avx2_scratch_bytes`] bytes of
+/// (`rows.len() · Wp · E` codes), with at least [`window_attention_packed_bytes`] bytes of
 /// `scratch`. The same split, checks, errors and bytes as the reference: a part computes the
 /// queries whose original position lies in `rows`, so consecutive row ranges own consecutive,
 /// disjoint subslices of the output.
@@ -779,7 +781,7 @@ pub fn window_attention_s8_rows_avx2(
     out_rows: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    let need = window_attention_avx2_scratch_bytes(shape);
+    let need = window_attention_packed_bytes(shape);
     let actual = scratch.len();
     check_window_attention(shape, params, qk, v, &rows, out_rows.len(), (need, actual))?;
     if rows.is_empty() {

@@ -29,9 +29,10 @@ use core::arch::x86_64::*;
 use core::ops::Range;
 
 use super::Avx2;
-use crate::kernels::packed::{conv_scratch_bytes, panel_pixels, PackedLayout, PACK_KR, PACK_NR, PANEL_MR};
+use crate::kernels::packed::{panel_pixels, PackedLayout, PACK_KR, PACK_NR, PANEL_MR};
 use crate::kernels::reference::conv2d::check_packed;
 use crate::kernels::reference::PackedConv2dParams;
+use crate::kernels::scratch::conv2d_bytes;
 use crate::kernels::{Conv2dShape, KernelError};
 
 /// Output channels of one micro-kernel tile.
@@ -39,7 +40,7 @@ const NR: usize = 8;
 
 /// AVX2 convolution with packed weights: output pixels `pixels` (flat `oy · out_w + ox`) into
 /// `output` (`pixels.len() · out_c` codes), with at least
-/// [`conv_scratch_bytes`](crate::kernels::packed::conv_scratch_bytes) bytes of `scratch`. The
+/// [`conv2d_bytes`](crate::kernels::scratch::conv2d_bytes) bytes of `scratch`. The
 /// same contract and the same bytes as the reference `conv2d_s8_packed_rows`.
 pub fn conv2d_s8_packed_rows_avx2(
     _cpu: Avx2,
@@ -50,7 +51,7 @@ pub fn conv2d_s8_packed_rows_avx2(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<(), KernelError> {
-    let need = conv_scratch_bytes(shape);
+    let need = conv2d_bytes(shape);
     let (_, out_w) = check_packed(shape, params, input, &pixels, output, (need, scratch.len()))?;
     // SAFETY: `_cpu` proves AVX2; `check_packed` proved every length the kernel indexes by
     // (input, packed weights, bias, multipliers, the output part, the scratch panel).
@@ -264,7 +265,7 @@ unsafe fn fill_panel(
 }
 
 /// # Safety
-/// AVX2, and every length checked by `check_packed` with the scratch of `conv_scratch_bytes`.
+/// AVX2, and every length checked by `check_packed` with the scratch of `conv2d_bytes`.
 #[target_feature(enable = "avx2")]
 unsafe fn conv_avx2(
     shape: &Conv2dShape,
@@ -281,7 +282,7 @@ unsafe fn conv_avx2(
     let (kp, kq, out_c) = (layout.k_padded(), layout.k_groups(), shape.out_c);
     let panel_px = panel_pixels(kp);
     let align = scratch.as_ptr().align_offset(32).min(32);
-    // SAFETY: conv_scratch_bytes = panel_px · kp · 2 + 32 bytes, so the 32-aligned panel fits.
+    // SAFETY: conv2d_bytes = panel_px · kp · 2 + 32 bytes, so the 32-aligned panel fits.
     let panel = unsafe { scratch.as_mut_ptr().add(align).cast::<i16>() };
     let z_out = _mm256_set1_epi64x(params.output_zero_point as i64);
     let lo = _mm256_set1_epi64x(params.range.lo as i64);

@@ -6,9 +6,10 @@
 //! where the CPU has AVX2 (checked at run time with `std`, by `cfg(target_feature)` without), so
 //! holding one is the proof that the `#[target_feature(enable = "avx2")]` code inside may run.
 
+use crate::kernels::table::PartKernels;
+
 #[cfg(target_arch = "x86_64")]
 pub mod attention;
-pub mod attention_layout;
 #[cfg(target_arch = "x86_64")]
 pub mod conv;
 #[cfg(target_arch = "x86_64")]
@@ -43,4 +44,51 @@ impl Avx2 {
             None
         }
     }
+}
+
+impl Avx2 {
+    /// The AVX2 path's part kernels (the token proves the CPU runs them).
+    pub fn part_kernels(self) -> &'static PartKernels {
+        #[cfg(target_arch = "x86_64")]
+        {
+            &table::AVX2
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            &crate::kernels::table::REFERENCE // unreachable: no token exists off x86-64
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod table {
+    use super::{attention, conv, elementwise, norm_warp, Avx2};
+    use crate::kernels::table::PartKernels;
+
+    /// The token inside the table: the table is only handed out by [`Avx2::part_kernels`].
+    const CPU: Avx2 = Avx2(());
+
+    pub(super) static AVX2: PartKernels = PartKernels {
+        name: "avx2",
+        conv2d: |s, p, i, r, o, x| conv::conv2d_s8_packed_rows_avx2(CPU, s, p, i, r, o, x),
+        attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_avx2(CPU, s, p, q, k, r, o, x),
+        attention_apply: |s, p, a, v, r, o, x| attention::attention_apply_s8_rows_avx2(CPU, s, p, a, v, r, o, x),
+        window_attention: |s, p, qk, v, r, o, x| attention::window_attention_s8_rows_avx2(CPU, s, p, qk, v, r, o, x),
+        add_s8: |s, p, a, b, r, o, x| elementwise::add_s8_part_avx2(CPU, s, p, a, b, r, o, x),
+        requantize_s8_s8: |s, p, i, r, o, x| elementwise::requantize_s8_s8_part_avx2(CPU, s, p, i, r, o, x),
+        requantize_s16_s8: |s, p, i, r, o, x| elementwise::requantize_s16_s8_part_avx2(CPU, s, p, i, r, o, x),
+        lut_s8: |s, t, i, r, o, x| elementwise::lut_s8_part_avx2(CPU, s, t, i, r, o, x),
+        lut_s8_to_s16: |s, t, i, r, o, x| elementwise::lut_s8_to_s16_part_avx2(CPU, s, t, i, r, o, x),
+        mul_q15: |s, a, b, r, o, x| elementwise::mul_q15_part_avx2(CPU, s, a, b, r, o, x),
+        add_s16: |s, p, a, b, r, o, x| elementwise::add_s16_part_avx2(CPU, s, p, a, b, r, o, x),
+        gru_update_q15: |s, h, z, q, r, o, x| elementwise::gru_update_q15_part_avx2(CPU, s, h, z, q, r, o, x),
+        concat_channels_s8: |s, i, r, o, x| elementwise::concat_channels_s8_part_avx2(CPU, s, i, r, o, x),
+        slice_channels_s8: |s, p, i, r, o, x| elementwise::slice_channels_s8_part_avx2(CPU, s, p, i, r, o, x),
+        layer_norm_s8: |s, p, i, r, o, x| norm_warp::layer_norm_s8_part_avx2(CPU, s, p, i, r, o, x),
+        warp_s8: |s, p, f, d, t, k, r, o, x| norm_warp::warp_s8_part_avx2(CPU, s, p, f, d, t, k, r, o, x),
+        squared_diff_mean_s8: |s, p, f, w, r, o, x| norm_warp::squared_diff_mean_s8_part_avx2(CPU, s, p, f, w, r, o, x),
+        resize_bilinear_s8: |s, i, r, o, x| norm_warp::resize_bilinear_s8_part_avx2(CPU, s, i, r, o, x),
+        pixel_shuffle_s8: |s, i, r, o, x| norm_warp::pixel_shuffle_s8_part_avx2(CPU, s, i, r, o, x),
+        convex_upsample_s16: |s, p, m, d, r, o, x| norm_warp::convex_upsample_s16_part_avx2(CPU, s, p, m, d, r, o, x),
+    };
 }

@@ -1,15 +1,22 @@
-//! The scratch layouts of the AVX2 attention kernels ([`super::attention`]), compiled on every
-//! target: the converter plans the scratch of every path into the blob, whichever machine it runs
-//! on, so these sizes cannot depend on the host's architecture.
+//! Scratch sizes and layouts of every kernel path, in one arch-neutral module: the converter plans
+//! the scratch of every path into the blob, whichever machine it runs on, so no size may depend on
+//! the host's architecture, and every path carves its regions with the same [`Carver`].
+//!
+//! The planning functions ([`conv2d_bytes`], [`attention_matrix_bytes`], [`attention_apply_bytes`],
+//! [`window_attention_bytes`]) give the bytes one worker's slot must hold so that the op runs on
+//! *any* path (the largest of the reference's and the packed paths' needs). Every other op family
+//! needs no scratch on any path. The `*Layout` types are the regions of the packed (SIMD) paths:
+//! the x86 and Arm kernels carve the same regions, each packed operand fitting its region.
 
-use crate::kernels::reference::attention::{AttentionShape, WindowAttentionShape};
+use crate::kernels::packed::{panel_pixels, PackedLayout};
+use crate::kernels::reference::attention::{
+    attention_apply_scratch_bytes, attention_matrix_scratch_bytes, window_attention_scratch_bytes, AttentionShape,
+    WindowAttentionShape,
+};
+use crate::kernels::Conv2dShape;
 
 /// Rows of one micro-kernel tile.
 pub const MR: usize = 6;
-
-/// Columns of one micro-kernel tile (two registers of 8 i32 lanes).
-#[cfg(target_arch = "x86_64")]
-pub(crate) const NR: usize = 16;
 
 /// Alignment of every scratch region.
 pub(crate) const ALIGN: usize = 32;
@@ -66,7 +73,7 @@ pub(crate) fn round_up(x: usize, m: usize) -> usize {
     x.div_ceil(m).saturating_mul(m)
 }
 
-/// The scratch regions of the AVX2 application.
+/// The scratch regions of the packed attention application.
 pub(crate) struct ApplyLayout {
     /// Key pairs `⌈N/2⌉`.
     pub(crate) kp: usize,
@@ -90,16 +97,16 @@ impl ApplyLayout {
     }
 }
 
-/// Scratch bytes [`attention_apply_s8_rows_avx2`] needs: `V − z_v` packed in i16 pairs
+/// Scratch bytes the packed (SIMD) attention application needs: `V − z_v` packed in i16 pairs
 /// (`2 · ⌈N/2⌉ · C₈ · 2` bytes, `C₈ = C` rounded up to 8), the column constants (`4 · C₈`), one
 /// tile of [`MR`] rows of `A − 32768` in i16 (`MR · 2 · ⌈N/2⌉ · 2`) and 32 bytes of alignment
 /// slack per region (saturating): 1 287 005 bytes for N = 4800, C = 128; 116 381 for N = 432. The
 /// same for every part (`V` is packed whole by each call).
-pub fn attention_apply_avx2_scratch_bytes(shape: &AttentionShape) -> usize {
+pub fn attention_apply_packed_bytes(shape: &AttentionShape) -> usize {
     ApplyLayout::of(shape).bytes()
 }
 
-/// The scratch regions of the AVX2 attention matrix.
+/// The scratch regions of the packed attention matrix.
 pub(crate) struct MatrixLayout {
     /// Channel pairs `⌈d/2⌉`.
     pub(crate) dp: usize,
@@ -123,16 +130,16 @@ impl MatrixLayout {
     }
 }
 
-/// Scratch bytes [`attention_matrix_s8_rows_avx2`] needs: `K − z_k` packed in i16 pairs
+/// Scratch bytes the packed (SIMD) attention matrix needs: `K − z_k` packed in i16 pairs
 /// (`2 · ⌈d/2⌉ · N₈ · 2` bytes, `N₈ = N` rounded up to 8), one tile of [`MR`] rows of `Q − z_q`
 /// (`MR · 2 · ⌈d/2⌉ · 2`), [`MR`] rows of logits (`MR · N₈ · 4`) and 32 bytes of alignment slack
 /// per region (saturating): 1 345 629 bytes for N = 4800, d = 128; 38 493 for N = 432, d = 32. The
 /// same for every part (`K` is packed whole by each call).
-pub fn attention_matrix_avx2_scratch_bytes(shape: &AttentionShape) -> usize {
+pub fn attention_matrix_packed_bytes(shape: &AttentionShape) -> usize {
     MatrixLayout::of(shape).bytes()
 }
 
-/// The scratch regions of the AVX2 window attention.
+/// The scratch regions of the packed window attention.
 pub(crate) struct WindowLayout {
     /// Tokens per window `n = w²`.
     pub(crate) n: usize,
@@ -181,7 +188,7 @@ impl WindowLayout {
     }
 }
 
-/// Scratch bytes [`window_attention_s8_rows_avx2`] needs (saturating): per window and head the
+/// Scratch bytes the packed (SIMD) window attention needs (saturating): per window and head the
 /// packed `k − z` and `v − z` (`2 · ⌈hd/2⌉ · n₈ · 2` and `2 · ⌈n/2⌉ · hd₈ · 2` bytes, `n = w²`,
 /// `n₈`, `hd₈` rounded up to 8), the column constants (`4 · hd₈`), one tile of [`MR`] query rows
 /// of `q − z` (`MR · 2 · ⌈hd/2⌉ · 2`), of logits (`MR · n₈ · 4`) and of probabilities
@@ -189,6 +196,73 @@ impl WindowLayout {
 /// reversed (`4 · ((2w − 1)² · heads + 8)`), the window's token pixels and regions (`9 · n`), and 32 bytes
 /// of alignment slack per region: 21 350 bytes for w = 7, E = 512, 16 heads; 6 414 for w = 7,
 /// E = 16, 2 heads.
-pub fn window_attention_avx2_scratch_bytes(shape: &WindowAttentionShape) -> usize {
+pub fn window_attention_packed_bytes(shape: &WindowAttentionShape) -> usize {
     WindowLayout::of(shape).bytes()
+}
+
+/// Scratch bytes of one GEMM-path convolution call (per worker): the i16 im2col panel,
+/// `panel_pixels · k_padded · 2`, plus 32 bytes to align it. The reference path needs none; the
+/// plan reserves this for every path so one blob runs on all of them.
+pub fn conv2d_bytes(shape: &Conv2dShape) -> usize {
+    match PackedLayout::of(shape) {
+        Ok(l) => panel_pixels(l.k_padded())
+            .saturating_mul(l.k_padded())
+            .saturating_mul(2)
+            .saturating_add(32),
+        Err(_) => 0,
+    }
+}
+
+/// Scratch bytes of one attention-matrix call on any path.
+pub fn attention_matrix_bytes(shape: &AttentionShape) -> usize {
+    attention_matrix_scratch_bytes(shape).max(attention_matrix_packed_bytes(shape))
+}
+
+/// Scratch bytes of one attention-application call on any path.
+pub fn attention_apply_bytes(shape: &AttentionShape) -> usize {
+    attention_apply_scratch_bytes(shape).max(attention_apply_packed_bytes(shape))
+}
+
+/// Scratch bytes of one window-attention call on any path.
+pub fn window_attention_bytes(shape: &WindowAttentionShape) -> usize {
+    window_attention_scratch_bytes(shape).max(window_attention_packed_bytes(shape))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cta(h: usize, w: usize, c: usize) -> AttentionShape {
+        AttentionShape {
+            height: h,
+            width: w,
+            channels: c,
+        }
+    }
+
+    fn window(e: usize, heads: usize) -> WindowAttentionShape {
+        WindowAttentionShape {
+            height: 14,
+            width: 14,
+            channels: e,
+            heads,
+            window: 7,
+            shift: 0,
+        }
+    }
+
+    /// The sizes the documentation states (and blobs were planned with) stay what they were.
+    #[test]
+    fn documented_scratch_sizes_are_pinned() {
+        assert_eq!(attention_apply_packed_bytes(&cta(40, 120, 128)), 1_287_005);
+        assert_eq!(attention_apply_packed_bytes(&cta(12, 36, 128)), 116_381);
+        assert_eq!(attention_matrix_packed_bytes(&cta(40, 120, 128)), 1_345_629);
+        assert_eq!(attention_matrix_packed_bytes(&cta(12, 36, 32)), 38_493);
+        assert_eq!(window_attention_packed_bytes(&window(512, 16)), 21_350);
+        assert_eq!(window_attention_packed_bytes(&window(16, 2)), 6_414);
+        let mut conv = Conv2dShape::new(12, 36, 64, 64, 3, 3);
+        conv.padding = crate::kernels::Padding::symmetric(1);
+        // k = 576 → panel of 84 pixels (96 KiB of i16 rounded down to tiles of 6).
+        assert_eq!(conv2d_bytes(&conv), 84 * 576 * 2 + 32);
+    }
 }
