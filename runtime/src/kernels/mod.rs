@@ -20,6 +20,8 @@
 use core::fmt;
 
 pub mod aarch64;
+pub mod elementwise;
+pub mod movement;
 pub mod packed;
 pub mod path;
 pub mod reference;

@@ -74,20 +74,13 @@
 //!   registers: slice `k` of both planes) and runs that slice's step for both planes.
 
 use core::arch::aarch64::*;
-use core::ops::Range;
 
 use super::Neon;
-use crate::kernels::reference::add::{check_add_s8_part, scratch_bytes as add_scratch_bytes, AddParams};
-use crate::kernels::reference::gru::{
-    check_add_s16_part, check_gru_update_q15_part, check_lut_s8_to_s16_part, check_mul_q15_part,
-    scratch_bytes as gru_scratch_bytes, AddS16Params,
-};
-use crate::kernels::reference::lut::{check_elementwise_part, scratch_bytes as lut_scratch_bytes, LUT_S8_LEN};
-use crate::kernels::reference::movement::{
-    check_requantize_s16_s8_part, check_requantize_s8_s8_part, scratch_bytes as movement_scratch_bytes,
-    RequantS16S8Params, RequantS8Params,
-};
-use crate::kernels::{Buffer, ElementwiseShape, KernelError};
+use crate::kernels::elementwise::ElementwiseLoops;
+use crate::kernels::reference::add::AddParams;
+use crate::kernels::reference::gru::AddS16Params;
+use crate::kernels::reference::lut::LUT_S8_LEN;
+use crate::kernels::reference::movement::{RequantS16S8Params, RequantS8Params};
 use crate::quant::Multiplier;
 
 // ---------------------------------------------------------------------------------------------
@@ -233,35 +226,6 @@ fn widen_sub8(x: int8x16_t, z8: int8x16_t) -> [int32x4_t; 4] {
 // ---------------------------------------------------------------------------------------------
 // add_s8
 
-/// NEON [`add_s8_part`](crate::kernels::reference::add::add_s8_part): elements `range` of
-/// `a + b` into `out_part` (`range.len()` codes), `a` and `b` whole. The same checks, errors and
-/// bytes as the reference.
-#[allow(clippy::too_many_arguments)]
-pub fn add_s8_part_neon(
-    _cpu: Neon,
-    shape: &ElementwiseShape,
-    params: &AddParams,
-    a: &[i8],
-    b: &[i8],
-    range: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_add_s8_part(
-        shape,
-        params,
-        a,
-        b,
-        &range,
-        out_part.len(),
-        (add_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves NEON; the checks proved `range` inside both inputs and the part's
-    // length, so the three slices have one length; the parameters are valid.
-    unsafe { add_s8_neon(params, &a[range.clone()], &b[range], out_part) };
-    Ok(())
-}
-
 /// The per-call constants of the NEON add.
 struct AddVec {
     a: Scale,
@@ -337,31 +301,6 @@ unsafe fn add_s8_loop<const A: u8, const B: u8, const O: u8>(v: &AddVec, a: &[i8
 // ---------------------------------------------------------------------------------------------
 // Requantization to int8
 
-/// NEON [`requantize_s8_s8_part`](crate::kernels::reference::movement::requantize_s8_s8_part):
-/// elements `range` into `out_part` (`range.len()` codes), `input` whole. The same checks, errors
-/// and bytes as the reference.
-pub fn requantize_s8_s8_part_neon(
-    _cpu: Neon,
-    shape: &ElementwiseShape,
-    params: &RequantS8Params,
-    input: &[i8],
-    range: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_requantize_s8_s8_part(
-        shape,
-        params,
-        input.len(),
-        &range,
-        out_part.len(),
-        (movement_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves NEON; the slices have one length (checked); the parameters are valid.
-    unsafe { requantize_s8_s8_neon(params, &input[range], out_part) };
-    Ok(())
-}
-
 /// `out[i] = p.apply(input[i])` for every `i` (also the requantization of the channel concat and
 /// slice, `aarch64::movement`).
 ///
@@ -387,31 +326,6 @@ unsafe fn requantize_s8_s8_loop<const M: u8>(p: &RequantS8Params, scale: Scale, 
     };
     // SAFETY: the slices have one length.
     unsafe { run::<i8, i8, 1, 16>([input], out, block) };
-}
-
-/// NEON [`requantize_s16_s8_part`](crate::kernels::reference::movement::requantize_s16_s8_part):
-/// elements `range` into `out_part` (`range.len()` codes), `input` whole. The same checks, errors
-/// and bytes as the reference.
-pub fn requantize_s16_s8_part_neon(
-    _cpu: Neon,
-    shape: &ElementwiseShape,
-    params: &RequantS16S8Params,
-    input: &[i16],
-    range: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_requantize_s16_s8_part(
-        shape,
-        params,
-        input.len(),
-        &range,
-        out_part.len(),
-        (movement_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves NEON; the slices have one length (checked); the parameters are valid.
-    unsafe { requantize_s16_s8_neon(params, &input[range], out_part) };
-    Ok(())
 }
 
 /// # Safety
@@ -462,30 +376,6 @@ unsafe fn load_table(p: *const u8) -> [uint8x16x4_t; 4] {
     core::array::from_fn(|k| unsafe { vld1q_u8_x4(p.add(64 * k)) })
 }
 
-/// NEON [`lut_s8_part`](crate::kernels::reference::lut::lut_s8_part): elements `range` of
-/// `table[input + 128]` into `out_part` (`range.len()` codes), `input` whole. The same checks,
-/// errors and bytes as the reference.
-pub fn lut_s8_part_neon(
-    _cpu: Neon,
-    shape: &ElementwiseShape,
-    table: &[i8; LUT_S8_LEN],
-    input: &[i8],
-    range: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_elementwise_part(
-        shape,
-        &[(Buffer::Input, input.len())],
-        &range,
-        out_part.len(),
-        (lut_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves NEON; the slices have one length (checked).
-    unsafe { lut_s8_neon(table, &input[range], out_part) };
-    Ok(())
-}
-
 /// # Safety
 /// NEON; `input` and `out` have one length.
 #[target_feature(enable = "neon")]
@@ -500,30 +390,6 @@ unsafe fn lut_s8_neon(table: &[i8; LUT_S8_LEN], input: &[i8], out: &mut [i8]) {
     };
     // SAFETY: the slices have one length.
     unsafe { run::<i8, i8, 1, 64>([input], out, block) };
-}
-
-/// NEON [`lut_s8_to_s16_part`](crate::kernels::reference::gru::lut_s8_to_s16_part): elements
-/// `range` of `table[input + 128]` into `out_part` (`range.len()` values), `input` whole. The same
-/// checks, errors and values as the reference.
-pub fn lut_s8_to_s16_part_neon(
-    _cpu: Neon,
-    shape: &ElementwiseShape,
-    table: &[i16; LUT_S8_LEN],
-    input: &[i8],
-    range: Range<usize>,
-    out_part: &mut [i16],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_lut_s8_to_s16_part(
-        shape,
-        input,
-        &range,
-        out_part.len(),
-        (gru_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves NEON; the slices have one length (checked).
-    unsafe { lut_s8_to_s16_neon(table, &input[range], out_part) };
-    Ok(())
 }
 
 /// # Safety
@@ -638,31 +504,6 @@ unsafe fn lut_s8_to_s16_neon(table: &[i16; LUT_S8_LEN], input: &[i8], out: &mut 
 // ---------------------------------------------------------------------------------------------
 // Q15 and int16 kernels
 
-/// NEON [`mul_q15_part`](crate::kernels::reference::gru::mul_q15_part): elements `range` of the
-/// Q15 product into `out_part` (`range.len()` values), `a` and `b` whole. The same checks, errors
-/// and values as the reference.
-pub fn mul_q15_part_neon(
-    _cpu: Neon,
-    shape: &ElementwiseShape,
-    a: &[i16],
-    b: &[i16],
-    range: Range<usize>,
-    out_part: &mut [i16],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_mul_q15_part(
-        shape,
-        a,
-        b,
-        &range,
-        out_part.len(),
-        (gru_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves NEON; the three slices have one length (checked).
-    unsafe { mul_q15_neon(&a[range.clone()], &b[range], out_part) };
-    Ok(())
-}
-
 /// # Safety
 /// NEON; the three slices have one length.
 #[target_feature(enable = "neon")]
@@ -680,33 +521,6 @@ unsafe fn mul_q15_neon(a: &[i16], b: &[i16], out: &mut [i16]) {
     };
     // SAFETY: the three slices have one length.
     unsafe { run::<i16, i16, 2, 32>([a, b], out, block) };
-}
-
-/// NEON [`gru_update_q15_part`](crate::kernels::reference::gru::gru_update_q15_part): elements
-/// `range` of the GRU update into `out_part` (`range.len()` values), `h`, `z` and `q` whole. The
-/// same checks, errors and values as the reference.
-#[allow(clippy::too_many_arguments)]
-pub fn gru_update_q15_part_neon(
-    _cpu: Neon,
-    shape: &ElementwiseShape,
-    h: &[i16],
-    z: &[i16],
-    q: &[i16],
-    range: Range<usize>,
-    out_part: &mut [i16],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_gru_update_q15_part(
-        shape,
-        (h, z, q),
-        &range,
-        out_part.len(),
-        (gru_scratch_bytes(shape), scratch.len()),
-    )?;
-    let (h, z, q) = (&h[range.clone()], &z[range.clone()], &q[range]);
-    // SAFETY: `_cpu` proves NEON; the four slices have one length (checked).
-    unsafe { gru_update_q15_neon(h, z, q, out_part) };
-    Ok(())
 }
 
 /// `acc − a·b` on the low (`HIGH = false`) or high halves of `a`, `b` (`smlsl`/`smlsl2`), in
@@ -756,34 +570,6 @@ unsafe fn gru_update_q15_neon(h: &[i16], z: &[i16], q: &[i16], out: &mut [i16]) 
     };
     // SAFETY: the four slices have one length.
     unsafe { run::<i16, i16, 3, 32>([h, z, q], out, block) };
-}
-
-/// NEON [`add_s16_part`](crate::kernels::reference::gru::add_s16_part): elements `range` of the
-/// rescaled int16 sum into `out_part` (`range.len()` values), `a` and `b` whole. The same checks,
-/// errors and values as the reference.
-#[allow(clippy::too_many_arguments)]
-pub fn add_s16_part_neon(
-    _cpu: Neon,
-    shape: &ElementwiseShape,
-    params: &AddS16Params,
-    a: &[i16],
-    b: &[i16],
-    range: Range<usize>,
-    out_part: &mut [i16],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_add_s16_part(
-        shape,
-        params,
-        a,
-        b,
-        &range,
-        out_part.len(),
-        (gru_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves NEON; the three slices have one length (checked); valid multipliers.
-    unsafe { add_s16_neon(params, &a[range.clone()], &b[range], out_part) };
-    Ok(())
 }
 
 /// Largest multiplier shift of the 32-bit `add_s16` path (module documentation).
@@ -858,4 +644,44 @@ unsafe fn add_s16_loop64(p: &AddS16Params, a: &[i16], b: &[i16], out: &mut [i16]
     };
     // SAFETY: the three slices have one length.
     unsafe { run::<i16, i16, 2, 8>([a, b], out, block) };
+}
+
+// ---------------------------------------------------------------------------------------------
+// The family's inner loops
+
+// SAFETY (every method): the trait's contract (equal lengths, checked parameters); `self` proves
+// NEON for the `#[target_feature]` loops called.
+impl ElementwiseLoops for Neon {
+    #[inline(always)]
+    unsafe fn add_s8(self, p: &AddParams, a: &[i8], b: &[i8], out: &mut [i8]) {
+        unsafe { add_s8_neon(p, a, b, out) }
+    }
+    #[inline(always)]
+    unsafe fn requantize_s8_s8(self, p: &RequantS8Params, input: &[i8], out: &mut [i8]) {
+        unsafe { requantize_s8_s8_neon(p, input, out) }
+    }
+    #[inline(always)]
+    unsafe fn requantize_s16_s8(self, p: &RequantS16S8Params, input: &[i16], out: &mut [i8]) {
+        unsafe { requantize_s16_s8_neon(p, input, out) }
+    }
+    #[inline(always)]
+    unsafe fn lut_s8(self, table: &[i8; LUT_S8_LEN], input: &[i8], out: &mut [i8]) {
+        unsafe { lut_s8_neon(table, input, out) }
+    }
+    #[inline(always)]
+    unsafe fn lut_s8_to_s16(self, table: &[i16; LUT_S8_LEN], input: &[i8], out: &mut [i16]) {
+        unsafe { lut_s8_to_s16_neon(table, input, out) }
+    }
+    #[inline(always)]
+    unsafe fn mul_q15(self, a: &[i16], b: &[i16], out: &mut [i16]) {
+        unsafe { mul_q15_neon(a, b, out) }
+    }
+    #[inline(always)]
+    unsafe fn add_s16(self, p: &AddS16Params, a: &[i16], b: &[i16], out: &mut [i16]) {
+        unsafe { add_s16_neon(p, a, b, out) }
+    }
+    #[inline(always)]
+    unsafe fn gru_update_q15(self, h: &[i16], z: &[i16], q: &[i16], out: &mut [i16]) {
+        unsafe { gru_update_q15_neon(h, z, q, out) }
+    }
 }

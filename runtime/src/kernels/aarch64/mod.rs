@@ -126,8 +126,9 @@ impl Dotprod {
 
 #[cfg(target_arch = "aarch64")]
 mod table {
-    use super::{attention, conv, conv_dotprod, elementwise, movement, norm_warp, Dotprod, Neon};
+    use super::{attention, conv, conv_dotprod, norm_warp, Dotprod, Neon};
     use crate::kernels::table::PartKernels;
+    use crate::kernels::{elementwise, movement};
 
     /// The tokens inside the tables: each table is only handed out by its token's
     /// `part_kernels`.
@@ -140,16 +141,16 @@ mod table {
         attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_neon(CPU, s, p, q, k, r, o, x),
         attention_apply: |s, p, a, v, r, o, x| attention::attention_apply_s8_rows_neon(CPU, s, p, a, v, r, o, x),
         window_attention: |s, p, qk, v, r, o, x| attention::window_attention_s8_rows_neon(CPU, s, p, qk, v, r, o, x),
-        add_s8: |s, p, a, b, r, o, x| elementwise::add_s8_part_neon(CPU, s, p, a, b, r, o, x),
-        requantize_s8_s8: |s, p, i, r, o, x| elementwise::requantize_s8_s8_part_neon(CPU, s, p, i, r, o, x),
-        requantize_s16_s8: |s, p, i, r, o, x| elementwise::requantize_s16_s8_part_neon(CPU, s, p, i, r, o, x),
-        lut_s8: |s, t, i, r, o, x| elementwise::lut_s8_part_neon(CPU, s, t, i, r, o, x),
-        lut_s8_to_s16: |s, t, i, r, o, x| elementwise::lut_s8_to_s16_part_neon(CPU, s, t, i, r, o, x),
-        mul_q15: |s, a, b, r, o, x| elementwise::mul_q15_part_neon(CPU, s, a, b, r, o, x),
-        add_s16: |s, p, a, b, r, o, x| elementwise::add_s16_part_neon(CPU, s, p, a, b, r, o, x),
-        gru_update_q15: |s, h, z, q, r, o, x| elementwise::gru_update_q15_part_neon(CPU, s, h, z, q, r, o, x),
-        concat_channels_s8: |s, i, r, o, x| movement::concat_channels_s8_part_neon(CPU, s, i, r, o, x),
-        slice_channels_s8: |s, p, i, r, o, x| movement::slice_channels_s8_part_neon(CPU, s, p, i, r, o, x),
+        add_s8: |s, p, a, b, r, o, x| elementwise::add_s8_part(CPU, s, p, a, b, r, o, x),
+        requantize_s8_s8: |s, p, i, r, o, x| elementwise::requantize_s8_s8_part(CPU, s, p, i, r, o, x),
+        requantize_s16_s8: |s, p, i, r, o, x| elementwise::requantize_s16_s8_part(CPU, s, p, i, r, o, x),
+        lut_s8: |s, t, i, r, o, x| elementwise::lut_s8_part(CPU, s, t, i, r, o, x),
+        lut_s8_to_s16: |s, t, i, r, o, x| elementwise::lut_s8_to_s16_part(CPU, s, t, i, r, o, x),
+        mul_q15: |s, a, b, r, o, x| elementwise::mul_q15_part(CPU, s, a, b, r, o, x),
+        add_s16: |s, p, a, b, r, o, x| elementwise::add_s16_part(CPU, s, p, a, b, r, o, x),
+        gru_update_q15: |s, h, z, q, r, o, x| elementwise::gru_update_q15_part(CPU, s, h, z, q, r, o, x),
+        concat_channels_s8: |s, i, r, o, x| movement::concat_channels_s8_part(CPU, s, i, r, o, x),
+        slice_channels_s8: |s, p, i, r, o, x| movement::slice_channels_s8_part(CPU, s, p, i, r, o, x),
         layer_norm_s8: |s, p, i, r, o, x| norm_warp::layer_norm_s8_part_neon(CPU, s, p, i, r, o, x),
         warp_s8: |s, p, f, d, t, k, r, o, x| norm_warp::warp_s8_part_neon(CPU, s, p, f, d, t, k, r, o, x),
         squared_diff_mean_s8: |s, p, f, w, r, o, x| norm_warp::squared_diff_mean_s8_part_neon(CPU, s, p, f, w, r, o, x),
@@ -164,16 +165,16 @@ mod table {
         attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_dotprod(DOT, s, p, q, k, r, o, x),
         attention_apply: |s, p, a, v, r, o, x| attention::attention_apply_s8_rows_neon(CPU, s, p, a, v, r, o, x),
         window_attention: |s, p, qk, v, r, o, x| attention::window_attention_s8_rows_neon(CPU, s, p, qk, v, r, o, x),
-        add_s8: |s, p, a, b, r, o, x| elementwise::add_s8_part_neon(CPU, s, p, a, b, r, o, x),
-        requantize_s8_s8: |s, p, i, r, o, x| elementwise::requantize_s8_s8_part_neon(CPU, s, p, i, r, o, x),
-        requantize_s16_s8: |s, p, i, r, o, x| elementwise::requantize_s16_s8_part_neon(CPU, s, p, i, r, o, x),
-        lut_s8: |s, t, i, r, o, x| elementwise::lut_s8_part_neon(CPU, s, t, i, r, o, x),
-        lut_s8_to_s16: |s, t, i, r, o, x| elementwise::lut_s8_to_s16_part_neon(CPU, s, t, i, r, o, x),
-        mul_q15: |s, a, b, r, o, x| elementwise::mul_q15_part_neon(CPU, s, a, b, r, o, x),
-        add_s16: |s, p, a, b, r, o, x| elementwise::add_s16_part_neon(CPU, s, p, a, b, r, o, x),
-        gru_update_q15: |s, h, z, q, r, o, x| elementwise::gru_update_q15_part_neon(CPU, s, h, z, q, r, o, x),
-        concat_channels_s8: |s, i, r, o, x| movement::concat_channels_s8_part_neon(CPU, s, i, r, o, x),
-        slice_channels_s8: |s, p, i, r, o, x| movement::slice_channels_s8_part_neon(CPU, s, p, i, r, o, x),
+        add_s8: |s, p, a, b, r, o, x| elementwise::add_s8_part(CPU, s, p, a, b, r, o, x),
+        requantize_s8_s8: |s, p, i, r, o, x| elementwise::requantize_s8_s8_part(CPU, s, p, i, r, o, x),
+        requantize_s16_s8: |s, p, i, r, o, x| elementwise::requantize_s16_s8_part(CPU, s, p, i, r, o, x),
+        lut_s8: |s, t, i, r, o, x| elementwise::lut_s8_part(CPU, s, t, i, r, o, x),
+        lut_s8_to_s16: |s, t, i, r, o, x| elementwise::lut_s8_to_s16_part(CPU, s, t, i, r, o, x),
+        mul_q15: |s, a, b, r, o, x| elementwise::mul_q15_part(CPU, s, a, b, r, o, x),
+        add_s16: |s, p, a, b, r, o, x| elementwise::add_s16_part(CPU, s, p, a, b, r, o, x),
+        gru_update_q15: |s, h, z, q, r, o, x| elementwise::gru_update_q15_part(CPU, s, h, z, q, r, o, x),
+        concat_channels_s8: |s, i, r, o, x| movement::concat_channels_s8_part(CPU, s, i, r, o, x),
+        slice_channels_s8: |s, p, i, r, o, x| movement::slice_channels_s8_part(CPU, s, p, i, r, o, x),
         layer_norm_s8: |s, p, i, r, o, x| norm_warp::layer_norm_s8_part_neon(CPU, s, p, i, r, o, x),
         warp_s8: |s, p, f, d, t, k, r, o, x| norm_warp::warp_s8_part_neon(CPU, s, p, f, d, t, k, r, o, x),
         squared_diff_mean_s8: |s, p, f, w, r, o, x| norm_warp::squared_diff_mean_s8_part_neon(CPU, s, p, f, w, r, o, x),

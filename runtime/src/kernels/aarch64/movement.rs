@@ -37,11 +37,8 @@ use core::arch::aarch64::*;
 
 use super::elementwise::requantize_s8_s8_neon;
 use super::Neon;
-use crate::kernels::reference::movement::{
-    check_concat_part, check_slice_part, scratch_bytes as movement_scratch_bytes, ConcatInput, ConcatShape,
-    RequantS8Params, SliceShape,
-};
-use crate::kernels::KernelError;
+use crate::kernels::movement::MovementLoops;
+use crate::kernels::reference::movement::{ConcatInput, RequantS8Params, SliceShape};
 
 /// Bytes of the stack buffer of a requantized concat input or slice, and of a block of output
 /// pixels of a concat (at most this many output bytes, at least one pixel).
@@ -136,36 +133,6 @@ unsafe fn copy_runs(src: *const i8, ss: usize, dst: *mut i8, ds: usize, w: usize
     }
 }
 
-/// NEON [`concat_channels_s8_part`](crate::kernels::reference::movement::concat_channels_s8_part):
-/// pixels `pixels` of the concatenation into `out_part` (`pixels.len() · Σ channels` codes), the
-/// inputs whole. The same checks, errors and bytes as the reference.
-pub fn concat_channels_s8_part_neon(
-    _cpu: Neon,
-    shape: &ConcatShape,
-    inputs: &[ConcatInput<'_>],
-    pixels: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    let out_c = check_concat_part(
-        shape,
-        inputs,
-        &pixels,
-        out_part.len(),
-        (movement_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves NEON; the checks proved every input's length (`h·w·channels`), the
-    // requantization parameters, `pixels ⊆ 0..h·w` and `out_part.len() = pixels.len() · out_c`.
-    unsafe {
-        if inputs.iter().any(|i| i.requant.is_some()) {
-            concat_neon(inputs, pixels, out_c, out_part, &mut [0; BLOCK_BYTES]);
-        } else {
-            concat_neon(inputs, pixels, out_c, out_part, &mut []);
-        }
-    }
-    Ok(())
-}
-
 /// # Safety
 /// NEON, and the arguments passed `check_concat_part` with output channels `out_c`.
 #[target_feature(enable = "neon")]
@@ -215,48 +182,6 @@ fn requant_runs(r: &RequantS8Params, src: &[i8], ss: usize, dst: &mut [i8], ds: 
     }
 }
 
-/// NEON [`slice_channels_s8_part`](crate::kernels::reference::movement::slice_channels_s8_part):
-/// pixels `pixels` of the channel slice into `out_part` (`pixels.len() · len` codes), `input`
-/// whole. The same checks, errors and bytes as the reference.
-pub fn slice_channels_s8_part_neon(
-    _cpu: Neon,
-    shape: &SliceShape,
-    requant: Option<&RequantS8Params>,
-    input: &[i8],
-    pixels: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_slice_part(
-        shape,
-        requant,
-        input.len(),
-        &pixels,
-        out_part.len(),
-        (movement_scratch_bytes(shape), scratch.len()),
-    )?;
-    let &SliceShape {
-        channels, start, len, ..
-    } = shape;
-    let src = &input[pixels.start * channels..pixels.end * channels];
-    let n = pixels.len();
-    if n == 0 {
-        return Ok(());
-    }
-    match requant {
-        // SAFETY: `_cpu` proves NEON; n runs of len bytes at stride `channels` from channel `start`
-        // (start + len ≤ channels, checked) inside `src`, contiguous in `out_part` (n·len, checked).
-        None => unsafe { copy_runs(src.as_ptr().add(start), channels, out_part.as_mut_ptr(), len, len, n) },
-        // SAFETY: `_cpu` proves NEON; every channel (start = 0): one length; valid parameters.
-        Some(r) if len == channels => unsafe { requantize_s8_s8_neon(r, src, out_part) },
-        // SAFETY: `_cpu` proves NEON.
-        Some(r) if len <= BLOCK_BYTES => unsafe { slice_requant_neon(r, src, channels, start, len, out_part) },
-        // SAFETY: `_cpu` proves NEON; the checked parameters.
-        Some(r) => unsafe { requant_runs(r, &src[start..], channels, out_part, len, len, n) },
-    }
-    Ok(())
-}
-
 /// The requantized slice through the stack buffer: `out.len() / len` pixels of `channels` codes in
 /// `src`, channels `start .. start + len` (`len ≤ BLOCK_BYTES`).
 ///
@@ -292,5 +217,44 @@ unsafe fn slice_requant_neon(
             requantize_s8_s8_neon(r, b, dst);
         }
         p += m;
+    }
+}
+
+/// The slice of `n` pixels of `src` into `out` (the trait's contract).
+///
+/// # Safety
+/// NEON, and [`MovementLoops::slice`]'s contract.
+#[target_feature(enable = "neon")]
+unsafe fn slice_neon(shape: &SliceShape, requant: Option<&RequantS8Params>, src: &[i8], n: usize, out: &mut [i8]) {
+    let &SliceShape {
+        channels, start, len, ..
+    } = shape;
+    match requant {
+        // SAFETY: n runs of len bytes at stride `channels` from channel `start` (start + len ≤
+        // channels, checked) inside `src`, contiguous in `out` (n·len, checked).
+        None => unsafe { copy_runs(src.as_ptr().add(start), channels, out.as_mut_ptr(), len, len, n) },
+        // SAFETY: every channel (start = 0): one length; valid parameters.
+        Some(r) if len == channels => unsafe { requantize_s8_s8_neon(r, src, out) },
+        // SAFETY: the caller's contract.
+        Some(r) if len <= BLOCK_BYTES => unsafe { slice_requant_neon(r, src, channels, start, len, out) },
+        Some(r) => requant_runs(r, &src[start..], channels, out, len, len, n),
+    }
+}
+
+// SAFETY (every method): the trait's contract; `self` proves NEON.
+impl MovementLoops for Neon {
+    #[inline(always)]
+    unsafe fn concat(self, inputs: &[ConcatInput<'_>], pixels: Range<usize>, out_c: usize, out: &mut [i8]) {
+        unsafe {
+            if inputs.iter().any(|i| i.requant.is_some()) {
+                concat_neon(inputs, pixels, out_c, out, &mut [0; BLOCK_BYTES]);
+            } else {
+                concat_neon(inputs, pixels, out_c, out, &mut []);
+            }
+        }
+    }
+    #[inline(always)]
+    unsafe fn slice(self, shape: &SliceShape, requant: Option<&RequantS8Params>, src: &[i8], n: usize, out: &mut [i8]) {
+        unsafe { slice_neon(shape, requant, src, n, out) }
     }
 }

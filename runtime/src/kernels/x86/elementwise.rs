@@ -76,20 +76,14 @@
 //! into the output, then requantized there in place.
 
 use core::arch::x86_64::*;
-use core::ops::Range;
 
 use super::Avx2;
-use crate::kernels::reference::add::{check_add_s8_part, scratch_bytes as add_scratch_bytes, AddParams};
-use crate::kernels::reference::gru::{
-    check_add_s16_part, check_gru_update_q15_part, check_lut_s8_to_s16_part, check_mul_q15_part, gru_update_q15_one,
-    mul_q15_one, scratch_bytes as gru_scratch_bytes, AddS16Params,
-};
-use crate::kernels::reference::lut::{check_elementwise_part, scratch_bytes as lut_scratch_bytes, LUT_S8_LEN};
-use crate::kernels::reference::movement::{
-    check_concat_part, check_requantize_s16_s8_part, check_requantize_s8_s8_part, check_slice_part,
-    scratch_bytes as movement_scratch_bytes, ConcatInput, ConcatShape, RequantS16S8Params, RequantS8Params, SliceShape,
-};
-use crate::kernels::{Buffer, ElementwiseShape, KernelError, I8_MAX, I8_MIN};
+use crate::kernels::elementwise::ElementwiseLoops;
+use crate::kernels::reference::add::AddParams;
+use crate::kernels::reference::gru::{gru_update_q15_one, mul_q15_one, AddS16Params};
+use crate::kernels::reference::lut::LUT_S8_LEN;
+use crate::kernels::reference::movement::{RequantS16S8Params, RequantS8Params};
+use crate::kernels::{I8_MAX, I8_MIN};
 use crate::quant::Multiplier;
 
 // ---------------------------------------------------------------------------------------------
@@ -243,35 +237,6 @@ unsafe fn load8_epi16_epi32(p: *const i16) -> __m256i {
 // ---------------------------------------------------------------------------------------------
 // add_s8
 
-/// AVX2 [`add_s8_part`](crate::kernels::reference::add::add_s8_part): elements `range` of
-/// `a + b` into `out_part` (`range.len()` codes), `a` and `b` whole. The same checks, errors and
-/// bytes as the reference.
-#[allow(clippy::too_many_arguments)]
-pub fn add_s8_part_avx2(
-    _cpu: Avx2,
-    shape: &ElementwiseShape,
-    params: &AddParams,
-    a: &[i8],
-    b: &[i8],
-    range: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_add_s8_part(
-        shape,
-        params,
-        a,
-        b,
-        &range,
-        out_part.len(),
-        (add_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves AVX2; the checks proved `range` inside both inputs and the part's
-    // length, so the three slices have one length; the parameters are valid.
-    unsafe { add_s8_avx2(params, &a[range.clone()], &b[range], out_part) };
-    Ok(())
-}
-
 /// The per-call constants of the AVX2 add.
 struct AddVec {
     a: Scale,
@@ -386,7 +351,7 @@ unsafe fn add_s8_loop<const A: bool, const B: bool, const O: bool>(v: &AddVec, a
 // int8 → int8 requantization (also concat and slice)
 
 /// The per-call constants of `RequantS8Params::apply` in vector form.
-struct RequantS8Vec {
+pub(super) struct RequantS8Vec {
     scale: Scale,
     /// Lane bias minus the output zero point.
     bias: __m256i,
@@ -397,7 +362,7 @@ struct RequantS8Vec {
 
 impl RequantS8Vec {
     #[target_feature(enable = "avx2")]
-    fn new(p: &RequantS8Params) -> Self {
+    pub(super) fn new(p: &RequantS8Params) -> Self {
         let t = shift_of(p.multiplier);
         let zi = p.input_zero_point;
         let (z, zi64) = (p.output_zero_point, zi as i64);
@@ -443,7 +408,7 @@ impl RequantS8Vec {
     /// # Safety
     /// AVX2; `src` readable and `dst` writable for `n` bytes, equal or not overlapping.
     #[target_feature(enable = "avx2")]
-    unsafe fn run(&self, src: *const i8, dst: *mut i8, n: usize) {
+    pub(super) unsafe fn run(&self, src: *const i8, dst: *mut i8, n: usize) {
         // SAFETY: the caller's contract; the flag is the scale's `odd_left`.
         unsafe { with_flag!(self.scale.odd_left, requant_s8_loop(self, src, dst, n)) }
     }
@@ -474,59 +439,8 @@ unsafe fn requant_s8_loop<const L: bool>(v: &RequantS8Vec, src: *const i8, dst: 
     }
 }
 
-/// AVX2 [`requantize_s8_s8_part`](crate::kernels::reference::movement::requantize_s8_s8_part):
-/// elements `range` into `out_part` (`range.len()` codes), `input` whole. The same checks, errors
-/// and bytes as the reference.
-pub fn requantize_s8_s8_part_avx2(
-    _cpu: Avx2,
-    shape: &ElementwiseShape,
-    params: &RequantS8Params,
-    input: &[i8],
-    range: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_requantize_s8_s8_part(
-        shape,
-        params,
-        input.len(),
-        &range,
-        out_part.len(),
-        (movement_scratch_bytes(shape), scratch.len()),
-    )?;
-    let src = &input[range];
-    // SAFETY: `_cpu` proves AVX2; `src` and `out_part` have one length (checked), distinct slices.
-    unsafe { RequantS8Vec::new(params).run(src.as_ptr(), out_part.as_mut_ptr(), src.len()) };
-    Ok(())
-}
-
 // ---------------------------------------------------------------------------------------------
 // int16 → int8 requantization
-
-/// AVX2 [`requantize_s16_s8_part`](crate::kernels::reference::movement::requantize_s16_s8_part):
-/// elements `range` into `out_part` (`range.len()` codes), `input` whole. The same checks, errors
-/// and bytes as the reference.
-pub fn requantize_s16_s8_part_avx2(
-    _cpu: Avx2,
-    shape: &ElementwiseShape,
-    params: &RequantS16S8Params,
-    input: &[i16],
-    range: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_requantize_s16_s8_part(
-        shape,
-        params,
-        input.len(),
-        &range,
-        out_part.len(),
-        (movement_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves AVX2; the slices have one length (checked); the parameters are valid.
-    unsafe { requantize_s16_s8_avx2(params, &input[range], out_part) };
-    Ok(())
-}
 
 /// # Safety
 /// AVX2; `input` and `out` have one length; `p` passed its check.
@@ -613,30 +527,6 @@ fn lookup<const TABLES: usize>(slices: &[[__m256i; 16]; TABLES], x: __m256i) -> 
     core::array::from_fn(|k| _mm256_blendv_epi8(hi[k], lo[k], x))
 }
 
-/// AVX2 [`lut_s8_part`](crate::kernels::reference::lut::lut_s8_part): elements `range` of
-/// `table[input + 128]` into `out_part` (`range.len()` codes), `input` whole. The same checks,
-/// errors and bytes as the reference.
-pub fn lut_s8_part_avx2(
-    _cpu: Avx2,
-    shape: &ElementwiseShape,
-    table: &[i8; LUT_S8_LEN],
-    input: &[i8],
-    range: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_elementwise_part(
-        shape,
-        &[(Buffer::Input, input.len())],
-        &range,
-        out_part.len(),
-        (lut_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves AVX2; the slices have one length (checked).
-    unsafe { lut_s8_avx2(table, &input[range], out_part) };
-    Ok(())
-}
-
 /// # Safety
 /// AVX2; `input` and `out` have one length.
 #[target_feature(enable = "avx2")]
@@ -657,30 +547,6 @@ unsafe fn lut_s8_avx2(table: &[i8; LUT_S8_LEN], input: &[i8], out: &mut [i8]) {
     for (o, &x) in out[i..].iter_mut().zip(&input[i..]) {
         *o = table[(x as u8 ^ 0x80) as usize];
     }
-}
-
-/// AVX2 [`lut_s8_to_s16_part`](crate::kernels::reference::gru::lut_s8_to_s16_part): elements
-/// `range` of `table[input + 128]` into `out_part` (`range.len()` values), `input` whole. The same
-/// checks, errors and values as the reference.
-pub fn lut_s8_to_s16_part_avx2(
-    _cpu: Avx2,
-    shape: &ElementwiseShape,
-    table: &[i16; LUT_S8_LEN],
-    input: &[i8],
-    range: Range<usize>,
-    out_part: &mut [i16],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_lut_s8_to_s16_part(
-        shape,
-        input,
-        &range,
-        out_part.len(),
-        (gru_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves AVX2; the slices have one length (checked).
-    unsafe { lut_s8_to_s16_avx2(table, &input[range], out_part) };
-    Ok(())
 }
 
 /// # Safety
@@ -713,31 +579,6 @@ unsafe fn lut_s8_to_s16_avx2(table: &[i16; LUT_S8_LEN], input: &[i8], out: &mut 
 // ---------------------------------------------------------------------------------------------
 // Q15 and int16 kernels
 
-/// AVX2 [`mul_q15_part`](crate::kernels::reference::gru::mul_q15_part): elements `range` of the
-/// Q15 product into `out_part` (`range.len()` values), `a` and `b` whole. The same checks, errors
-/// and values as the reference.
-pub fn mul_q15_part_avx2(
-    _cpu: Avx2,
-    shape: &ElementwiseShape,
-    a: &[i16],
-    b: &[i16],
-    range: Range<usize>,
-    out_part: &mut [i16],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_mul_q15_part(
-        shape,
-        a,
-        b,
-        &range,
-        out_part.len(),
-        (gru_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves AVX2; the three slices have one length (checked).
-    unsafe { mul_q15_avx2(&a[range.clone()], &b[range], out_part) };
-    Ok(())
-}
-
 /// # Safety
 /// AVX2; the three slices have one length.
 #[target_feature(enable = "avx2")]
@@ -760,33 +601,6 @@ unsafe fn mul_q15_avx2(a: &[i16], b: &[i16], out: &mut [i16]) {
     for ((o, &x), &y) in out[i..].iter_mut().zip(&a[i..]).zip(&b[i..]) {
         *o = mul_q15_one(x, y);
     }
-}
-
-/// AVX2 [`gru_update_q15_part`](crate::kernels::reference::gru::gru_update_q15_part): elements
-/// `range` of the GRU update into `out_part` (`range.len()` values), `h`, `z` and `q` whole. The
-/// same checks, errors and values as the reference.
-#[allow(clippy::too_many_arguments)]
-pub fn gru_update_q15_part_avx2(
-    _cpu: Avx2,
-    shape: &ElementwiseShape,
-    h: &[i16],
-    z: &[i16],
-    q: &[i16],
-    range: Range<usize>,
-    out_part: &mut [i16],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_gru_update_q15_part(
-        shape,
-        (h, z, q),
-        &range,
-        out_part.len(),
-        (gru_scratch_bytes(shape), scratch.len()),
-    )?;
-    let (h, z, q) = (&h[range.clone()], &z[range.clone()], &q[range]);
-    // SAFETY: `_cpu` proves AVX2; the four slices have one length (checked).
-    unsafe { gru_update_q15_avx2(h, z, q, out_part) };
-    Ok(())
 }
 
 /// # Safety
@@ -818,34 +632,6 @@ unsafe fn gru_update_q15_avx2(h: &[i16], z: &[i16], q: &[i16], out: &mut [i16]) 
     for (((o, &hv), &zv), &qv) in out[i..].iter_mut().zip(&h[i..]).zip(&z[i..]).zip(&q[i..]) {
         *o = gru_update_q15_one(hv, zv, qv);
     }
-}
-
-/// AVX2 [`add_s16_part`](crate::kernels::reference::gru::add_s16_part): elements `range` of the
-/// rescaled int16 sum into `out_part` (`range.len()` values), `a` and `b` whole. The same checks,
-/// errors and values as the reference.
-#[allow(clippy::too_many_arguments)]
-pub fn add_s16_part_avx2(
-    _cpu: Avx2,
-    shape: &ElementwiseShape,
-    params: &AddS16Params,
-    a: &[i16],
-    b: &[i16],
-    range: Range<usize>,
-    out_part: &mut [i16],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_add_s16_part(
-        shape,
-        params,
-        a,
-        b,
-        &range,
-        out_part.len(),
-        (gru_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves AVX2; the three slices have one length (checked); valid multipliers.
-    unsafe { add_s16_avx2(params, &a[range.clone()], &b[range], out_part) };
-    Ok(())
 }
 
 /// `max(lo, min(hi, y))` on signed 64-bit lanes.
@@ -900,194 +686,41 @@ unsafe fn add_s16_avx2(p: &AddS16Params, a: &[i16], b: &[i16], out: &mut [i16]) 
 }
 
 // ---------------------------------------------------------------------------------------------
-// Channel concat and slice
+// The family's inner loops
 
-/// Copies `n` runs of `w` bytes, run `k` from `src + k·ss` to `dst + k·ds`.
-///
-/// # Safety
-/// AVX2; every run readable at `src`, writable at `dst`; source and destination runs do not
-/// overlap.
-#[target_feature(enable = "avx2")]
-unsafe fn copy_runs(src: *const i8, ss: usize, dst: *mut i8, ds: usize, w: usize, n: usize) {
-    if ss == w && ds == w {
-        // SAFETY: the runs are one contiguous range of n·w bytes on each side.
-        unsafe { core::ptr::copy_nonoverlapping(src, dst, n * w) };
-        return;
+// SAFETY (every method): the trait's contract (equal lengths, checked parameters); `self` proves
+// AVX2 for the `#[target_feature]` loops called.
+impl ElementwiseLoops for Avx2 {
+    #[inline(always)]
+    unsafe fn add_s8(self, p: &AddParams, a: &[i8], b: &[i8], out: &mut [i8]) {
+        unsafe { add_s8_avx2(p, a, b, out) }
     }
-    // Each width class moves a run with two (possibly overlapping) fixed-size moves inside it.
-    macro_rules! runs {
-        ($t:ty) => {{
-            let size = core::mem::size_of::<$t>();
-            for k in 0..n {
-                // SAFETY: run k holds w ≥ size bytes on both sides: [0, size) and [w − size, w).
-                unsafe {
-                    let (s, d) = (src.add(k * ss), dst.add(k * ds));
-                    let x0 = s.cast::<$t>().read_unaligned();
-                    let x1 = s.add(w - size).cast::<$t>().read_unaligned();
-                    d.cast::<$t>().write_unaligned(x0);
-                    d.add(w - size).cast::<$t>().write_unaligned(x1);
-                }
-            }
-        }};
+    #[inline(always)]
+    unsafe fn requantize_s8_s8(self, p: &RequantS8Params, input: &[i8], out: &mut [i8]) {
+        unsafe { RequantS8Vec::new(p).run(input.as_ptr(), out.as_mut_ptr(), input.len()) }
     }
-    match w {
-        0 => {}
-        1 => {
-            for k in 0..n {
-                // SAFETY: run k holds 1 byte on both sides.
-                unsafe { *dst.add(k * ds) = *src.add(k * ss) };
-            }
-        }
-        2..=3 => runs!(u16),
-        4..=7 => runs!(u32),
-        8..=15 => runs!(u64),
-        16..=31 => runs!(u128),
-        _ => {
-            for k in 0..n {
-                // SAFETY: run k holds w ≥ 32 bytes on both sides; every 32-byte move starts at
-                // j ≤ w − 32.
-                unsafe {
-                    let (s, d) = (src.add(k * ss), dst.add(k * ds));
-                    let mut j = 0;
-                    while j + 32 < w {
-                        _mm256_storeu_si256(d.add(j).cast(), _mm256_loadu_si256(s.add(j).cast()));
-                        j += 32;
-                    }
-                    let last = _mm256_loadu_si256(s.add(w - 32).cast());
-                    _mm256_storeu_si256(d.add(w - 32).cast(), last);
-                }
-            }
-        }
+    #[inline(always)]
+    unsafe fn requantize_s16_s8(self, p: &RequantS16S8Params, input: &[i16], out: &mut [i8]) {
+        unsafe { requantize_s16_s8_avx2(p, input, out) }
     }
-}
-
-/// Bytes of the stack buffer of concat and slice: a block of pixels is at most this many output
-/// bytes.
-const BLOCK_BYTES: usize = 4096;
-
-/// Inputs of a concat whose requantization constants are prepared together.
-const INPUT_GROUP: usize = 8;
-
-/// AVX2 [`concat_channels_s8_part`](crate::kernels::reference::movement::concat_channels_s8_part):
-/// pixels `pixels` of the concatenation into `out_part` (`pixels.len() · Σ channels` codes), the
-/// inputs whole. The same checks, errors and bytes as the reference.
-pub fn concat_channels_s8_part_avx2(
-    _cpu: Avx2,
-    shape: &ConcatShape,
-    inputs: &[ConcatInput<'_>],
-    pixels: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    let out_c = check_concat_part(
-        shape,
-        inputs,
-        &pixels,
-        out_part.len(),
-        (movement_scratch_bytes(shape), scratch.len()),
-    )?;
-    // SAFETY: `_cpu` proves AVX2; the checks proved every input's length (`h·w·channels`), the
-    // requantization parameters, `pixels ⊆ 0..h·w` and `out_part.len() = pixels.len() · out_c`.
-    unsafe { concat_avx2(inputs, pixels, out_c, out_part) };
-    Ok(())
-}
-
-/// # Safety
-/// AVX2, and the arguments passed `check_concat_part` with output channels `out_c`.
-#[target_feature(enable = "avx2")]
-unsafe fn concat_avx2(inputs: &[ConcatInput<'_>], pixels: Range<usize>, out_c: usize, out: &mut [i8]) {
-    let block = (BLOCK_BYTES / out_c).max(1);
-    let mut buf = [0i8; BLOCK_BYTES];
-    let mut first_channel = 0;
-    for group in inputs.chunks(INPUT_GROUP) {
-        let rq: [Option<RequantS8Vec>; INPUT_GROUP] = core::array::from_fn(|k| {
-            group
-                .get(k)
-                .and_then(|g| g.requant.as_ref())
-                .map(|r| RequantS8Vec::new(r))
-        });
-        let mut p0 = pixels.start;
-        while p0 < pixels.end {
-            let n = block.min(pixels.end - p0);
-            let mut offset = first_channel;
-            for (input, rq) in group.iter().zip(&rq) {
-                let c = input.channels;
-                let src = &input.data[p0 * c..(p0 + n) * c];
-                // Pixel p0 of the part, channel `offset`: inside `out` (n pixels of out_c from p0).
-                let dst = &mut out[(p0 - pixels.start) * out_c + offset..];
-                // SAFETY (all three): n runs of c bytes, source stride c inside `src`, destination
-                // stride out_c inside `dst` (offset + c ≤ out_c); `buf` holds n·c when used.
-                match rq {
-                    None => unsafe { copy_runs(src.as_ptr(), c, dst.as_mut_ptr(), out_c, c, n) },
-                    Some(r) if n * c <= BLOCK_BYTES => unsafe {
-                        r.run(src.as_ptr(), buf.as_mut_ptr(), n * c);
-                        copy_runs(buf.as_ptr(), c, dst.as_mut_ptr(), out_c, c, n);
-                    },
-                    Some(r) => {
-                        for k in 0..n {
-                            // SAFETY: pixel k's c codes in `src`, its c channels in `dst`.
-                            unsafe { r.run(src.as_ptr().add(k * c), dst.as_mut_ptr().add(k * out_c), c) };
-                        }
-                    }
-                }
-                offset += c;
-            }
-            p0 += n;
-        }
-        first_channel += group.iter().map(|g| g.channels).sum::<usize>();
+    #[inline(always)]
+    unsafe fn lut_s8(self, table: &[i8; LUT_S8_LEN], input: &[i8], out: &mut [i8]) {
+        unsafe { lut_s8_avx2(table, input, out) }
     }
-}
-
-/// AVX2 [`slice_channels_s8_part`](crate::kernels::reference::movement::slice_channels_s8_part):
-/// pixels `pixels` of the channel slice into `out_part` (`pixels.len() · len` codes), `input`
-/// whole. The same checks, errors and bytes as the reference.
-pub fn slice_channels_s8_part_avx2(
-    _cpu: Avx2,
-    shape: &SliceShape,
-    requant: Option<&RequantS8Params>,
-    input: &[i8],
-    pixels: Range<usize>,
-    out_part: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    check_slice_part(
-        shape,
-        requant,
-        input.len(),
-        &pixels,
-        out_part.len(),
-        (movement_scratch_bytes(shape), scratch.len()),
-    )?;
-    let &SliceShape {
-        channels, start, len, ..
-    } = shape;
-    let src = &input[pixels.start * channels..pixels.end * channels];
-    let rq = requant.map(|r| {
-        // SAFETY: `_cpu` proves AVX2.
-        unsafe { RequantS8Vec::new(r) }
-    });
-    let block = (BLOCK_BYTES / len).max(1);
-    let mut p = 0;
-    while p < pixels.len() {
-        let n = block.min(pixels.len() - p);
-        let dst = &mut out_part[p * len..(p + n) * len];
-        // SAFETY: `_cpu` proves AVX2; n runs of len bytes at stride `channels` from channel
-        // `start` (start + len ≤ channels, checked) inside `src`, contiguous in `dst`.
-        unsafe {
-            copy_runs(
-                src.as_ptr().add(p * channels + start),
-                channels,
-                dst.as_mut_ptr(),
-                len,
-                len,
-                n,
-            )
-        };
-        if let Some(r) = &rq {
-            // SAFETY: `_cpu` proves AVX2; in place over `dst`.
-            unsafe { r.run(dst.as_ptr(), dst.as_mut_ptr(), dst.len()) };
-        }
-        p += n;
+    #[inline(always)]
+    unsafe fn lut_s8_to_s16(self, table: &[i16; LUT_S8_LEN], input: &[i8], out: &mut [i16]) {
+        unsafe { lut_s8_to_s16_avx2(table, input, out) }
     }
-    Ok(())
+    #[inline(always)]
+    unsafe fn mul_q15(self, a: &[i16], b: &[i16], out: &mut [i16]) {
+        unsafe { mul_q15_avx2(a, b, out) }
+    }
+    #[inline(always)]
+    unsafe fn add_s16(self, p: &AddS16Params, a: &[i16], b: &[i16], out: &mut [i16]) {
+        unsafe { add_s16_avx2(p, a, b, out) }
+    }
+    #[inline(always)]
+    unsafe fn gru_update_q15(self, h: &[i16], z: &[i16], q: &[i16], out: &mut [i16]) {
+        unsafe { gru_update_q15_avx2(h, z, q, out) }
+    }
 }
