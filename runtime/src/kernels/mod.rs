@@ -22,11 +22,14 @@ use core::fmt;
 pub mod aarch64;
 pub mod elementwise;
 pub mod movement;
+pub mod norm;
 pub mod packed;
 pub mod path;
 pub mod reference;
 pub mod scratch;
 pub mod table;
+pub mod upsample;
+pub mod warp;
 pub mod x86;
 
 pub use reference::{

@@ -8,8 +8,9 @@
 use core::ops::Range;
 
 use crate::kernels::reference::movement::{
-    check_concat_part, check_slice_part, scratch_bytes as movement_scratch_bytes, ConcatInput, ConcatShape,
-    RequantS8Params, SliceShape,
+    check_concat_part, check_pixel_shuffle, check_resize_bilinear, check_slice_part,
+    scratch_bytes as movement_scratch_bytes, ConcatInput, ConcatShape, PixelShuffleShape, RequantS8Params,
+    ResampleShape, SliceShape,
 };
 use crate::kernels::KernelError;
 
@@ -26,6 +27,20 @@ pub(crate) trait MovementLoops: Copy {
     /// `out` (`n · len` codes), requantized by `requant` if given; the arguments passed
     /// `check_slice_part`.
     unsafe fn slice(self, shape: &SliceShape, requant: Option<&RequantS8Params>, src: &[i8], n: usize, out: &mut [i8]);
+    /// Output rows `rows` of the bilinear resize into `out`; the arguments passed
+    /// `check_resize_bilinear`.
+    unsafe fn resize_bilinear(self, shape: &ResampleShape, input: &[i8], rows: Range<usize>, out: &mut [i8]);
+    /// Output rows `rows` of the pixel shuffle (output width `out_w`, channels `out_c`) into
+    /// `out`; the arguments passed `check_pixel_shuffle`.
+    unsafe fn pixel_shuffle(
+        self,
+        shape: &PixelShuffleShape,
+        input: &[i8],
+        rows: Range<usize>,
+        out_w: usize,
+        out_c: usize,
+        out: &mut [i8],
+    );
 }
 
 /// [`concat_channels_s8_part`](crate::kernels::reference::movement::concat_channels_s8_part) on
@@ -67,5 +82,39 @@ pub(crate) fn slice_channels_s8_part<L: MovementLoops>(
     // SAFETY: `start + len ≤ channels` and `out_part.len() = n · len` (checked); `src` holds the
     // part's n pixels.
     unsafe { cpu.slice(shape, requant, src, n, out_part) };
+    Ok(())
+}
+
+/// [`resize_bilinear_s8_part`](crate::kernels::reference::movement::resize_bilinear_s8_part) on
+/// `cpu`'s inner loop.
+pub(crate) fn resize_bilinear_s8_part<L: MovementLoops>(
+    cpu: L,
+    shape: &ResampleShape,
+    input: &[i8],
+    rows: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let scratch = (movement_scratch_bytes(shape), scratch.len());
+    check_resize_bilinear(shape, input.len(), &rows, out_part.len(), scratch)?;
+    // SAFETY: every length was checked.
+    unsafe { cpu.resize_bilinear(shape, input, rows, out_part) };
+    Ok(())
+}
+
+/// [`pixel_shuffle_s8_part`](crate::kernels::reference::movement::pixel_shuffle_s8_part) on
+/// `cpu`'s inner loop.
+pub(crate) fn pixel_shuffle_s8_part<L: MovementLoops>(
+    cpu: L,
+    shape: &PixelShuffleShape,
+    input: &[i8],
+    rows: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let scratch = (movement_scratch_bytes(shape), scratch.len());
+    let (_, out_w, out_c) = check_pixel_shuffle(shape, input.len(), &rows, out_part.len(), scratch)?;
+    // SAFETY: every length was checked.
+    unsafe { cpu.pixel_shuffle(shape, input, rows, out_w, out_c, out_part) };
     Ok(())
 }

@@ -27,7 +27,11 @@ pub mod elementwise;
 #[cfg(target_arch = "aarch64")]
 pub mod movement;
 #[cfg(target_arch = "aarch64")]
-pub mod norm_warp;
+pub mod norm;
+#[cfg(target_arch = "aarch64")]
+pub mod upsample;
+#[cfg(target_arch = "aarch64")]
+pub mod warp;
 
 /// Proof that this CPU executes Advanced SIMD (NEON), which every Cortex-A with Arm64 has.
 #[derive(Clone, Copy, Debug)]
@@ -126,9 +130,9 @@ impl Dotprod {
 
 #[cfg(target_arch = "aarch64")]
 mod table {
-    use super::{attention, conv, conv_dotprod, norm_warp, Dotprod, Neon};
+    use super::{attention, conv, conv_dotprod, Dotprod, Neon};
     use crate::kernels::table::PartKernels;
-    use crate::kernels::{elementwise, movement};
+    use crate::kernels::{elementwise, movement, norm, upsample, warp};
 
     /// The tokens inside the tables: each table is only handed out by its token's
     /// `part_kernels`.
@@ -151,12 +155,12 @@ mod table {
         gru_update_q15: |s, h, z, q, r, o, x| elementwise::gru_update_q15_part(CPU, s, h, z, q, r, o, x),
         concat_channels_s8: |s, i, r, o, x| movement::concat_channels_s8_part(CPU, s, i, r, o, x),
         slice_channels_s8: |s, p, i, r, o, x| movement::slice_channels_s8_part(CPU, s, p, i, r, o, x),
-        layer_norm_s8: |s, p, i, r, o, x| norm_warp::layer_norm_s8_part_neon(CPU, s, p, i, r, o, x),
-        warp_s8: |s, p, f, d, t, k, r, o, x| norm_warp::warp_s8_part_neon(CPU, s, p, f, d, t, k, r, o, x),
-        squared_diff_mean_s8: |s, p, f, w, r, o, x| norm_warp::squared_diff_mean_s8_part_neon(CPU, s, p, f, w, r, o, x),
-        resize_bilinear_s8: |s, i, r, o, x| norm_warp::resize_bilinear_s8_part_neon(CPU, s, i, r, o, x),
-        pixel_shuffle_s8: |s, i, r, o, x| norm_warp::pixel_shuffle_s8_part_neon(CPU, s, i, r, o, x),
-        convex_upsample_s16: |s, p, m, d, r, o, x| norm_warp::convex_upsample_s16_part_neon(CPU, s, p, m, d, r, o, x),
+        layer_norm_s8: |s, p, i, r, o, x| norm::layer_norm_s8_part(CPU, s, p, i, r, o, x),
+        warp_s8: |s, p, f, d, t, k, r, o, x| warp::warp_s8_part(CPU, s, p, f, d, t, k, r, o, x),
+        squared_diff_mean_s8: |s, p, f, w, r, o, x| warp::squared_diff_mean_s8_part(CPU, s, p, f, w, r, o, x),
+        resize_bilinear_s8: |s, i, r, o, x| movement::resize_bilinear_s8_part(CPU, s, i, r, o, x),
+        pixel_shuffle_s8: |s, i, r, o, x| movement::pixel_shuffle_s8_part(CPU, s, i, r, o, x),
+        convex_upsample_s16: |s, p, m, d, r, o, x| upsample::convex_upsample_s16_part(CPU, s, p, m, d, r, o, x),
     };
 
     pub(super) static DOTPROD: PartKernels = PartKernels {
@@ -175,11 +179,11 @@ mod table {
         gru_update_q15: |s, h, z, q, r, o, x| elementwise::gru_update_q15_part(CPU, s, h, z, q, r, o, x),
         concat_channels_s8: |s, i, r, o, x| movement::concat_channels_s8_part(CPU, s, i, r, o, x),
         slice_channels_s8: |s, p, i, r, o, x| movement::slice_channels_s8_part(CPU, s, p, i, r, o, x),
-        layer_norm_s8: |s, p, i, r, o, x| norm_warp::layer_norm_s8_part_neon(CPU, s, p, i, r, o, x),
-        warp_s8: |s, p, f, d, t, k, r, o, x| norm_warp::warp_s8_part_neon(CPU, s, p, f, d, t, k, r, o, x),
-        squared_diff_mean_s8: |s, p, f, w, r, o, x| norm_warp::squared_diff_mean_s8_part_neon(CPU, s, p, f, w, r, o, x),
-        resize_bilinear_s8: |s, i, r, o, x| norm_warp::resize_bilinear_s8_part_neon(CPU, s, i, r, o, x),
-        pixel_shuffle_s8: |s, i, r, o, x| norm_warp::pixel_shuffle_s8_part_neon(CPU, s, i, r, o, x),
-        convex_upsample_s16: |s, p, m, d, r, o, x| norm_warp::convex_upsample_s16_part_neon(CPU, s, p, m, d, r, o, x),
+        layer_norm_s8: |s, p, i, r, o, x| norm::layer_norm_s8_part(CPU, s, p, i, r, o, x),
+        warp_s8: |s, p, f, d, t, k, r, o, x| warp::warp_s8_part(CPU, s, p, f, d, t, k, r, o, x),
+        squared_diff_mean_s8: |s, p, f, w, r, o, x| warp::squared_diff_mean_s8_part(CPU, s, p, f, w, r, o, x),
+        resize_bilinear_s8: |s, i, r, o, x| movement::resize_bilinear_s8_part(CPU, s, i, r, o, x),
+        pixel_shuffle_s8: |s, i, r, o, x| movement::pixel_shuffle_s8_part(CPU, s, i, r, o, x),
+        convex_upsample_s16: |s, p, m, d, r, o, x| upsample::convex_upsample_s16_part(CPU, s, p, m, d, r, o, x),
     };
 }

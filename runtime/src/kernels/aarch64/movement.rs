@@ -30,13 +30,29 @@
 //! so the per-pixel loop has no branch but its own; runs that are contiguous on both sides (a slice
 //! of every channel, a concat of one input) are one long run. The stack buffer is only declared
 //! (and zeroed) when a requantization needs it.
-
-use core::ops::Range;
+//!
+//! # Bilinear resize
+//!
+//! `top = wx0·x[y0][x0] + wx1·x[y0][x1]` by `smull`/`smlal` of i16 (a weight of `2^15`, whose
+//! partner is then 0, is written as the pair `(x, x)` with weights `(32767, 1)`), the same for
+//! `bottom` (`|·| ≤ 2^22`); `wy0·top + wy1·bottom` by `smull`/`smlal` into i64 and `rshrn #30`,
+//! the reference's `(acc + 2^29) >> 30`. Column taps are computed once per 64 output columns.
+//!
+//!
+//! # Pixel shuffle
+//!
+//! For `f = 2`, output channel `c` of column `j` in row `i` is input byte `4c + 2i + j`: one
+//! `ld4` of 64 bytes gives 16 channels of both output pixels. Other factors run the reference
+//! index map.
+//!
 
 use core::arch::aarch64::*;
+use core::ops::Range;
+
+use super::Neon;
+use crate::kernels::reference::movement::{resize_tap, PixelShuffleShape, ResampleShape, ResizeTap};
 
 use super::elementwise::requantize_s8_s8_neon;
-use super::Neon;
 use crate::kernels::movement::MovementLoops;
 use crate::kernels::reference::movement::{ConcatInput, RequantS8Params, SliceShape};
 
@@ -241,6 +257,179 @@ unsafe fn slice_neon(shape: &SliceShape, requant: Option<&RequantS8Params>, src:
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// Bilinear resize
+
+/// Output columns whose taps are computed once per row part.
+const RESIZE_COLS: usize = 64;
+
+/// 8 output codes from the taps `p00, p01` (row y0) and `p10, p11` (row y1).
+///
+/// # Safety
+/// NEON; the four pointers readable for 8 bytes, `o` writable for 8 bytes.
+#[target_feature(enable = "neon")]
+#[inline]
+unsafe fn resize8(p: [*const i8; 4], w0: i16, w1: i16, wy0: i32, wy1: i32, o: *mut i8) {
+    // SAFETY: the caller's contract (unaligned loads and store).
+    unsafe {
+        let ld = |k: usize| vmovl_s8(vld1_s8(p[k]));
+        let (x00, x01, x10, x11) = (ld(0), ld(1), ld(2), ld(3));
+        // |top|, |bottom| ≤ 128 · 2^15.
+        let line = |a: int16x8_t, b: int16x8_t| {
+            (
+                vmlal_n_s16(vmull_n_s16(vget_low_s16(a), w0), vget_low_s16(b), w1),
+                vmlal_high_n_s16(vmull_high_n_s16(a, w0), b, w1),
+            )
+        };
+        let (t0, t1) = line(x00, x01);
+        let (b0, b1) = line(x10, x11);
+        let acc = |t: int32x4_t, b: int32x4_t| {
+            let lo = vmlal_n_s32(vmull_n_s32(vget_low_s32(t), wy0), vget_low_s32(b), wy1);
+            let hi = vmlal_high_n_s32(vmull_high_n_s32(t, wy0), b, wy1);
+            vrshrn_high_n_s64::<30>(vrshrn_n_s64::<30>(lo), hi)
+        };
+        let r = vmovn_high_s32(vmovn_s32(acc(t0, b0)), acc(t1, b1));
+        vst1_s8(o, vmovn_s16(r));
+    }
+}
+
+/// # Safety
+/// NEON; the arguments passed `check_resize_bilinear`.
+#[target_feature(enable = "neon")]
+unsafe fn resize_neon(shape: &ResampleShape, input: &[i8], rows: Range<usize>, out: &mut [i8]) {
+    let &ResampleShape {
+        in_h,
+        in_w,
+        channels: c,
+        out_h,
+        out_w,
+    } = shape;
+    let row_len = out_w * c;
+    let in_row = in_w * c;
+    let mut taps = [ResizeTap {
+        i0: 0,
+        i1: 0,
+        w0: 0,
+        w1: 0,
+    }; RESIZE_COLS];
+    for x0 in (0..out_w).step_by(RESIZE_COLS) {
+        let nx = RESIZE_COLS.min(out_w - x0);
+        for (j, tap) in taps[..nx].iter_mut().enumerate() {
+            *tap = resize_tap(x0 + j, in_w, out_w);
+        }
+        for (oy, out_row) in rows.clone().zip(out.chunks_exact_mut(row_len)) {
+            let ty = resize_tap(oy, in_h, out_h);
+            let row0 = &input[ty.i0 * in_row..][..in_row];
+            let row1 = &input[ty.i1 * in_row..][..in_row];
+            for (j, tx) in taps[..nx].iter().enumerate() {
+                let o = &mut out_row[(x0 + j) * c..][..c];
+                if c < 8 {
+                    let (b0, b1) = (tx.i0 * c, tx.i1 * c);
+                    for (cc, oc) in o.iter_mut().enumerate() {
+                        let (wx0, wx1) = (tx.w0 as i64, tx.w1 as i64);
+                        let top = wx0 * row0[b0 + cc] as i64 + wx1 * row0[b1 + cc] as i64;
+                        let bottom = wx0 * row1[b0 + cc] as i64 + wx1 * row1[b1 + cc] as i64;
+                        let acc = ty.w0 as i64 * top + ty.w1 as i64 * bottom;
+                        *oc = ((acc + (1 << 29)) >> 30) as i8;
+                    }
+                    continue;
+                }
+                // Weights as i16: 2^15 (its partner 0) becomes (32767, 1) on one tap twice.
+                let (a0, a1, w0, w1) = if tx.w0 > i16::MAX as i32 {
+                    (tx.i0, tx.i0, i16::MAX, 1)
+                } else if tx.w1 > i16::MAX as i32 {
+                    (tx.i1, tx.i1, i16::MAX, 1)
+                } else {
+                    (tx.i0, tx.i1, tx.w0 as i16, tx.w1 as i16)
+                };
+                let p = [
+                    row0[a0 * c..][..c].as_ptr(),
+                    row0[a1 * c..][..c].as_ptr(),
+                    row1[a0 * c..][..c].as_ptr(),
+                    row1[a1 * c..][..c].as_ptr(),
+                ];
+                let at = |ch: usize| p.map(|q| q.wrapping_add(ch));
+                let mut ch = 0;
+                while ch + 8 <= c {
+                    // SAFETY: each pointer starts a pixel of c ≥ ch + 8 codes; `o` holds c codes.
+                    unsafe { resize8(at(ch), w0, w1, ty.w0, ty.w1, o.as_mut_ptr().add(ch)) };
+                    ch += 8;
+                }
+                if ch < c {
+                    // The last 8 channels again (same bytes where they overlap).
+                    // SAFETY: c ≥ 8, so c − 8 + 8 = c codes from each pixel start.
+                    unsafe { resize8(at(c - 8), w0, w1, ty.w0, ty.w1, o.as_mut_ptr().add(c - 8)) };
+                }
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Pixel shuffle
+
+/// # Safety
+/// NEON; the arguments passed `check_pixel_shuffle`, which returned `(_, out_w, out_c)`.
+#[target_feature(enable = "neon")]
+unsafe fn pixel_shuffle_neon(
+    shape: &PixelShuffleShape,
+    input: &[i8],
+    rows: Range<usize>,
+    out_w: usize,
+    out_c: usize,
+    out: &mut [i8],
+) {
+    let &PixelShuffleShape {
+        in_w, in_c, factor: f, ..
+    } = shape;
+    for (oy, out_row) in rows.zip(out.chunks_exact_mut(out_w * out_c)) {
+        let (h, i) = (oy / f, oy % f);
+        if f == 1 {
+            out_row.copy_from_slice(&input[h * in_w * in_c..][..in_w * in_c]);
+            continue;
+        }
+        if f != 2 {
+            for (ox, out_pixel) in out_row.chunks_exact_mut(out_c).enumerate() {
+                let (w, j) = (ox / f, ox % f);
+                let in_pixel = &input[(h * in_w + w) * in_c..][..in_c];
+                for (c, o) in out_pixel.iter_mut().enumerate() {
+                    *o = in_pixel[(c * f + i) * f + j];
+                }
+            }
+            continue;
+        }
+        for (w, pair) in out_row.chunks_exact_mut(2 * out_c).enumerate() {
+            let in_pixel = &input[(h * in_w + w) * in_c..][..in_c];
+            let (o0, o1) = pair.split_at_mut(out_c);
+            let step = |c: usize, o0: &mut [i8], o1: &mut [i8]| {
+                // SAFETY: 4c + 64 ≤ 4·out_c = in_c input codes; c + 16 ≤ out_c codes of o0, o1.
+                unsafe {
+                    let v = vld4q_s8(in_pixel.as_ptr().add(4 * c));
+                    let (a, b) = if i == 0 { (v.0, v.1) } else { (v.2, v.3) };
+                    vst1q_s8(o0.as_mut_ptr().add(c), a);
+                    vst1q_s8(o1.as_mut_ptr().add(c), b);
+                }
+            };
+            if out_c >= 16 {
+                let mut c = 0;
+                while c + 16 <= out_c {
+                    step(c, o0, o1);
+                    c += 16;
+                }
+                if c < out_c {
+                    // The last 16 channels again (same bytes where they overlap).
+                    step(out_c - 16, o0, o1);
+                }
+            } else {
+                for c in 0..out_c {
+                    o0[c] = in_pixel[4 * c + 2 * i];
+                    o1[c] = in_pixel[4 * c + 2 * i + 1];
+                }
+            }
+        }
+    }
+}
+
 // SAFETY (every method): the trait's contract; `self` proves NEON.
 impl MovementLoops for Neon {
     #[inline(always)]
@@ -256,5 +445,21 @@ impl MovementLoops for Neon {
     #[inline(always)]
     unsafe fn slice(self, shape: &SliceShape, requant: Option<&RequantS8Params>, src: &[i8], n: usize, out: &mut [i8]) {
         unsafe { slice_neon(shape, requant, src, n, out) }
+    }
+    #[inline(always)]
+    unsafe fn resize_bilinear(self, shape: &ResampleShape, input: &[i8], rows: Range<usize>, out: &mut [i8]) {
+        unsafe { resize_neon(shape, input, rows, out) }
+    }
+    #[inline(always)]
+    unsafe fn pixel_shuffle(
+        self,
+        shape: &PixelShuffleShape,
+        input: &[i8],
+        rows: Range<usize>,
+        out_w: usize,
+        out_c: usize,
+        out: &mut [i8],
+    ) {
+        unsafe { pixel_shuffle_neon(shape, input, rows, out_w, out_c, out) }
     }
 }

@@ -15,9 +15,15 @@ pub mod conv;
 #[cfg(target_arch = "x86_64")]
 pub mod elementwise;
 #[cfg(target_arch = "x86_64")]
+mod lanes;
+#[cfg(target_arch = "x86_64")]
 pub mod movement;
 #[cfg(target_arch = "x86_64")]
-pub mod norm_warp;
+pub mod norm;
+#[cfg(target_arch = "x86_64")]
+pub mod upsample;
+#[cfg(target_arch = "x86_64")]
+pub mod warp;
 
 /// Proof that this CPU executes AVX2 (and FMA-free integer AVX2 is all the kernels use).
 #[derive(Clone, Copy, Debug)]
@@ -64,9 +70,9 @@ impl Avx2 {
 
 #[cfg(target_arch = "x86_64")]
 mod table {
-    use super::{attention, conv, norm_warp, Avx2};
+    use super::{attention, conv, Avx2};
     use crate::kernels::table::PartKernels;
-    use crate::kernels::{elementwise, movement};
+    use crate::kernels::{elementwise, movement, norm, upsample, warp};
 
     /// The token inside the table: the table is only handed out by [`Avx2::part_kernels`].
     const CPU: Avx2 = Avx2(());
@@ -87,11 +93,11 @@ mod table {
         gru_update_q15: |s, h, z, q, r, o, x| elementwise::gru_update_q15_part(CPU, s, h, z, q, r, o, x),
         concat_channels_s8: |s, i, r, o, x| movement::concat_channels_s8_part(CPU, s, i, r, o, x),
         slice_channels_s8: |s, p, i, r, o, x| movement::slice_channels_s8_part(CPU, s, p, i, r, o, x),
-        layer_norm_s8: |s, p, i, r, o, x| norm_warp::layer_norm_s8_part_avx2(CPU, s, p, i, r, o, x),
-        warp_s8: |s, p, f, d, t, k, r, o, x| norm_warp::warp_s8_part_avx2(CPU, s, p, f, d, t, k, r, o, x),
-        squared_diff_mean_s8: |s, p, f, w, r, o, x| norm_warp::squared_diff_mean_s8_part_avx2(CPU, s, p, f, w, r, o, x),
-        resize_bilinear_s8: |s, i, r, o, x| norm_warp::resize_bilinear_s8_part_avx2(CPU, s, i, r, o, x),
-        pixel_shuffle_s8: |s, i, r, o, x| norm_warp::pixel_shuffle_s8_part_avx2(CPU, s, i, r, o, x),
-        convex_upsample_s16: |s, p, m, d, r, o, x| norm_warp::convex_upsample_s16_part_avx2(CPU, s, p, m, d, r, o, x),
+        layer_norm_s8: |s, p, i, r, o, x| norm::layer_norm_s8_part(CPU, s, p, i, r, o, x),
+        warp_s8: |s, p, f, d, t, k, r, o, x| warp::warp_s8_part(CPU, s, p, f, d, t, k, r, o, x),
+        squared_diff_mean_s8: |s, p, f, w, r, o, x| warp::squared_diff_mean_s8_part(CPU, s, p, f, w, r, o, x),
+        resize_bilinear_s8: |s, i, r, o, x| movement::resize_bilinear_s8_part(CPU, s, i, r, o, x),
+        pixel_shuffle_s8: |s, i, r, o, x| movement::pixel_shuffle_s8_part(CPU, s, i, r, o, x),
+        convex_upsample_s16: |s, p, m, d, r, o, x| upsample::convex_upsample_s16_part(CPU, s, p, m, d, r, o, x),
     };
 }
