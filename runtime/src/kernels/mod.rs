@@ -20,6 +20,7 @@
 use core::fmt;
 
 pub mod aarch64;
+pub mod conv2d;
 pub mod elementwise;
 pub mod movement;
 pub mod norm;

@@ -19,9 +19,7 @@ use crate::kernels::table::PartKernels;
 #[cfg(target_arch = "aarch64")]
 pub mod attention;
 #[cfg(target_arch = "aarch64")]
-pub mod conv;
-#[cfg(target_arch = "aarch64")]
-pub mod conv_dotprod;
+pub mod conv2d;
 #[cfg(target_arch = "aarch64")]
 pub mod elementwise;
 #[cfg(target_arch = "aarch64")]
@@ -130,9 +128,9 @@ impl Dotprod {
 
 #[cfg(target_arch = "aarch64")]
 mod table {
-    use super::{attention, conv, conv_dotprod, Dotprod, Neon};
+    use super::{attention, Dotprod, Neon};
     use crate::kernels::table::PartKernels;
-    use crate::kernels::{elementwise, movement, norm, upsample, warp};
+    use crate::kernels::{conv2d, elementwise, movement, norm, upsample, warp};
 
     /// The tokens inside the tables: each table is only handed out by its token's
     /// `part_kernels`.
@@ -141,7 +139,7 @@ mod table {
 
     pub(super) static NEON: PartKernels = PartKernels {
         name: "neon",
-        conv2d: |s, p, i, r, o, x| conv::conv2d_s8_packed_rows_neon(CPU, s, p, i, r, o, x),
+        conv2d: |s, p, i, r, o, x| conv2d::conv2d_s8_packed_rows(CPU, s, p, i, r, o, x),
         attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_neon(CPU, s, p, q, k, r, o, x),
         attention_apply: |s, p, a, v, r, o, x| attention::attention_apply_s8_rows_neon(CPU, s, p, a, v, r, o, x),
         window_attention: |s, p, qk, v, r, o, x| attention::window_attention_s8_rows_neon(CPU, s, p, qk, v, r, o, x),
@@ -165,7 +163,7 @@ mod table {
 
     pub(super) static DOTPROD: PartKernels = PartKernels {
         name: "dotprod",
-        conv2d: |s, p, i, r, o, x| conv_dotprod::conv2d_s8_packed_rows_dotprod(DOT, s, p, i, r, o, x),
+        conv2d: |s, p, i, r, o, x| conv2d::conv2d_s8_packed_rows(DOT, s, p, i, r, o, x),
         attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_dotprod(DOT, s, p, q, k, r, o, x),
         attention_apply: |s, p, a, v, r, o, x| attention::attention_apply_s8_rows_neon(CPU, s, p, a, v, r, o, x),
         window_attention: |s, p, qk, v, r, o, x| attention::window_attention_s8_rows_neon(CPU, s, p, qk, v, r, o, x),

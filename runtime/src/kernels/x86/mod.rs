@@ -11,7 +11,7 @@ use crate::kernels::table::PartKernels;
 #[cfg(target_arch = "x86_64")]
 pub mod attention;
 #[cfg(target_arch = "x86_64")]
-pub mod conv;
+pub mod conv2d;
 #[cfg(target_arch = "x86_64")]
 pub mod elementwise;
 #[cfg(target_arch = "x86_64")]
@@ -70,16 +70,16 @@ impl Avx2 {
 
 #[cfg(target_arch = "x86_64")]
 mod table {
-    use super::{attention, conv, Avx2};
+    use super::{attention, Avx2};
     use crate::kernels::table::PartKernels;
-    use crate::kernels::{elementwise, movement, norm, upsample, warp};
+    use crate::kernels::{conv2d, elementwise, movement, norm, upsample, warp};
 
     /// The token inside the table: the table is only handed out by [`Avx2::part_kernels`].
     const CPU: Avx2 = Avx2(());
 
     pub(super) static AVX2: PartKernels = PartKernels {
         name: "avx2",
-        conv2d: |s, p, i, r, o, x| conv::conv2d_s8_packed_rows_avx2(CPU, s, p, i, r, o, x),
+        conv2d: |s, p, i, r, o, x| conv2d::conv2d_s8_packed_rows(CPU, s, p, i, r, o, x),
         attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_avx2(CPU, s, p, q, k, r, o, x),
         attention_apply: |s, p, a, v, r, o, x| attention::attention_apply_s8_rows_avx2(CPU, s, p, a, v, r, o, x),
         window_attention: |s, p, qk, v, r, o, x| attention::window_attention_s8_rows_avx2(CPU, s, p, qk, v, r, o, x),

@@ -1,7 +1,7 @@
 //! Arm64 NEON int8 convolution: an implicit GEMM over an i8 im2col panel, micro-kernel `16x2`
 //! (16 output channels × 2 output pixels, the reduction in pairs of 4-tap groups), bit-identical
 //! to [`conv2d_s8_packed_rows`](crate::kernels::reference::conv2d_s8_packed_rows). This module
-//! also holds what the dot-product kernel ([`conv_dotprod`](super::conv_dotprod)) shares with
+//! also holds what the dot-product kernel ([`dotprod`]) shares with
 //! it: the scratch plan, the panel, the per-channel constants and the requantizing epilogue.
 //!
 //! # Why it is exact
@@ -51,15 +51,16 @@
 //! `smull`/`smull2`, 16 `smlal`/`smlal2`, 16 `sadalp` and `subs`/`b.ne`: 256 MACs in 56
 //! instructions, 4.6 MACs per instruction (the products-and-pair-sums pattern caps at 5.3).
 
+pub mod dotprod;
+
 use core::arch::aarch64::*;
 use core::ops::Range;
 
 use super::Neon;
+use crate::kernels::conv2d::Conv2dLoops;
 use crate::kernels::packed::{PackedLayout, PACK_KR, PACK_NR};
-use crate::kernels::reference::conv2d::check_packed;
 use crate::kernels::reference::PackedConv2dParams;
-use crate::kernels::scratch::conv2d_bytes;
-use crate::kernels::{Conv2dShape, KernelError, Padding};
+use crate::kernels::{Conv2dShape, Padding};
 
 /// Bytes of one packed weight line (16 channels × 4 taps).
 pub(crate) const LINE: usize = PACK_NR * PACK_KR;
@@ -67,27 +68,6 @@ pub(crate) const LINE: usize = PACK_NR * PACK_KR;
 /// The panel holds a multiple of this many pixel rows (the dot-product tile height; the NEON
 /// tile of 2 divides it).
 pub(crate) const PANEL_STEP: usize = 4;
-
-/// NEON convolution with packed weights: output pixels `pixels` (flat `oy · out_w + ox`) into
-/// `output` (`pixels.len() · out_c` codes), with at least
-/// [`conv2d_bytes`](crate::kernels::scratch::conv2d_bytes) bytes of `scratch`. The
-/// same contract and the same bytes as the reference `conv2d_s8_packed_rows`.
-pub fn conv2d_s8_packed_rows_neon(
-    _cpu: Neon,
-    shape: &Conv2dShape,
-    params: &PackedConv2dParams<'_>,
-    input: &[i8],
-    pixels: Range<usize>,
-    output: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    let need = conv2d_bytes(shape);
-    let (_, out_w) = check_packed(shape, params, input, &pixels, output, (need, scratch.len()))?;
-    // SAFETY: `_cpu` proves NEON; `check_packed` proved every length the kernel indexes by
-    // (input, packed weights, bias, multipliers, the output part, `need` bytes of scratch).
-    unsafe { conv_neon(shape, params, input, out_w, pixels, output, &mut scratch[..need]) };
-    Ok(())
-}
 
 /// The per-block constants of 16 output channels (channels past `out_c`: offset 0, `M = 0`).
 #[repr(C, align(16))]
@@ -648,10 +628,17 @@ unsafe fn tile_16x2(
     }
 }
 
+/// The panel loop of the NEON-family kernels (NEON and dot product): panels of `plan.rows`
+/// pixels, blocks of 16 output channels, `tile` on `R` pixel rows at a time (`R` divides
+/// [`PANEL_STEP`]). Inlined into each kernel's `#[target_feature]` function.
+///
 /// # Safety
-/// NEON, and every length checked by `check_packed`; `scratch` is `conv2d_bytes` long.
-#[target_feature(enable = "neon")]
-unsafe fn conv_neon(
+/// NEON, and every length checked by `check_packed`; `scratch` is `conv2d_bytes` long; `tile`
+/// must be sound for `R` panel rows from `a` (stride `rs`), the block's `kq` weight lines at `w`,
+/// and `out[r]` writable for `width` bytes for `r < valid`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn conv_panels<const R: usize>(
     shape: &Conv2dShape,
     params: &PackedConv2dParams<'_>,
     input: &[i8],
@@ -659,6 +646,7 @@ unsafe fn conv_neon(
     pixels: Range<usize>,
     output: &mut [i8],
     scratch: &mut [u8],
+    tile: impl Fn(*const i8, usize, *const i8, usize, &BlockConsts, &Requant, [*mut i8; R], usize, usize),
 ) {
     if pixels.is_empty() || PackedLayout::of(shape).is_err() {
         return; // nothing to do (the layout is valid: checked)
@@ -698,18 +686,60 @@ unsafe fn conv_neon(
             let w = unsafe { params.weights.as_ptr().add(b * kq * LINE) };
             let mut r = 0;
             while r < n {
-                let valid = 2.min(n - r);
+                let valid = R.min(n - r);
                 let row0 = p0 - pixels.start + r;
-                let out = [
-                    out_at(obase, row0, out_c, first),
-                    out_at(obase, row0 + valid - 1, out_c, first),
-                ];
-                // SAFETY: rows r, r + 1 < plan.rows (a multiple of 2) of the panel; the output
-                // rows are < pixels.len().
-                unsafe { tile_16x2(plan.panel.add(r * rs), rs, w, kq, c, &rq, out, valid, width) };
-                r += 2;
+                let out = core::array::from_fn(|i| out_at(obase, row0 + i.min(valid - 1), out_c, first));
+                // Rows r..r + R ≤ plan.rows (a multiple of R) of the panel; the output rows are
+                // < pixels.len(): the tile's contract.
+                tile(plan.panel.add(r * rs), rs, w, kq, c, &rq, out, valid, width);
+                r += R;
             }
         }
         p0 += n;
+    }
+}
+
+/// # Safety
+/// NEON, and every length checked by `check_packed`; `scratch` is `conv2d_bytes` long.
+#[target_feature(enable = "neon")]
+unsafe fn conv_neon(
+    shape: &Conv2dShape,
+    params: &PackedConv2dParams<'_>,
+    input: &[i8],
+    out_w: usize,
+    pixels: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [u8],
+) {
+    // SAFETY: the caller's contract; `tile_16x2` is sound for 2 panel rows, the block's lines and
+    // `valid` outputs (its own contract, which the panel loop meets).
+    unsafe {
+        conv_panels::<2>(
+            shape,
+            params,
+            input,
+            out_w,
+            pixels,
+            output,
+            scratch,
+            |a, rs, w, kq, c, rq, out, valid, width| tile_16x2(a, rs, w, kq, c, rq, out, valid, width),
+        )
+    }
+}
+
+// SAFETY: the trait's contract; `self` proves NEON.
+impl Conv2dLoops for Neon {
+    #[inline(always)]
+    unsafe fn conv2d(
+        self,
+        shape: &Conv2dShape,
+        params: &PackedConv2dParams<'_>,
+        input: &[i8],
+        out_w: usize,
+        pixels: Range<usize>,
+        output: &mut [i8],
+        scratch: &mut [u8],
+    ) {
+        unsafe { conv_neon(shape, params, input, out_w, pixels, output, scratch) }
     }
 }

@@ -29,35 +29,13 @@ use core::arch::x86_64::*;
 use core::ops::Range;
 
 use super::Avx2;
+use crate::kernels::conv2d::Conv2dLoops;
 use crate::kernels::packed::{panel_pixels, PackedLayout, PACK_KR, PACK_NR, PANEL_MR};
-use crate::kernels::reference::conv2d::check_packed;
 use crate::kernels::reference::PackedConv2dParams;
-use crate::kernels::scratch::conv2d_bytes;
-use crate::kernels::{Conv2dShape, KernelError};
+use crate::kernels::Conv2dShape;
 
 /// Output channels of one micro-kernel tile.
 const NR: usize = 8;
-
-/// AVX2 convolution with packed weights: output pixels `pixels` (flat `oy · out_w + ox`) into
-/// `output` (`pixels.len() · out_c` codes), with at least
-/// [`conv2d_bytes`](crate::kernels::scratch::conv2d_bytes) bytes of `scratch`. The
-/// same contract and the same bytes as the reference `conv2d_s8_packed_rows`.
-pub fn conv2d_s8_packed_rows_avx2(
-    _cpu: Avx2,
-    shape: &Conv2dShape,
-    params: &PackedConv2dParams<'_>,
-    input: &[i8],
-    pixels: Range<usize>,
-    output: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    let need = conv2d_bytes(shape);
-    let (_, out_w) = check_packed(shape, params, input, &pixels, output, (need, scratch.len()))?;
-    // SAFETY: `_cpu` proves AVX2; `check_packed` proved every length the kernel indexes by
-    // (input, packed weights, bias, multipliers, the output part, the scratch panel).
-    unsafe { conv_avx2(shape, params, input, out_w, pixels, output, scratch) };
-    Ok(())
-}
 
 /// The epilogue constants of 8 output channels (channels past `out_c` get multiplier 0).
 struct Epilogue {
@@ -332,5 +310,22 @@ unsafe fn conv_avx2(
             }
         }
         p0 += n;
+    }
+}
+
+// SAFETY: the trait's contract; `self` proves AVX2.
+impl Conv2dLoops for Avx2 {
+    #[inline(always)]
+    unsafe fn conv2d(
+        self,
+        shape: &Conv2dShape,
+        params: &PackedConv2dParams<'_>,
+        input: &[i8],
+        out_w: usize,
+        pixels: Range<usize>,
+        output: &mut [i8],
+        scratch: &mut [u8],
+    ) {
+        unsafe { conv_avx2(shape, params, input, out_w, pixels, output, scratch) }
     }
 }

@@ -1,5 +1,5 @@
 //! Arm64 dot-product (`sdot`) int8 convolution: the implicit GEMM of the NEON kernel
-//! ([`conv`](super::conv)) with the micro-kernel `16x4` (16 output channels × 4 output pixels,
+//! ([`super`]) with the micro-kernel `16x4` (16 output channels × 4 output pixels,
 //! the reduction in groups of 4 taps), bit-identical to
 //! [`conv2d_s8_packed_rows`](crate::kernels::reference::conv2d_s8_packed_rows).
 //!
@@ -27,38 +27,14 @@ use core::arch::aarch64::*;
 use core::arch::asm;
 use core::ops::Range;
 
-use super::conv::{block_consts, fill_panel, out_at, plan, store_codes, BlockConsts, Requant, LINE, PANEL_STEP};
-use super::Dotprod;
-use crate::kernels::packed::{PackedLayout, PACK_NR};
-use crate::kernels::reference::conv2d::check_packed;
+use super::{conv_panels, store_codes, BlockConsts, Requant, LINE, PANEL_STEP};
+use crate::kernels::aarch64::Dotprod;
+use crate::kernels::conv2d::Conv2dLoops;
 use crate::kernels::reference::PackedConv2dParams;
-use crate::kernels::scratch::conv2d_bytes;
-use crate::kernels::{Conv2dShape, KernelError};
+use crate::kernels::Conv2dShape;
 
 /// Pixels of one micro-kernel tile.
 const MR: usize = PANEL_STEP;
-
-/// Dot-product convolution with packed weights: output pixels `pixels` (flat `oy · out_w + ox`)
-/// into `output` (`pixels.len() · out_c` codes), with at least
-/// [`conv2d_bytes`](crate::kernels::scratch::conv2d_bytes) bytes of `scratch`. The
-/// same contract and the same bytes as the reference `conv2d_s8_packed_rows`.
-pub fn conv2d_s8_packed_rows_dotprod(
-    _cpu: Dotprod,
-    shape: &Conv2dShape,
-    params: &PackedConv2dParams<'_>,
-    input: &[i8],
-    pixels: Range<usize>,
-    output: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    let need = conv2d_bytes(shape);
-    let (_, out_w) = check_packed(shape, params, input, &pixels, output, (need, scratch.len()))?;
-    // SAFETY: `_cpu` proves NEON and the dot product; `check_packed` proved every length the
-    // kernel indexes by (input, packed weights, bias, multipliers, the output part, `need`
-    // bytes of scratch).
-    unsafe { conv_dotprod(shape, params, input, out_w, pixels, output, &mut scratch[..need]) };
-    Ok(())
-}
 
 /// `acc += w · x.4b[lane]` (by-element `sdot`).
 macro_rules! sdot_lane {
@@ -226,53 +202,35 @@ unsafe fn conv_dotprod(
     output: &mut [i8],
     scratch: &mut [u8],
 ) {
-    if pixels.is_empty() || PackedLayout::of(shape).is_err() {
-        return; // nothing to do (the layout is valid: checked)
+    // SAFETY: the caller's contract; `tile_16x4` is sound for 4 panel rows, the block's lines and
+    // `valid` outputs (its own contract, which the panel loop meets).
+    unsafe {
+        conv_panels::<MR>(
+            shape,
+            params,
+            input,
+            out_w,
+            pixels,
+            output,
+            scratch,
+            |a, rs, w, kq, c, rq, out, valid, width| tile_16x4(a, rs, w, kq, c, rq, out, valid, width),
+        )
     }
-    // SAFETY: the shape is valid (checked).
-    let Some(plan) = (unsafe { plan(shape, scratch) }) else {
-        return; // unreachable: conv2d_bytes always leaves room for 4 rows
-    };
-    let (kq, rs, out_c) = (plan.kq, plan.rs, shape.out_c);
-    let blocks = out_c.div_ceil(PACK_NR);
-    if !plan.table.is_null() {
-        for b in 0..blocks {
-            // SAFETY: NEON; entry b < blocks of the table inside the scratch.
-            unsafe { plan.table.add(b).write(block_consts(params, out_c, plan.k, kq, b)) };
-        }
-    }
-    let obase = output.as_mut_ptr();
-    let mut p0 = pixels.start;
-    while p0 < pixels.end {
-        let n = plan.rows.min(pixels.end - p0);
-        // SAFETY: n ≤ plan.rows rows of rs bytes inside the scratch.
-        unsafe { fill_panel(shape, out_w, params.input_zero_point, input, p0, n, rs, plan.panel) };
-        for b in 0..blocks {
-            let first = b * PACK_NR;
-            let width = PACK_NR.min(out_c - first);
-            let local;
-            let c: &BlockConsts = if plan.table.is_null() {
-                // SAFETY: NEON; b < blocks.
-                local = unsafe { block_consts(params, out_c, plan.k, kq, b) };
-                &local
-            } else {
-                // SAFETY: entry b was written above.
-                unsafe { &*plan.table.add(b) }
-            };
-            let rq = Requant::load(c, params);
-            // SAFETY: block b < blocks: its kq lines are inside the packed weights (checked).
-            let w = unsafe { params.weights.as_ptr().add(b * kq * LINE) };
-            let mut r = 0;
-            while r < n {
-                let valid = MR.min(n - r);
-                let row0 = p0 - pixels.start + r;
-                let out = core::array::from_fn(|i| out_at(obase, row0 + i.min(valid - 1), out_c, first));
-                // SAFETY: rows r..r + 4 ≤ plan.rows (a multiple of 4) of the panel; the output
-                // rows are < pixels.len().
-                unsafe { tile_16x4(plan.panel.add(r * rs), rs, w, kq, c, &rq, out, valid, width) };
-                r += MR;
-            }
-        }
-        p0 += n;
+}
+
+// SAFETY: the trait's contract; `self` proves NEON and the dot product.
+impl Conv2dLoops for Dotprod {
+    #[inline(always)]
+    unsafe fn conv2d(
+        self,
+        shape: &Conv2dShape,
+        params: &PackedConv2dParams<'_>,
+        input: &[i8],
+        out_w: usize,
+        pixels: Range<usize>,
+        output: &mut [i8],
+        scratch: &mut [u8],
+    ) {
+        unsafe { conv_dotprod(shape, params, input, out_w, pixels, output, scratch) }
     }
 }

@@ -1,0 +1,56 @@
+//! The convolution family's driver, shared by every SIMD path: int8 convolution with packed
+//! weights (an implicit GEMM over an im2col panel in the per-worker scratch).
+//!
+//! The part kernel checks its arguments with the reference's `check_packed` (the same checks in
+//! the same order, so the same errors), hands the path exactly
+//! [`conv2d_bytes`](crate::kernels::scratch::conv2d_bytes) of scratch and calls its inner loop
+//! ([`Conv2dLoops`]): panel filling, the micro-kernel and the epilogue are the only per-ISA code.
+//! A new convolution algorithm of a path (Winograd, say) is another method here and its loops.
+
+use core::ops::Range;
+
+use crate::kernels::reference::conv2d::check_packed;
+use crate::kernels::reference::PackedConv2dParams;
+use crate::kernels::scratch::conv2d_bytes;
+use crate::kernels::{Conv2dShape, KernelError};
+
+/// The inner loops of one ISA, with the reference's bytes.
+///
+/// # Safety
+/// The arguments passed `check_packed` (`out_w` its output width), `output` holds
+/// `pixels.len() · out_c` codes and `scratch` is exactly `conv2d_bytes(shape)` long; `self`
+/// proves the CPU runs the method's instructions.
+pub(crate) trait Conv2dLoops: Copy {
+    /// Output pixels `pixels` (flat `oy · out_w + ox`) into `output`.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn conv2d(
+        self,
+        shape: &Conv2dShape,
+        params: &PackedConv2dParams<'_>,
+        input: &[i8],
+        out_w: usize,
+        pixels: Range<usize>,
+        output: &mut [i8],
+        scratch: &mut [u8],
+    );
+}
+
+/// [`conv2d_s8_packed_rows`](crate::kernels::reference::conv2d_s8_packed_rows) on `cpu`'s inner
+/// loops: output pixels `pixels` into `output` (`pixels.len() · out_c` codes), with at least
+/// [`conv2d_bytes`] bytes of `scratch`.
+pub(crate) fn conv2d_s8_packed_rows<L: Conv2dLoops>(
+    cpu: L,
+    shape: &Conv2dShape,
+    params: &PackedConv2dParams<'_>,
+    input: &[i8],
+    pixels: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let need = conv2d_bytes(shape);
+    let (_, out_w) = check_packed(shape, params, input, &pixels, output, (need, scratch.len()))?;
+    // SAFETY: `check_packed` proved every length the kernel indexes by (input, packed weights,
+    // bias, multipliers, the output part, `need` bytes of scratch).
+    unsafe { cpu.conv2d(shape, params, input, out_w, pixels, output, &mut scratch[..need]) };
+    Ok(())
+}
