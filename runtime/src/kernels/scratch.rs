@@ -41,12 +41,10 @@ pub(crate) fn region_bytes<T: Plain>(count: usize) -> usize {
 }
 
 /// Cuts typed, aligned regions off the front of a byte slice.
-#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub(crate) struct Carver<'a> {
     rest: &'a mut [u8],
 }
 
-#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 impl<'a> Carver<'a> {
     pub(crate) fn new(buf: &'a mut [u8]) -> Self {
         Self { rest: buf }

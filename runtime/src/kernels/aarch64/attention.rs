@@ -69,17 +69,14 @@ use core::arch::asm;
 use core::ops::Range;
 
 use super::{Dotprod, Neon};
+use crate::kernels::attention::{AttentionLoops, Query, WindowCtx, WindowScratch};
 use crate::kernels::reference::attention::{
-    check_attention_apply, check_attention_matrix, check_window_attention, sat_i32, AttentionApplyParams,
-    AttentionMatrixParams, AttentionShape, WindowAttentionParams, WindowAttentionShape,
+    check_attention_matrix, sat_i32, AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams,
 };
 use crate::kernels::reference::softmax::{
     exp_q31, EXP_HI_LEN, EXP_HI_MANTISSA, EXP_HI_SHIFT, EXP_LO, EXP_LO_LEN, EXP_RANGE, PROB_ONE, RECIP_SHIFT,
 };
-use crate::kernels::scratch::{
-    attention_apply_packed_bytes, attention_matrix_packed_bytes, window_attention_packed_bytes, ApplyLayout, Carver,
-    MatrixLayout, WindowLayout, MR,
-};
+use crate::kernels::scratch::{attention_matrix_packed_bytes, ApplyLayout, Carver, MatrixLayout, MR};
 use crate::kernels::KernelError;
 use crate::quant::{scale_rounded, Multiplier};
 
@@ -241,7 +238,7 @@ unsafe fn tile_dyn(
 
 /// `scale_rounded(·, m)` on i32 lanes: the mantissa and the rounding shift `−t`.
 #[derive(Clone, Copy)]
-struct Scale {
+pub(crate) struct Scale {
     m: Multiplier,
     mantissa: int32x4_t,
     neg_t: int64x2_t,
@@ -272,7 +269,7 @@ impl Scale {
 
 /// The output epilogue: `requantize(·, m, z_out, lo, hi)`.
 #[derive(Clone, Copy)]
-struct Requant {
+pub(crate) struct Requant {
     scale: Scale,
     z_out: int32x4_t,
     lo: int32x4_t,
@@ -476,66 +473,6 @@ fn softmax_neon(row: &mut [i32], len: usize, m: i32, out: &mut [u16], xor: u16) 
 // ---------------------------------------------------------------------------------------------
 // CTA attention application
 
-/// NEON [`attention_apply_s8_rows`](crate::kernels::reference::attention::attention_apply_s8_rows):
-/// output rows `rows` of `out = A · V` into `out_rows` (`rows.len() · C` codes), `a` the whole
-/// `[N][N]` matrix, with at least [`attention_apply_packed_bytes`] bytes of `scratch`. The
-/// same checks (row sums of the part's rows included), errors and bytes as the reference.
-#[allow(clippy::too_many_arguments)]
-pub fn attention_apply_s8_rows_neon(
-    _cpu: Neon,
-    shape: &AttentionShape,
-    params: &AttentionApplyParams,
-    a: &[u16],
-    v: &[i8],
-    rows: Range<usize>,
-    out_rows: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    let need = attention_apply_packed_bytes(shape);
-    let actual = scratch.len();
-    let n = check_attention_apply(shape, params, a, v, &rows, out_rows.len(), (need, actual))?;
-    if rows.is_empty() {
-        return Ok(());
-    }
-    let lay = ApplyLayout::of(shape);
-    let mut carver = Carver::new(scratch);
-    let too_small = KernelError::ScratchTooSmall { required: need, actual };
-    let vpack = carver.take::<i16>(2 * lay.kp * lay.c8).ok_or(too_small)?;
-    let corr = carver.take::<i32>(lay.c8).ok_or(too_small)?;
-    let xrows = carver.take::<i16>(2 * lay.kp * MR).ok_or(too_small)?;
-
-    let c = shape.channels;
-    let zv = params.v_zero_point;
-    // V − z_v in [-255, 255], `[c block][m][8]` (c8 · n ≤ 2 kp · c8 entries).
-    // SAFETY: `_cpu` proves NEON.
-    unsafe { pack_rows8(vpack, n, c, lay.c8, zv, |m| &v[m * c..][..c]) };
-    // K[ch] = 32768 · Σ_m (v[m][ch] − z_v) mod 2^32 (each term |·| ≤ 255 · 2^15 < 2^23).
-    corr.fill(0);
-    for vm in v.chunks_exact(c) {
-        for (k, &x) in corr.iter_mut().zip(vm) {
-            *k = k.wrapping_add((x as i32 - zv) << 15);
-        }
-    }
-    // SAFETY: `_cpu` proves NEON; the regions have the sizes the kernel indexes by and
-    // `check_attention_apply` proved the lengths of `a`, `v`, `out_rows` and the row sums.
-    unsafe {
-        apply_neon(
-            shape,
-            params,
-            a,
-            n,
-            rows,
-            out_rows,
-            vpack,
-            corr,
-            xrows,
-            2 * lay.kp,
-            lay.c8,
-        )
-    };
-    Ok(())
-}
-
 /// # Safety
 ///
 /// NEON is available; the arguments passed `check_attention_apply`; `vpack` holds `c8 · n` i16s
@@ -552,9 +489,9 @@ unsafe fn apply_neon(
     vpack: &[i16],
     corr: &[i32],
     xrows: &mut [i16],
-    x_stride: usize,
-    c8: usize,
+    lay: &ApplyLayout,
 ) {
+    let (x_stride, c8) = (2 * lay.kp, lay.c8);
     let c = shape.channels;
     let rq = Requant::new(
         params.output_multiplier,
@@ -605,57 +542,6 @@ unsafe fn apply_neon(
 // ---------------------------------------------------------------------------------------------
 // CTA attention matrix
 
-/// NEON [`attention_matrix_s8_rows`](crate::kernels::reference::attention::attention_matrix_s8_rows):
-/// rows `rows` of `A` into `a_rows` (`rows.len() · N` probabilities), with at least
-/// [`attention_matrix_packed_bytes`] bytes of `scratch`. The same checks, errors and bytes as
-/// the reference.
-#[allow(clippy::too_many_arguments)]
-pub fn attention_matrix_s8_rows_neon(
-    _cpu: Neon,
-    shape: &AttentionShape,
-    params: &AttentionMatrixParams,
-    q: &[i8],
-    k: &[i8],
-    rows: Range<usize>,
-    a_rows: &mut [u16],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    let need = attention_matrix_packed_bytes(shape);
-    let actual = scratch.len();
-    let n = check_attention_matrix(shape, params, q, k, &rows, a_rows.len(), (need, actual))?;
-    if rows.is_empty() {
-        return Ok(());
-    }
-    let lay = MatrixLayout::of(shape);
-    let mut carver = Carver::new(scratch);
-    let too_small = KernelError::ScratchTooSmall { required: need, actual };
-    let kpack = carver.take::<i16>(2 * lay.dp * lay.n8).ok_or(too_small)?;
-    let xrows = carver.take::<i16>(2 * lay.dp * MR).ok_or(too_small)?;
-    let logits = carver.take::<i32>(lay.n8 * MR).ok_or(too_small)?;
-
-    let d = shape.channels;
-    // Y[c][j] = K[j][c] − z_k in [-255, 255], `[j block][c][8]` (n8 · d ≤ 2 dp · n8 entries).
-    pack_cols8(kpack, d, n, lay.n8, params.k_zero_point, |j| &k[j * d..][..d]);
-    // SAFETY: `_cpu` proves NEON; the regions have the sizes the kernel indexes by and
-    // `check_attention_matrix` proved the lengths of `q` and `a_rows` and `N < 2^32`.
-    unsafe {
-        matrix_neon(
-            shape,
-            params,
-            q,
-            n,
-            rows,
-            a_rows,
-            kpack,
-            xrows,
-            logits,
-            2 * lay.dp,
-            lay.n8,
-        )
-    };
-    Ok(())
-}
-
 /// # Safety
 ///
 /// NEON is available; the arguments passed `check_attention_matrix`; `kpack` holds `n8 · d` i16s
@@ -672,9 +558,9 @@ unsafe fn matrix_neon(
     kpack: &[i16],
     xrows: &mut [i16],
     logits: &mut [i32],
-    x_stride: usize,
-    n8: usize,
+    lay: &MatrixLayout,
 ) {
+    let (x_stride, n8) = (2 * lay.dp, lay.n8);
     let d = shape.channels;
     let zq = params.q_zero_point;
     let scale = Scale::new(params.logit_multiplier);
@@ -817,7 +703,16 @@ pub fn attention_matrix_s8_rows_dotprod(
 ) -> Result<(), KernelError> {
     let d = shape.channels;
     if d < 3 {
-        return attention_matrix_s8_rows_neon(cpu.neon(), shape, params, q, k, rows, a_rows, scratch);
+        return crate::kernels::attention::attention_matrix_s8_rows(
+            cpu.neon(),
+            shape,
+            params,
+            q,
+            k,
+            rows,
+            a_rows,
+            scratch,
+        );
     }
     let need = attention_matrix_packed_bytes(shape);
     let actual = scratch.len();
@@ -944,218 +839,6 @@ unsafe fn matrix_dotprod(
 // ---------------------------------------------------------------------------------------------
 // Window attention
 
-/// NEON [`window_attention_s8_rows`](crate::kernels::reference::attention::window_attention_s8_rows):
-/// the output pixel rows `rows` (original, un-rolled rows of the padded map) into `out_rows`
-/// (`rows.len() · Wp · E` codes), with at least [`window_attention_packed_bytes`] bytes of
-/// `scratch`. The same split, checks, errors and bytes as the reference.
-#[allow(clippy::too_many_arguments)]
-pub fn window_attention_s8_rows_neon(
-    _cpu: Neon,
-    shape: &WindowAttentionShape,
-    params: &WindowAttentionParams<'_>,
-    qk: &[i8],
-    v: &[i8],
-    rows: Range<usize>,
-    out_rows: &mut [i8],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    let need = window_attention_packed_bytes(shape);
-    let actual = scratch.len();
-    check_window_attention(shape, params, qk, v, &rows, out_rows.len(), (need, actual))?;
-    if rows.is_empty() {
-        return Ok(());
-    }
-    let lay = WindowLayout::of(shape);
-    let mut carver = Carver::new(scratch);
-    let too_small = KernelError::ScratchTooSmall { required: need, actual };
-    let s = WindowScratch {
-        kpack: carver.take::<i16>(2 * lay.hp * lay.n8).ok_or(too_small)?,
-        vpack: carver.take::<i16>(2 * lay.np * lay.hd8).ok_or(too_small)?,
-        corr: carver.take::<i32>(lay.hd8).ok_or(too_small)?,
-        xrows: carver.take::<i16>(2 * lay.hp * MR).ok_or(too_small)?,
-        logits: carver.take::<i32>(lay.n8 * MR).ok_or(too_small)?,
-        prows: carver.take::<u16>(2 * lay.np * MR).ok_or(too_small)?,
-        bias_row: carver.take::<i32>(lay.n8 + 8).ok_or(too_small)?,
-        mask_row: carver.take::<i32>(lay.n8).ok_or(too_small)?,
-        tables: carver.take::<i32>(lay.bias + 8).ok_or(too_small)?,
-        pix: carver.take::<usize>(lay.n).ok_or(too_small)?,
-        region: carver.take::<u8>(lay.n).ok_or(too_small)?,
-    };
-    // Reversed per-head bias tables: tables[h·L + (L − 1 − idx)] = bias[idx·heads + h], so the w
-    // keys of one key row (idx decreasing by 1 per key column) are w consecutive entries.
-    let heads = shape.heads;
-    let l = lay.bias / heads;
-    s.tables[lay.bias..].fill(0);
-    for (idx, b) in params.bias.chunks_exact(heads).enumerate() {
-        for (h, &x) in b.iter().enumerate() {
-            s.tables[h * l + (l - 1 - idx)] = x;
-        }
-    }
-    // SAFETY: `_cpu` proves NEON; the regions have the sizes of `lay`, and
-    // `check_window_attention` proved every other length the kernel indexes by.
-    unsafe { window_neon(shape, params, qk, v, rows, out_rows, s, &lay) };
-    Ok(())
-}
-
-/// The scratch regions of [`window_attention_s8_rows_neon`] (the AVX2 regions).
-struct WindowScratch<'a> {
-    kpack: &'a mut [i16],
-    vpack: &'a mut [i16],
-    corr: &'a mut [i32],
-    xrows: &'a mut [i16],
-    logits: &'a mut [i32],
-    prows: &'a mut [u16],
-    bias_row: &'a mut [i32],
-    mask_row: &'a mut [i32],
-    tables: &'a mut [i32],
-    pix: &'a mut [usize],
-    region: &'a mut [u8],
-}
-
-/// The loop-invariant values of one window attention call.
-struct WindowCtx<'a> {
-    qk: &'a [i8],
-    e: usize,
-    hd: usize,
-    w: usize,
-    lay: &'a WindowLayout,
-    zq: i32,
-    mask_logit: i32,
-    scale: Scale,
-    rq: Requant,
-}
-
-/// A query token of a window: its token row and column, and the offset of its pixel in the part.
-#[derive(Clone, Copy)]
-struct Query {
-    iy: usize,
-    ix: usize,
-    out: usize,
-}
-
-/// # Safety
-///
-/// NEON is available; the arguments passed `check_window_attention`; the regions of `s` have the
-/// sizes of `lay` and `s.tables` holds the reversed bias tables.
-#[target_feature(enable = "neon")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn window_neon(
-    shape: &WindowAttentionShape,
-    params: &WindowAttentionParams<'_>,
-    qk: &[i8],
-    v: &[i8],
-    rows: Range<usize>,
-    out_rows: &mut [i8],
-    mut s: WindowScratch<'_>,
-    lay: &WindowLayout,
-) {
-    let &WindowAttentionShape {
-        height,
-        width,
-        channels: e,
-        heads,
-        window: w,
-        shift,
-    } = shape;
-    let hd = e / heads;
-    let (n, n8, hd8) = (lay.n, lay.n8, lay.hd8);
-    let (zq, zv) = (params.qk_zero_point, params.v_zero_point);
-    let ctx = WindowCtx {
-        qk,
-        e,
-        hd,
-        w,
-        lay,
-        zq,
-        mask_logit: params.mask_logit,
-        scale: Scale::new(params.logit_multiplier),
-        rq: Requant::new(
-            params.output_multiplier,
-            params.output_zero_point,
-            params.range.lo,
-            params.range.hi,
-        ),
-    };
-    let region = |p: usize, size: usize| -> u8 {
-        if p < size - w {
-            0
-        } else if p < size - shift {
-            1
-        } else {
-            2
-        }
-    };
-    let in_rows = |y: usize| rows.start <= y && y < rows.end;
-    // Only the first n entries of these rows are read; start them defined anyway.
-    s.bias_row.fill(0);
-    s.mask_row.fill(0);
-    let (wrows, wcols) = (height / w, width / w);
-    for wy in 0..wrows {
-        // Original row of token row ti of this window row (rolled row wy·w + ti).
-        let orig_row = |ti: usize| (wy * w + ti + shift) % height;
-        if !(0..w).any(|ti| in_rows(orig_row(ti))) {
-            continue;
-        }
-        for wx in 0..wcols {
-            // Token t = ty·w + tx at rolled (wy·w + ty, wx·w + tx), original ((ry + s) mod Hp, ...):
-            // ry + s < Hp + w ≤ 2·Hp, so one conditional subtraction is the modulo.
-            let wrap = |p: usize, size: usize| if p >= size { p - size } else { p };
-            let tokens = s.pix.chunks_exact_mut(w).zip(s.region.chunks_exact_mut(w));
-            for (ty, (pix_row, reg_row)) in tokens.enumerate() {
-                let ry = wy * w + ty;
-                let y = wrap(ry + shift, height);
-                let reg_y = region(ry, height) * 3;
-                for (tx, (p, r)) in pix_row.iter_mut().zip(reg_row.iter_mut()).enumerate() {
-                    let rx = wx * w + tx;
-                    *p = y * width + wrap(rx + shift, width);
-                    *r = reg_y + region(rx, width);
-                }
-            }
-            // Regions differ only in the last window row or column (elsewhere all are 0).
-            let masked = shift > 0 && (wy + 1 == wrows || wx + 1 == wcols);
-            for h in 0..heads {
-                let pix = &*s.pix;
-                // Y[c][j] = k_j[h·hd + c] − z for the logits, Y'[j][c] = v_j[h·hd + c] − z for P·V.
-                pack_cols8(s.kpack, hd, n, n8, zq, |j| &qk[pix[j] * 2 * e + e + h * hd..][..hd]);
-                pack_rows8(s.vpack, n, hd, hd8, zv, |j| &v[pix[j] * e + h * hd..][..hd]);
-                // K[c] = 32768 · Σ_j (v_j[c] − z) mod 2^32.
-                s.corr.fill(0);
-                for &pj in pix {
-                    for (k, &x) in s.corr.iter_mut().zip(&v[pj * e + h * hd..][..hd]) {
-                        *k = k.wrapping_add((x as i32 - zv) << 15);
-                    }
-                }
-                // The queries of this window whose original row is in the part, MR at a time, with
-                // the offset of their pixel in the part.
-                let mut queries = (0..w).filter(|&ti| in_rows(orig_row(ti))).flat_map(|ti| {
-                    let y = orig_row(ti);
-                    (0..w).map(move |tx| Query {
-                        iy: ti,
-                        ix: tx,
-                        out: ((y - rows.start) * width + wrap(wx * w + tx + shift, width)) * e,
-                    })
-                });
-                let mut tile_q = [Query { iy: 0, ix: 0, out: 0 }; MR];
-                loop {
-                    let mut count = 0;
-                    for (slot, i) in tile_q.iter_mut().zip(&mut queries) {
-                        *slot = i;
-                        count += 1;
-                    }
-                    if count == 0 {
-                        break;
-                    }
-                    // SAFETY: NEON; the regions have the sizes of `lay`; `out_rows` is the part.
-                    unsafe { window_tile(&ctx, &mut s, h, &tile_q[..count], masked, out_rows) };
-                    if count < MR {
-                        break;
-                    }
-                }
-            }
-        }
-    }
-}
-
 /// One tile of `queries.len() ≤ MR` query tokens of the current window and head `h`: logits,
 /// softmax, `P · V`, requantization, written to the queries' pixels in `out_rows`.
 ///
@@ -1165,7 +848,7 @@ unsafe fn window_neon(
 /// of `ctx.lay`.
 #[target_feature(enable = "neon")]
 unsafe fn window_tile(
-    ctx: &WindowCtx<'_>,
+    ctx: &WindowCtx<'_, (Scale, Requant)>,
     s: &mut WindowScratch<'_>,
     h: usize,
     queries: &[Query],
@@ -1234,7 +917,7 @@ unsafe fn window_tile(
         }
         let row = &mut s.logits[r * n8..][..n8];
         let mask = if masked { Some(&*s.mask_row) } else { None };
-        let m = logits_max(row, n, &ctx.scale, Some(&*s.bias_row), mask);
+        let m = logits_max(row, n, &ctx.consts.0, Some(&*s.bias_row), mask);
         // The bits of p ^ 0x8000, read by the tile as the i16 p − 32768.
         softmax_neon(row, n, m, &mut s.prows[r * 2 * np..][..n], 0x8000);
     }
@@ -1260,7 +943,114 @@ unsafe fn window_tile(
         let cw = NR.min(hd - NR * b);
         for (t, q) in tmp.chunks_exact(NR).zip(queries) {
             let at = q.out + h * hd + NR * b;
-            ctx.rq.store(t, &mut out_rows[at..at + cw]);
+            ctx.consts.1.store(t, &mut out_rows[at..at + cw]);
         }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The family's inner loops
+
+/// Runs `f` with NEON enabled (`f` is inlined into this function).
+///
+/// # Safety
+/// NEON is available.
+#[target_feature(enable = "neon")]
+unsafe fn neon_scope<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}
+
+// SAFETY (every method): the trait's contract; `self` proves NEON for the `#[target_feature]`
+// functions called.
+impl AttentionLoops for Neon {
+    type WindowConsts = (Scale, Requant);
+
+    #[inline(always)]
+    unsafe fn enabled<R>(self, f: impl FnOnce() -> R) -> R {
+        unsafe { neon_scope(f) }
+    }
+
+    #[inline(always)]
+    unsafe fn pack_rows<'s>(
+        self,
+        dst: &mut [i16],
+        kdim: usize,
+        cols: usize,
+        cols8: usize,
+        z: i32,
+        row: impl Fn(usize) -> &'s [i8],
+    ) {
+        unsafe { pack_rows8(dst, kdim, cols, cols8, z, row) }
+    }
+
+    #[inline(always)]
+    unsafe fn pack_cols<'s>(
+        self,
+        dst: &mut [i16],
+        kdim: usize,
+        cols: usize,
+        cols8: usize,
+        z: i32,
+        col: impl Fn(usize) -> &'s [i8],
+    ) {
+        pack_cols8(dst, kdim, cols, cols8, z, col)
+    }
+
+    #[inline(always)]
+    unsafe fn apply_rows(
+        self,
+        shape: &AttentionShape,
+        params: &AttentionApplyParams,
+        a: &[u16],
+        n: usize,
+        rows: Range<usize>,
+        out_rows: &mut [i8],
+        vpack: &[i16],
+        corr: &[i32],
+        xrows: &mut [i16],
+        lay: &ApplyLayout,
+    ) {
+        unsafe { apply_neon(shape, params, a, n, rows, out_rows, vpack, corr, xrows, lay) }
+    }
+
+    #[inline(always)]
+    unsafe fn matrix_rows(
+        self,
+        shape: &AttentionShape,
+        params: &AttentionMatrixParams,
+        q: &[i8],
+        n: usize,
+        rows: Range<usize>,
+        a_rows: &mut [u16],
+        kpack: &[i16],
+        xrows: &mut [i16],
+        logits: &mut [i32],
+        lay: &MatrixLayout,
+    ) {
+        unsafe { matrix_neon(shape, params, q, n, rows, a_rows, kpack, xrows, logits, lay) }
+    }
+
+    #[inline(always)]
+    unsafe fn window_consts(self, params: &WindowAttentionParams<'_>) -> (Scale, Requant) {
+        let rq = Requant::new(
+            params.output_multiplier,
+            params.output_zero_point,
+            params.range.lo,
+            params.range.hi,
+        );
+        (Scale::new(params.logit_multiplier), rq)
+    }
+
+    #[inline(always)]
+    unsafe fn window_tile(
+        self,
+        ctx: &WindowCtx<'_, (Scale, Requant)>,
+        s: &mut WindowScratch<'_>,
+        h: usize,
+        queries: &[Query],
+        masked: bool,
+        out_rows: &mut [i8],
+    ) {
+        unsafe { window_tile(ctx, s, h, queries, masked, out_rows) }
     }
 }

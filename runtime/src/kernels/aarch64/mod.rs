@@ -129,6 +129,7 @@ impl Dotprod {
 #[cfg(target_arch = "aarch64")]
 mod table {
     use super::{attention, Dotprod, Neon};
+    use crate::kernels;
     use crate::kernels::table::PartKernels;
     use crate::kernels::{conv2d, elementwise, movement, norm, upsample, warp};
 
@@ -140,9 +141,11 @@ mod table {
     pub(super) static NEON: PartKernels = PartKernels {
         name: "neon",
         conv2d: |s, p, i, r, o, x| conv2d::conv2d_s8_packed_rows(CPU, s, p, i, r, o, x),
-        attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_neon(CPU, s, p, q, k, r, o, x),
-        attention_apply: |s, p, a, v, r, o, x| attention::attention_apply_s8_rows_neon(CPU, s, p, a, v, r, o, x),
-        window_attention: |s, p, qk, v, r, o, x| attention::window_attention_s8_rows_neon(CPU, s, p, qk, v, r, o, x),
+        attention_matrix: |s, p, q, k, r, o, x| kernels::attention::attention_matrix_s8_rows(CPU, s, p, q, k, r, o, x),
+        attention_apply: |s, p, a, v, r, o, x| kernels::attention::attention_apply_s8_rows(CPU, s, p, a, v, r, o, x),
+        window_attention: |s, p, qk, v, r, o, x| {
+            kernels::attention::window_attention_s8_rows(CPU, s, p, qk, v, r, o, x)
+        },
         add_s8: |s, p, a, b, r, o, x| elementwise::add_s8_part(CPU, s, p, a, b, r, o, x),
         requantize_s8_s8: |s, p, i, r, o, x| elementwise::requantize_s8_s8_part(CPU, s, p, i, r, o, x),
         requantize_s16_s8: |s, p, i, r, o, x| elementwise::requantize_s16_s8_part(CPU, s, p, i, r, o, x),
@@ -165,8 +168,10 @@ mod table {
         name: "dotprod",
         conv2d: |s, p, i, r, o, x| conv2d::conv2d_s8_packed_rows(DOT, s, p, i, r, o, x),
         attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_dotprod(DOT, s, p, q, k, r, o, x),
-        attention_apply: |s, p, a, v, r, o, x| attention::attention_apply_s8_rows_neon(CPU, s, p, a, v, r, o, x),
-        window_attention: |s, p, qk, v, r, o, x| attention::window_attention_s8_rows_neon(CPU, s, p, qk, v, r, o, x),
+        attention_apply: |s, p, a, v, r, o, x| kernels::attention::attention_apply_s8_rows(CPU, s, p, a, v, r, o, x),
+        window_attention: |s, p, qk, v, r, o, x| {
+            kernels::attention::window_attention_s8_rows(CPU, s, p, qk, v, r, o, x)
+        },
         add_s8: |s, p, a, b, r, o, x| elementwise::add_s8_part(CPU, s, p, a, b, r, o, x),
         requantize_s8_s8: |s, p, i, r, o, x| elementwise::requantize_s8_s8_part(CPU, s, p, i, r, o, x),
         requantize_s16_s8: |s, p, i, r, o, x| elementwise::requantize_s16_s8_part(CPU, s, p, i, r, o, x),
