@@ -1,6 +1,7 @@
 //! Kernel micro-benchmarks on the network's real shapes: the `paper` preset's 1/8 grid (40×120,
-//! 320×960 input) and the `tiny` preset's 12×36 grid (96×288 input), reference against AVX2
-//! where an AVX2 kernel exists (skipped on CPUs without AVX2).
+//! 320×960 input) and the `tiny` preset's 12×36 grid (96×288 input), reference against the
+//! fastest SIMD path this CPU has (`avx2`, `dotprod` or `neon`, through its part-kernel table;
+//! skipped on CPUs without one).
 //!
 //! Throughput: convolutions and attention products report `Throughput::Elements(MACs)`, so the
 //! `Melem/s` / `Gelem/s` criterion prints are millions / billions of multiply-accumulates per
@@ -36,20 +37,19 @@ use ctadepth_runtime::kernels::scratch::conv2d_bytes;
 use ctadepth_runtime::kernels::{Conv2dShape, ElementwiseShape, OutputRange, Padding};
 use ctadepth_runtime::quant::Multiplier;
 
-#[cfg(target_arch = "x86_64")]
-use ctadepth_runtime::kernels::x86::{
-    attention::{
-        attention_apply_packed_bytes, attention_apply_s8_rows_avx2, attention_matrix_packed_bytes,
-        attention_matrix_s8_rows_avx2, window_attention_packed_bytes, window_attention_s8_rows_avx2,
-    },
-    conv::conv2d_s8_packed_rows_avx2,
-    Avx2,
+use ctadepth_runtime::kernels::path::Kernels;
+use ctadepth_runtime::kernels::scratch::{
+    attention_apply_packed_bytes, attention_matrix_packed_bytes, window_attention_packed_bytes,
 };
+use ctadepth_runtime::kernels::table::PartKernels;
 
-/// The AVX2 token, or `None` (no AVX2 benches) on CPUs or targets without it.
-#[cfg(target_arch = "x86_64")]
-fn avx2() -> Option<Avx2> {
-    Avx2::detect()
+/// The fastest SIMD path's part kernels (`avx2` on x86-64, `dotprod` or `neon` on Arm64), or
+/// `None` (no SIMD benches) on CPUs without one. Its benchmark ids carry the path's name.
+fn simd() -> Option<&'static PartKernels> {
+    Kernels::available()
+        .filter(|k| !k.is_reference())
+        .last()
+        .map(|k| k.table())
 }
 
 /// SplitMix64: deterministic data without a `rand` dependency.
@@ -202,20 +202,11 @@ fn bench_conv(c: &mut Criterion) {
                 black_box(&output);
             })
         });
-        #[cfg(target_arch = "x86_64")]
-        if let Some(cpu) = avx2() {
-            group.bench_function("avx2", |b| {
+        if let Some(cpu) = simd() {
+            group.bench_function(cpu.name, |b| {
                 b.iter(|| {
-                    conv2d_s8_packed_rows_avx2(
-                        cpu,
-                        &shape,
-                        &params,
-                        black_box(&input),
-                        0..pixels,
-                        &mut output,
-                        &mut scratch,
-                    )
-                    .expect("conv");
+                    (cpu.conv2d)(&shape, &params, black_box(&input), 0..pixels, &mut output, &mut scratch)
+                        .expect("conv");
                     black_box(&output);
                 })
             });
@@ -271,22 +262,12 @@ fn bench_attention_matrix(c: &mut Criterion) {
                 black_box(&a);
             })
         });
-        #[cfg(target_arch = "x86_64")]
-        if let Some(cpu) = avx2() {
+        if let Some(cpu) = simd() {
             let mut scratch = vec![0u8; attention_matrix_packed_bytes(&shape)];
-            group.bench_function("avx2", |b| {
+            group.bench_function(cpu.name, |b| {
                 b.iter(|| {
-                    attention_matrix_s8_rows_avx2(
-                        cpu,
-                        &shape,
-                        &params,
-                        black_box(&q),
-                        &k,
-                        0..rows,
-                        &mut a,
-                        &mut scratch,
-                    )
-                    .expect("attention matrix");
+                    (cpu.attention_matrix)(&shape, &params, black_box(&q), &k, 0..rows, &mut a, &mut scratch)
+                        .expect("attention matrix");
                     black_box(&a);
                 })
             });
@@ -318,22 +299,12 @@ fn bench_attention_apply(c: &mut Criterion) {
                 black_box(&out);
             })
         });
-        #[cfg(target_arch = "x86_64")]
-        if let Some(cpu) = avx2() {
+        if let Some(cpu) = simd() {
             let mut scratch = vec![0u8; attention_apply_packed_bytes(&shape)];
-            group.bench_function("avx2", |b| {
+            group.bench_function(cpu.name, |b| {
                 b.iter(|| {
-                    attention_apply_s8_rows_avx2(
-                        cpu,
-                        &shape,
-                        &params,
-                        black_box(&a),
-                        &v,
-                        0..rows,
-                        &mut out,
-                        &mut scratch,
-                    )
-                    .expect("attention apply");
+                    (cpu.attention_apply)(&shape, &params, black_box(&a), &v, 0..rows, &mut out, &mut scratch)
+                        .expect("attention apply");
                     black_box(&out);
                 })
             });
@@ -383,22 +354,12 @@ fn bench_window_attention(c: &mut Criterion) {
                     black_box(&out);
                 })
             });
-            #[cfg(target_arch = "x86_64")]
-            if let Some(cpu) = avx2() {
+            if let Some(cpu) = simd() {
                 let mut scratch = vec![0u8; window_attention_packed_bytes(&shape)];
-                group.bench_function("avx2", |b| {
+                group.bench_function(cpu.name, |b| {
                     b.iter(|| {
-                        window_attention_s8_rows_avx2(
-                            cpu,
-                            &shape,
-                            &params,
-                            black_box(&qk),
-                            &v,
-                            0..hp,
-                            &mut out,
-                            &mut scratch,
-                        )
-                        .expect("window attention");
+                        (cpu.window_attention)(&shape, &params, black_box(&qk), &v, 0..hp, &mut out, &mut scratch)
+                            .expect("window attention");
                         black_box(&out);
                     })
                 });

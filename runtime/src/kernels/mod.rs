@@ -5,6 +5,20 @@
 //! accepted here. The shape and parameter types (defined there and re-exported here) are the
 //! kernels' common API, shared by the optimized variants.
 //!
+//! # How the paths are built
+//!
+//! | layer | where | what |
+//! |---|---|---|
+//! | reference kernels (the oracle) | [`reference`](mod@reference) | every op, scalar, per concept (`add`, `lut`, `gru` and the requantizations of `movement` make up the elementwise family) |
+//! | one driver per op family | [`attention`], [`conv2d`], [`elementwise`], [`movement`], [`norm`], [`upsample`], [`warp`] | the reference's checks, the split of a part into tiles, scratch carving; generic over the family's `*Loops` trait |
+//! | inner loops per ISA | `x86/<family>.rs`, `aarch64/<family>.rs` | the `*Loops` impls of a CPU token: `#[target_feature]` packing, micro-kernels, epilogues |
+//! | one table per path | [`table`] ([`table::REFERENCE`], `Avx2::part_kernels`, `Neon::part_kernels`, `Dotprod::part_kernels`) | the part kernel of each op for that path, reached only through the CPU token |
+//! | path choice | [`path`] | [`path::Kernels::select`] and [`path::Kernels::available`] |
+//! | scratch sizes | [`scratch`] | every path's regions, and what the converter plans |
+//!
+//! A new op family adds a reference kernel, a driver with its trait, one impl per ISA and a
+//! table field; a new ISA adds a directory of `*Loops` impls, a token and one table.
+//!
 //! Common rules of every kernel:
 //! - shapes come in a small `Copy` struct; parameters (weights, zero points, multipliers, clamp)
 //!   in a params struct; activations are NHWC at batch 1, i.e. `[H][W][C]` row-major;

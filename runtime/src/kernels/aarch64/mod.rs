@@ -1,15 +1,16 @@
-//! Arm64 kernels (NEON, and the ARMv8.2 dot product), beside the scalar
-//! [`reference`](super::reference) kernels and with the same arithmetic: every function here
-//! produces the bytes its reference twin produces, for every input the reference accepts (the
-//! property tests in `runtime/tests/aarch64_*.rs` compare with `==`, under `qemu-aarch64` on a
-//! NEON-only core and on a dot-product core: `.ci/arm64`).
+//! The Arm64 paths, NEON and the ARMv8.2 dot product: inner loops only. Each family file
+//! (`attention`, `conv2d`, `elementwise`, `movement`, `norm`, `upsample`, `warp`, the same names as
+//! the arch-neutral drivers in [`crate::kernels`]) implements that family's `*Loops` trait for the
+//! [`Neon`] token (and `conv2d` also for [`Dotprod`]) with `#[target_feature]` loops; the drivers
+//! do the checks, the tiling over a part and the scratch carving, and the paths' [`PartKernels`]
+//! tables below instantiate them. Every entry gives the bytes of its reference twin for every
+//! input the reference accepts (the every-path tests in `runtime/tests/` compare with `==`, under
+//! `qemu-aarch64` on a NEON-only core and on a dot-product core: `.ci/arm64`).
 //!
-//! As on x86 ([`x86`](super::x86)), a kernel is a safe function that takes a CPU token: [`Neon`]
-//! or [`Dotprod`]. A token can only be made where the CPU has the instructions (asked at run time
-//! with `std`, from the compile-time target features without it), so holding one is the proof
-//! that the `#[target_feature]` code inside may run. The dot-product path is the NEON path with
-//! the convolution GEMM (and the attention QKᵀ) on `sdot`; every other op family runs its NEON
-//! kernel on both.
+//! A token can only be made where the CPU has the instructions (asked at run time with `std`,
+//! from the compile-time target features without it), and a table is only reachable through its
+//! token, so holding the table is the proof that its code may run. The dot-product table is the
+//! NEON table with the convolution GEMM (`conv2d/dotprod.rs`) and the attention QKᵀ on `sdot`.
 //!
 //! `sdot` is reached through stable inline assembly inside `#[target_feature(enable =
 //! "dotprod")]` functions (`vdotq_s32` is not stable yet).
@@ -17,19 +18,19 @@
 use crate::kernels::table::PartKernels;
 
 #[cfg(target_arch = "aarch64")]
-pub mod attention;
+mod attention;
 #[cfg(target_arch = "aarch64")]
-pub mod conv2d;
+mod conv2d;
 #[cfg(target_arch = "aarch64")]
-pub mod elementwise;
+mod elementwise;
 #[cfg(target_arch = "aarch64")]
-pub mod movement;
+mod movement;
 #[cfg(target_arch = "aarch64")]
-pub mod norm;
+mod norm;
 #[cfg(target_arch = "aarch64")]
-pub mod upsample;
+mod upsample;
 #[cfg(target_arch = "aarch64")]
-pub mod warp;
+mod warp;
 
 /// Proof that this CPU executes Advanced SIMD (NEON), which every Cortex-A with Arm64 has.
 #[derive(Clone, Copy, Debug)]

@@ -73,9 +73,6 @@ use crate::kernels::reference::attention::{
 use crate::kernels::reference::softmax::{
     exp_q31, EXP_HI_LEN, EXP_HI_MANTISSA, EXP_HI_SHIFT, EXP_LO, EXP_LO_LEN, EXP_RANGE, PROB_ONE, RECIP_SHIFT,
 };
-pub use crate::kernels::scratch::{
-    attention_apply_packed_bytes, attention_matrix_packed_bytes, window_attention_packed_bytes,
-};
 use crate::quant::Multiplier;
 
 // ---------------------------------------------------------------------------------------------

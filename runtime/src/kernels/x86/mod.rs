@@ -1,29 +1,36 @@
-//! x86-64 kernels (AVX2), beside the scalar [`reference`](super::reference) kernels and with the
-//! same arithmetic: every function here produces the bytes its reference twin produces, for every
-//! input the reference accepts (the property tests in `runtime/tests/x86_*.rs` compare with `==`).
+//! The x86-64 AVX2 path: inner loops only. Each family file (`attention`, `conv2d`, `elementwise`,
+//! `movement`, `norm`, `upsample`, `warp`, the same names as the arch-neutral drivers in
+//! [`crate::kernels`]) implements that family's `*Loops` trait for the [`Avx2`] token with
+//! `#[target_feature(enable = "avx2")]` loops; the drivers do the checks, the tiling over a part
+//! and the scratch carving, and the path's [`PartKernels`] table below instantiates them. Every
+//! entry gives the bytes of its reference twin for every input the reference accepts (the
+//! every-path tests in `runtime/tests/` compare with `==`).
 //!
-//! A kernel here is a safe function that takes an [`Avx2`] token: the token can only be made
-//! where the CPU has AVX2 (checked at run time with `std`, by `cfg(target_feature)` without), so
-//! holding one is the proof that the `#[target_feature(enable = "avx2")]` code inside may run.
+//! The token can only be made where the CPU has AVX2 (checked at run time with `std`, by
+//! `cfg(target_feature)` without), and the table is only reachable through it
+//! ([`Avx2::part_kernels`]), so holding the table is the proof that its code may run.
+//!
+//! A new x86 path (AVX-512 VNNI, say) is a sibling directory like this one: a token, the family
+//! traits implemented with its instructions, and one table.
 
 use crate::kernels::table::PartKernels;
 
 #[cfg(target_arch = "x86_64")]
-pub mod attention;
+mod attention;
 #[cfg(target_arch = "x86_64")]
-pub mod conv2d;
+mod conv2d;
 #[cfg(target_arch = "x86_64")]
-pub mod elementwise;
+mod elementwise;
 #[cfg(target_arch = "x86_64")]
 mod lanes;
 #[cfg(target_arch = "x86_64")]
-pub mod movement;
+mod movement;
 #[cfg(target_arch = "x86_64")]
-pub mod norm;
+mod norm;
 #[cfg(target_arch = "x86_64")]
-pub mod upsample;
+mod upsample;
 #[cfg(target_arch = "x86_64")]
-pub mod warp;
+mod warp;
 
 /// Proof that this CPU executes AVX2 (and FMA-free integer AVX2 is all the kernels use).
 #[derive(Clone, Copy, Debug)]

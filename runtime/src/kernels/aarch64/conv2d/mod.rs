@@ -51,7 +51,7 @@
 //! `smull`/`smull2`, 16 `smlal`/`smlal2`, 16 `sadalp` and `subs`/`b.ne`: 256 MACs in 56
 //! instructions, 4.6 MACs per instruction (the products-and-pair-sums pattern caps at 5.3).
 
-pub mod dotprod;
+mod dotprod;
 
 use core::arch::aarch64::*;
 use core::ops::Range;
