@@ -437,3 +437,39 @@ unsafe fn windows<L: AttentionLoops>(
         }
     }
 }
+
+/// The bias row of query `q` for head `h` (`bias_row[jy · w + jx]`, the relative-position bias of
+/// key `(jy, jx)` read from the reversed tables) and, when `masked`, its mask row
+/// (`mask_logit` for keys of another region, else 0). Called by the paths' window tiles.
+#[inline(always)]
+pub(crate) fn query_bias_and_mask<C>(
+    ctx: &WindowCtx<'_, C>,
+    s: &mut WindowScratch<'_>,
+    h: usize,
+    q: &Query,
+    masked: bool,
+) {
+    let (w, n) = (ctx.w, ctx.lay.n);
+    let span = 2 * w - 1;
+    let l_tab = span * span;
+    let (iy, ix) = (q.iy, q.ix);
+    for jy in 0..w {
+        // idx = (iy − jy + w − 1)·span + (ix − jx + w − 1): reversed-table entry L − 1 − idx.
+        let base = (iy + w - 1 - jy) * span + (ix + w - 1);
+        let at = h * l_tab + l_tab - 1 - base;
+        if w <= 8 {
+            // One 8-entry copy per key row (one vector move), in increasing jy: the entries past w
+            // are rewritten by the next key row or land in the pad of the row (8 spare entries in
+            // both regions), and pad logits are never read by the softmax.
+            s.bias_row[jy * w..jy * w + 8].copy_from_slice(&s.tables[at..at + 8]);
+        } else {
+            s.bias_row[jy * w..jy * w + w].copy_from_slice(&s.tables[at..at + w]);
+        }
+    }
+    if masked {
+        let ri = s.region[iy * w + ix];
+        for (m, &rj) in s.mask_row[..n].iter_mut().zip(&s.region[..n]) {
+            *m = if rj != ri { ctx.mask_logit } else { 0 };
+        }
+    }
+}

@@ -178,3 +178,53 @@ pub static REFERENCE: PartKernels = {
         convex_upsample_s16: attention::convex_upsample_s16_part,
     }
 };
+
+/// The table of a SIMD path whose CPU token `$cpu` implements every family's `*Loops` trait:
+/// each entry is the family's driver instantiated with the token. A path that replaces a driver
+/// for some op (the dot-product QKᵀ) overrides that field with struct-update syntax.
+macro_rules! driven_table {
+    ($name:expr, $cpu:expr) => {
+        $crate::kernels::table::PartKernels {
+            name: $name,
+            conv2d: |s, p, i, r, o, x| $crate::kernels::conv2d::conv2d_s8_packed_rows($cpu, s, p, i, r, o, x),
+            attention_matrix: |s, p, q, k, r, o, x| {
+                $crate::kernels::attention::attention_matrix_s8_rows($cpu, s, p, q, k, r, o, x)
+            },
+            attention_apply: |s, p, a, v, r, o, x| {
+                $crate::kernels::attention::attention_apply_s8_rows($cpu, s, p, a, v, r, o, x)
+            },
+            window_attention: |s, p, qk, v, r, o, x| {
+                $crate::kernels::attention::window_attention_s8_rows($cpu, s, p, qk, v, r, o, x)
+            },
+            add_s8: |s, p, a, b, r, o, x| $crate::kernels::elementwise::add_s8_part($cpu, s, p, a, b, r, o, x),
+            requantize_s8_s8: |s, p, i, r, o, x| {
+                $crate::kernels::elementwise::requantize_s8_s8_part($cpu, s, p, i, r, o, x)
+            },
+            requantize_s16_s8: |s, p, i, r, o, x| {
+                $crate::kernels::elementwise::requantize_s16_s8_part($cpu, s, p, i, r, o, x)
+            },
+            lut_s8: |s, t, i, r, o, x| $crate::kernels::elementwise::lut_s8_part($cpu, s, t, i, r, o, x),
+            lut_s8_to_s16: |s, t, i, r, o, x| $crate::kernels::elementwise::lut_s8_to_s16_part($cpu, s, t, i, r, o, x),
+            mul_q15: |s, a, b, r, o, x| $crate::kernels::elementwise::mul_q15_part($cpu, s, a, b, r, o, x),
+            add_s16: |s, p, a, b, r, o, x| $crate::kernels::elementwise::add_s16_part($cpu, s, p, a, b, r, o, x),
+            gru_update_q15: |s, h, z, q, r, o, x| {
+                $crate::kernels::elementwise::gru_update_q15_part($cpu, s, h, z, q, r, o, x)
+            },
+            concat_channels_s8: |s, i, r, o, x| $crate::kernels::movement::concat_channels_s8_part($cpu, s, i, r, o, x),
+            slice_channels_s8: |s, p, i, r, o, x| {
+                $crate::kernels::movement::slice_channels_s8_part($cpu, s, p, i, r, o, x)
+            },
+            layer_norm_s8: |s, p, i, r, o, x| $crate::kernels::norm::layer_norm_s8_part($cpu, s, p, i, r, o, x),
+            warp_s8: |s, p, f, d, t, k, r, o, x| $crate::kernels::warp::warp_s8_part($cpu, s, p, f, d, t, k, r, o, x),
+            squared_diff_mean_s8: |s, p, f, w, r, o, x| {
+                $crate::kernels::warp::squared_diff_mean_s8_part($cpu, s, p, f, w, r, o, x)
+            },
+            resize_bilinear_s8: |s, i, r, o, x| $crate::kernels::movement::resize_bilinear_s8_part($cpu, s, i, r, o, x),
+            pixel_shuffle_s8: |s, i, r, o, x| $crate::kernels::movement::pixel_shuffle_s8_part($cpu, s, i, r, o, x),
+            convex_upsample_s16: |s, p, m, d, r, o, x| {
+                $crate::kernels::upsample::convex_upsample_s16_part($cpu, s, p, m, d, r, o, x)
+            },
+        }
+    };
+}
+pub(crate) use driven_table;

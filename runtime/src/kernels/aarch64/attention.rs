@@ -69,7 +69,7 @@ use core::arch::asm;
 use core::ops::Range;
 
 use super::{Dotprod, Neon};
-use crate::kernels::attention::{AttentionLoops, Query, WindowCtx, WindowScratch};
+use crate::kernels::attention::{query_bias_and_mask, AttentionLoops, Query, WindowCtx, WindowScratch};
 use crate::kernels::reference::attention::{
     check_attention_matrix, sat_i32, AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams,
 };
@@ -858,8 +858,6 @@ unsafe fn window_tile(
     let (e, hd, w) = (ctx.e, ctx.hd, ctx.w);
     let lay = ctx.lay;
     let (n, n8, np, hp, hd8) = (lay.n, lay.n8, lay.np, lay.hp, lay.hd8);
-    let span = 2 * w - 1;
-    let l_tab = span * span;
     let mr = queries.len();
     let mut tmp = [0i32; NR * MR];
     // X rows: q_i − z.
@@ -889,32 +887,7 @@ unsafe fn window_tile(
     }
     // Per query: bias (+ mask), scale, saturate, softmax into P' = p ^ 0x8000.
     for (r, q) in queries.iter().enumerate() {
-        let (iy, ix) = (q.iy, q.ix);
-        for jy in 0..w {
-            // idx = (iy − jy + w − 1)·span + (ix − jx + w − 1): reversed-table entry L − 1 − idx.
-            let base = (iy + w - 1 - jy) * span + (ix + w - 1);
-            let at = h * l_tab + l_tab - 1 - base;
-            if w <= 8 {
-                // One 8-entry copy per key row, in increasing jy: the entries past w are rewritten
-                // by the next key row or land in the pad of the row (8 spare entries in both
-                // regions), and pad logits are never read by the softmax.
-                let src = &s.tables[at..at + 8];
-                let dst = &mut s.bias_row[jy * w..jy * w + 8];
-                // SAFETY: both slices hold 8 i32s.
-                unsafe {
-                    vst1q_s32(dst.as_mut_ptr(), vld1q_s32(src.as_ptr()));
-                    vst1q_s32(dst.as_mut_ptr().add(4), vld1q_s32(src.as_ptr().add(4)));
-                }
-            } else {
-                s.bias_row[jy * w..jy * w + w].copy_from_slice(&s.tables[at..at + w]);
-            }
-        }
-        if masked {
-            let ri = s.region[iy * w + ix];
-            for (m, &rj) in s.mask_row[..n].iter_mut().zip(&s.region[..n]) {
-                *m = if rj != ri { ctx.mask_logit } else { 0 };
-            }
-        }
+        query_bias_and_mask(ctx, s, h, q, masked);
         let row = &mut s.logits[r * n8..][..n8];
         let mask = if masked { Some(&*s.mask_row) } else { None };
         let m = logits_max(row, n, &ctx.consts.0, Some(&*s.bias_row), mask);

@@ -35,7 +35,8 @@ use super::Neon;
 use crate::kernels::norm::NormLoops;
 #[cfg(test)]
 use crate::kernels::reference::norm::{inverse_std, isqrt_u64};
-use crate::kernels::reference::norm::{NormChannel, NormParams, AFFINE_FRAC_BITS, EPS_FRAC_BITS, INV_STD_BITS};
+use crate::kernels::reference::norm::{inverse_std_with, isqrt_correct};
+use crate::kernels::reference::norm::{NormChannel, NormParams, AFFINE_FRAC_BITS};
 use crate::quant::Multiplier;
 
 // ---------------------------------------------------------------------------------------------
@@ -98,41 +99,16 @@ struct LnToken {
 fn isqrt_fast(x: u64) -> u64 {
     // The correctly rounded square root (`fsqrt`); saturating cast.
     let root = vget_lane_f64::<0>(vsqrt_f64(vdup_n_f64(x as f64)));
-    let mut q = root as u64; // q ≤ 2^32
-    while (q as u128) * (q as u128) > x as u128 {
-        q -= 1;
-    }
-    while ((q + 1) as u128) * ((q + 1) as u128) <= x as u128 {
-        q += 1;
-    }
-    q
+    isqrt_correct(x, root as u64)
 }
 
 /// [`inverse_std`](crate::kernels::reference::norm::inverse_std) with [`isqrt_fast`] for the
-/// floor square root: the same statements otherwise, hence the same result for every argument
-/// (checked against it by this module's tests).
+/// floor square root (the reference's statements otherwise, hence the same result for every
+/// argument; checked against it by this module's tests).
 #[target_feature(enable = "neon")]
 fn inverse_std_fast(n: usize, s1: i64, s2: i64, eps: u64) -> Option<Multiplier> {
-    let v = (n as i64).saturating_mul(s2).saturating_sub(s1.saturating_mul(s1));
-    if v <= 0 {
-        return None;
-    }
-    let n = n as u128;
-    let t = ((v as u128) << EPS_FRAC_BITS).saturating_add((eps as u128).saturating_mul(n.saturating_mul(n)));
-    let bits = 128 - t.leading_zeros() as i32;
-    let k = (bits - 61).div_euclid(2);
-    let t_norm = if k >= 0 { t >> (2 * k) } else { t << (-2 * k) } as u64;
-    let q = isqrt_fast(t_norm).max(1);
-    let mut r = ((1u64 << 62) + q) / (2 * q);
-    let mut shift = INV_STD_BITS + EPS_FRAC_BITS as i32 / 2 - 30 - k;
-    if r >= 1 << 31 {
-        r = 1 << 30;
-        shift += 1;
-    }
-    Some(Multiplier {
-        mantissa: r as i32,
-        shift,
-    })
+    #[allow(clippy::redundant_closure)] // a `#[target_feature]` fn item is not an `Fn`
+    inverse_std_with(n, s1, s2, eps, |x| isqrt_fast(x))
 }
 
 /// `(Σ d, Σ d²)` over a token, `d = x − z` (module documentation).

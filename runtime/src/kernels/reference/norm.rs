@@ -322,6 +322,14 @@ pub fn isqrt_u64(x: u64) -> u64 {
 /// `V = n·s2 − s1² ≤ 0` (all values equal). Exact as documented for `1 ≤ n ≤ NORM_MAX_LEN` and `|d| ≤ 255`; other arguments give an
 /// unspecified (valid, panic-free) result.
 pub fn inverse_std(n: usize, s1: i64, s2: i64, eps: u64) -> Option<Multiplier> {
+    inverse_std_with(n, s1, s2, eps, isqrt_u64)
+}
+
+/// [`inverse_std`] with `isqrt` for the floor square root: the SIMD paths pass their exact fast
+/// square roots (an f64 estimate corrected by [`isqrt_correct`]), so every statement but the root
+/// is this one and the results are equal for every argument.
+#[inline(always)]
+pub(crate) fn inverse_std_with(n: usize, s1: i64, s2: i64, eps: u64, isqrt: impl Fn(u64) -> u64) -> Option<Multiplier> {
     let v = (n as i64).saturating_mul(s2).saturating_sub(s1.saturating_mul(s1));
     if v <= 0 {
         return None;
@@ -332,7 +340,7 @@ pub fn inverse_std(n: usize, s1: i64, s2: i64, eps: u64) -> Option<Multiplier> {
     let bits = 128 - t.leading_zeros() as i32;
     let k = (bits - 61).div_euclid(2);
     let t_norm = if k >= 0 { t >> (2 * k) } else { t << (-2 * k) } as u64;
-    let q = isqrt_u64(t_norm).max(1);
+    let q = isqrt(t_norm).max(1);
     let mut r = ((1u64 << 62) + q) / (2 * q);
     let mut shift = INV_STD_BITS + EPS_FRAC_BITS as i32 / 2 - 30 - k;
     if r >= 1 << 31 {
@@ -343,6 +351,20 @@ pub fn inverse_std(n: usize, s1: i64, s2: i64, eps: u64) -> Option<Multiplier> {
         mantissa: r as i32,
         shift,
     })
+}
+
+/// `⌊√x⌋` from an estimate `root` within one of it (the f64 square root of `x`, saturated to an
+/// integer): the integer correction that makes the SIMD paths' fast square roots exact.
+#[inline(always)]
+pub(crate) fn isqrt_correct(x: u64, root: u64) -> u64 {
+    let mut q = root; // q ≤ 2^32
+    while (q as u128) * (q as u128) > x as u128 {
+        q -= 1;
+    }
+    while ((q + 1) as u128) * ((q + 1) as u128) <= x as u128 {
+        q += 1;
+    }
+    q
 }
 
 /// The product of two multipliers with one rounding (module documentation): `M` with

@@ -78,36 +78,10 @@ impl Avx2 {
 #[cfg(target_arch = "x86_64")]
 mod table {
     use super::Avx2;
-    use crate::kernels;
-    use crate::kernels::table::PartKernels;
-    use crate::kernels::{conv2d, elementwise, movement, norm, upsample, warp};
+    use crate::kernels::table::{driven_table, PartKernels};
 
     /// The token inside the table: the table is only handed out by [`Avx2::part_kernels`].
     const CPU: Avx2 = Avx2(());
 
-    pub(super) static AVX2: PartKernels = PartKernels {
-        name: "avx2",
-        conv2d: |s, p, i, r, o, x| conv2d::conv2d_s8_packed_rows(CPU, s, p, i, r, o, x),
-        attention_matrix: |s, p, q, k, r, o, x| kernels::attention::attention_matrix_s8_rows(CPU, s, p, q, k, r, o, x),
-        attention_apply: |s, p, a, v, r, o, x| kernels::attention::attention_apply_s8_rows(CPU, s, p, a, v, r, o, x),
-        window_attention: |s, p, qk, v, r, o, x| {
-            kernels::attention::window_attention_s8_rows(CPU, s, p, qk, v, r, o, x)
-        },
-        add_s8: |s, p, a, b, r, o, x| elementwise::add_s8_part(CPU, s, p, a, b, r, o, x),
-        requantize_s8_s8: |s, p, i, r, o, x| elementwise::requantize_s8_s8_part(CPU, s, p, i, r, o, x),
-        requantize_s16_s8: |s, p, i, r, o, x| elementwise::requantize_s16_s8_part(CPU, s, p, i, r, o, x),
-        lut_s8: |s, t, i, r, o, x| elementwise::lut_s8_part(CPU, s, t, i, r, o, x),
-        lut_s8_to_s16: |s, t, i, r, o, x| elementwise::lut_s8_to_s16_part(CPU, s, t, i, r, o, x),
-        mul_q15: |s, a, b, r, o, x| elementwise::mul_q15_part(CPU, s, a, b, r, o, x),
-        add_s16: |s, p, a, b, r, o, x| elementwise::add_s16_part(CPU, s, p, a, b, r, o, x),
-        gru_update_q15: |s, h, z, q, r, o, x| elementwise::gru_update_q15_part(CPU, s, h, z, q, r, o, x),
-        concat_channels_s8: |s, i, r, o, x| movement::concat_channels_s8_part(CPU, s, i, r, o, x),
-        slice_channels_s8: |s, p, i, r, o, x| movement::slice_channels_s8_part(CPU, s, p, i, r, o, x),
-        layer_norm_s8: |s, p, i, r, o, x| norm::layer_norm_s8_part(CPU, s, p, i, r, o, x),
-        warp_s8: |s, p, f, d, t, k, r, o, x| warp::warp_s8_part(CPU, s, p, f, d, t, k, r, o, x),
-        squared_diff_mean_s8: |s, p, f, w, r, o, x| warp::squared_diff_mean_s8_part(CPU, s, p, f, w, r, o, x),
-        resize_bilinear_s8: |s, i, r, o, x| movement::resize_bilinear_s8_part(CPU, s, i, r, o, x),
-        pixel_shuffle_s8: |s, i, r, o, x| movement::pixel_shuffle_s8_part(CPU, s, i, r, o, x),
-        convex_upsample_s16: |s, p, m, d, r, o, x| upsample::convex_upsample_s16_part(CPU, s, p, m, d, r, o, x),
-    };
+    pub(super) static AVX2: PartKernels = driven_table!("avx2", CPU);
 }
