@@ -9,6 +9,7 @@ use core::ops::Range;
 
 use crate::kernels::reference::attention::{
     check_convex_upsample, convex_upsample_scratch_bytes, ConvexUpsampleParams, ConvexUpsampleShape, CONVEX_EXP_LEN,
+    CONVEX_TAPS,
 };
 use crate::kernels::KernelError;
 
@@ -49,4 +50,19 @@ pub(crate) fn convex_upsample_s16_part<L: UpsampleLoops>(
     // SAFETY: every length was checked.
     unsafe { cpu.convex_upsample(shape, params.exp_table, mask, inv, rows, out_part) };
     Ok(())
+}
+
+/// The reference formula for one output value from the differences `m − c_k` (`d[k]`): the
+/// scalar tail of every path.
+#[inline(always)]
+pub(crate) fn convex_value(d: [u8; CONVEX_TAPS], taps: &[i64; CONVEX_TAPS], table: &[u32; CONVEX_EXP_LEN]) -> i16 {
+    let (mut num, mut den) = (0i64, 0i64);
+    for (&dk, &t) in d.iter().zip(taps) {
+        let e = table[dk as usize] as i64;
+        num += e * t;
+        den += e;
+    }
+    // den ≥ E[0] > 0; |num| < 2^52.
+    let val = (2 * num + den).div_euclid(2 * den);
+    val.clamp(i16::MIN as i64, i16::MAX as i64) as i16
 }

@@ -33,8 +33,6 @@ use core::arch::aarch64::*;
 
 use super::Neon;
 use crate::kernels::norm::NormLoops;
-#[cfg(test)]
-use crate::kernels::reference::norm::{inverse_std, isqrt_u64};
 use crate::kernels::reference::norm::{inverse_std_with, isqrt_correct};
 use crate::kernels::reference::norm::{NormChannel, NormParams, AFFINE_FRAC_BITS};
 use crate::quant::Multiplier;
@@ -309,45 +307,15 @@ impl NormLoops for Neon {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// xorshift64.
-    struct Rng(u64);
-
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            self.0
-        }
-    }
+    use crate::kernels::reference::norm::{check_inverse_std, check_isqrt};
 
     #[test]
     fn neon_isqrt_fast_is_the_floor_square_root() {
         if Neon::detect().is_none() {
             return;
         }
-        let mut rng = Rng(0x1234_5678_9abc_def1);
-
         // SAFETY: NEON detected.
-        let check = |x: u64| assert_eq!(unsafe { isqrt_fast(x) }, isqrt_u64(x), "{x}");
-        for x in 0..10_000 {
-            check(x);
-        }
-        for q in [1u64 << 30, (1 << 31) - 1, 1 << 31, (1 << 32) - 1, 3_037_000_499] {
-            let sq = q * q;
-            for x in [sq - 1, sq, sq + 1, sq.saturating_add(2 * q + 1)] {
-                check(x);
-            }
-        }
-        check(u64::MAX);
-        for _ in 0..20_000 {
-            let t = (1u64 << 60) + (rng.next() >> 3) % (3u64 << 60);
-            check(t);
-            let q = isqrt_u64(t);
-            check(q * q);
-            check(q * q - 1);
-        }
+        check_isqrt(|x| unsafe { isqrt_fast(x) });
     }
 
     #[test]
@@ -355,16 +323,7 @@ mod tests {
         if Neon::detect().is_none() {
             return;
         }
-        let mut rng = Rng(0x0bad_cafe_dead_beef);
-        for _ in 0..20_000 {
-            let n = 1 + (rng.next() % (1 << 22)) as usize;
-            let s1 = (rng.next() % (511 * n as u64 + 1)) as i64 - 255 * n as i64;
-            let lo = (s1 * s1) / n as i64;
-            let s2 = lo + (rng.next() % ((65025 * n as i64 - lo + 1) as u64)) as i64;
-            let eps = rng.next() >> (rng.next() % 64);
-            // SAFETY: NEON detected.
-            let fast = unsafe { inverse_std_fast(n, s1, s2, eps) };
-            assert_eq!(fast, inverse_std(n, s1, s2, eps), "{n} {s1} {s2} {eps}");
-        }
+        // SAFETY: NEON detected.
+        check_inverse_std(|n, s1, s2, eps| unsafe { inverse_std_fast(n, s1, s2, eps) });
     }
 }

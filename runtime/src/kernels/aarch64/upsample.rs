@@ -14,24 +14,10 @@ use core::ops::Range;
 
 use super::Neon;
 use crate::kernels::reference::attention::{ConvexUpsampleShape, CONVEX_EXP_LEN, CONVEX_TAPS};
-use crate::kernels::upsample::UpsampleLoops;
+use crate::kernels::upsample::{convex_value, UpsampleLoops};
 
 // ---------------------------------------------------------------------------------------------
 // Convex upsampling
-
-/// The reference formula for one output value from the differences `m − c_k` (`d[k]`).
-#[inline]
-fn convex_value(d: [u8; CONVEX_TAPS], taps: &[i64; CONVEX_TAPS], table: &[u32; CONVEX_EXP_LEN]) -> i16 {
-    let (mut num, mut den) = (0i64, 0i64);
-    for (&dk, &t) in d.iter().zip(taps) {
-        let e = table[dk as usize] as i64;
-        num += e * t;
-        den += e;
-    }
-    // den ≥ E[0] > 0; |num| < 2^52.
-    let val = (2 * num + den).div_euclid(2 * den);
-    val.clamp(i16::MIN as i64, i16::MAX as i64) as i16
-}
 
 /// 8 output values `b .. b + 8` (mask codes at `m + k·f² + off`).
 ///

@@ -599,3 +599,90 @@ pub fn group_norm_s8(
     }
     Ok(())
 }
+
+/// Test support for the SIMD paths' fast roots: xorshift64.
+#[cfg(test)]
+struct TestRng(u64);
+
+#[cfg(test)]
+impl TestRng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+}
+
+/// Asserts `isqrt_fast(x) = ⌊√x⌋` on small values, squares and their neighbours, and random values
+/// (the SIMD paths' unit tests call it with their fast root).
+#[cfg(test)]
+pub(crate) fn check_isqrt(isqrt_fast: impl Fn(u64) -> u64) {
+    let mut rng = TestRng(0x1234_5678_9abc_def1);
+    let check = |x: u64| assert_eq!(isqrt_fast(x), isqrt_u64(x), "{x}");
+    for x in 0..10_000 {
+        check(x);
+    }
+    for q in [
+        1u64 << 30,
+        (1 << 30) + 1,
+        (1 << 31) - 1,
+        1 << 31,
+        (1 << 32) - 1,
+        3_037_000_499,
+        123_456_789,
+    ] {
+        let sq = q * q;
+        for x in [sq - 1, sq, sq + 1, sq + 2 * q, sq.saturating_add(2 * q + 1)] {
+            check(x);
+        }
+    }
+    check(u64::MAX);
+    for _ in 0..200_000 {
+        let x = rng.next();
+        check(x >> (rng.next() % 64));
+        // The kernel's range [2^60, 2^62), squares and neighbours of squares in it.
+        let t = (1u64 << 60) + (rng.next() >> 3) % (3u64 << 60);
+        check(t);
+        let q = isqrt_u64(t);
+        check(q * q);
+        check(q * q - 1);
+    }
+}
+
+/// Asserts `inverse_std_fast = inverse_std` on in-range and arbitrary arguments.
+#[cfg(test)]
+pub(crate) fn check_inverse_std(inverse_std_fast: impl Fn(usize, i64, i64, u64) -> Option<Multiplier>) {
+    let mut rng = TestRng(0x0bad_cafe_dead_beef);
+    for _ in 0..200_000 {
+        let n = match rng.next() % 4 {
+            0 => 1 + (rng.next() % 8) as usize,
+            1 => 1 + (rng.next() % 1024) as usize,
+            _ => 1 + (rng.next() % (1 << 22)) as usize,
+        };
+        // Sums of n values d in [-255, 255]: |S1| ≤ 255 n, S1² / n ≤ S2 ≤ 255² n.
+        let s1 = (rng.next() % (511 * n as u64 + 1)) as i64 - 255 * n as i64;
+        let lo = (s1 * s1) / n as i64;
+        let s2 = lo + (rng.next() % ((65025 * n as i64 - lo + 1) as u64)) as i64;
+        let eps = match rng.next() % 4 {
+            0 => 0,
+            1 => u64::MAX,
+            _ => rng.next() >> (rng.next() % 64),
+        };
+        assert_eq!(
+            inverse_std_fast(n, s1, s2, eps),
+            inverse_std(n, s1, s2, eps),
+            "{n} {s1} {s2} {eps}"
+        );
+    }
+    // Arbitrary (out of range) arguments as well.
+    for _ in 0..50_000 {
+        let (n, s1, s2, eps) = (
+            rng.next() as usize % (1 << 23),
+            rng.next() as i64,
+            rng.next() as i64,
+            rng.next(),
+        );
+        assert_eq!(inverse_std_fast(n, s1, s2, eps), inverse_std(n, s1, s2, eps));
+    }
+}

@@ -39,8 +39,6 @@ use core::arch::x86_64::*;
 use super::lanes::*;
 use super::Avx2;
 use crate::kernels::norm::NormLoops;
-#[cfg(test)]
-use crate::kernels::reference::norm::{inverse_std, isqrt_u64};
 use crate::kernels::reference::norm::{inverse_std_with, isqrt_correct};
 use crate::kernels::reference::norm::{NormChannel, NormParams, AFFINE_FRAC_BITS};
 use crate::quant::Multiplier;
@@ -336,86 +334,15 @@ impl NormLoops for Avx2 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// xorshift64.
-    struct Rng(u64);
-
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            self.0
-        }
-    }
+    use crate::kernels::reference::norm::{check_inverse_std, check_isqrt};
 
     #[test]
     fn isqrt_fast_is_the_floor_square_root() {
-        let mut rng = Rng(0x1234_5678_9abc_def1);
-        let check = |x: u64| assert_eq!(isqrt_fast(x), isqrt_u64(x), "{x}");
-        for x in 0..10_000 {
-            check(x);
-        }
-        for q in [
-            1u64 << 30,
-            (1 << 30) + 1,
-            (1 << 31) - 1,
-            1 << 31,
-            (1 << 32) - 1,
-            3_037_000_499,
-            123_456_789,
-        ] {
-            let sq = q * q;
-            for x in [sq - 1, sq, sq + 1, sq + 2 * q, sq.saturating_add(2 * q + 1)] {
-                check(x);
-            }
-        }
-        check(u64::MAX);
-        for _ in 0..200_000 {
-            let x = rng.next();
-            check(x >> (rng.next() % 64));
-            // The kernel's range [2^60, 2^62), squares and neighbours of squares in it.
-            let t = (1u64 << 60) + (rng.next() >> 3) % (3u64 << 60);
-            check(t);
-            let q = isqrt_u64(t);
-            check(q * q);
-            check(q * q - 1);
-        }
+        check_isqrt(isqrt_fast);
     }
 
     #[test]
     fn inverse_std_fast_matches_reference() {
-        let mut rng = Rng(0x0bad_cafe_dead_beef);
-        for _ in 0..200_000 {
-            let n = match rng.next() % 4 {
-                0 => 1 + (rng.next() % 8) as usize,
-                1 => 1 + (rng.next() % 1024) as usize,
-                _ => 1 + (rng.next() % (1 << 22)) as usize,
-            };
-            // Sums of n values d in [-255, 255]: |S1| ≤ 255 n, S1² / n ≤ S2 ≤ 255² n.
-            let s1 = (rng.next() % (511 * n as u64 + 1)) as i64 - 255 * n as i64;
-            let lo = (s1 * s1) / n as i64;
-            let s2 = lo + (rng.next() % ((65025 * n as i64 - lo + 1) as u64)) as i64;
-            let eps = match rng.next() % 4 {
-                0 => 0,
-                1 => u64::MAX,
-                _ => rng.next() >> (rng.next() % 64),
-            };
-            assert_eq!(
-                inverse_std_fast(n, s1, s2, eps),
-                inverse_std(n, s1, s2, eps),
-                "{n} {s1} {s2} {eps}"
-            );
-        }
-        // Arbitrary (out of range) arguments as well.
-        for _ in 0..50_000 {
-            let (n, s1, s2, eps) = (
-                rng.next() as usize % (1 << 23),
-                rng.next() as i64,
-                rng.next() as i64,
-                rng.next(),
-            );
-            assert_eq!(inverse_std_fast(n, s1, s2, eps), inverse_std(n, s1, s2, eps));
-        }
+        check_inverse_std(inverse_std_fast);
     }
 }

@@ -23,7 +23,7 @@ use core::ops::Range;
 use super::lanes::*;
 use super::Avx2;
 use crate::kernels::reference::attention::{ConvexUpsampleShape, CONVEX_EXP_LEN, CONVEX_TAPS};
-use crate::kernels::upsample::UpsampleLoops;
+use crate::kernels::upsample::{convex_value, UpsampleLoops};
 
 // ---------------------------------------------------------------------------------------------
 // Convex upsampling
@@ -32,14 +32,7 @@ use crate::kernels::upsample::UpsampleLoops;
 fn convex_one(m: &[i8], off: usize, f2: usize, taps: &[i64; CONVEX_TAPS], table: &[u32; CONVEX_EXP_LEN]) -> i16 {
     let code = |k: usize| m[k * f2 + off] as i32;
     let max = (0..CONVEX_TAPS).map(code).fold(i32::MIN, i32::max);
-    let (mut num, mut den) = (0i64, 0i64);
-    for (k, &t) in taps.iter().enumerate() {
-        let e = table[(max - code(k)) as usize] as i64;
-        num += e * t;
-        den += e;
-    }
-    let val = (2 * num + den).div_euclid(2 * den);
-    val.clamp(i16::MIN as i64, i16::MAX as i64) as i16
+    convex_value(core::array::from_fn(|k| (max - code(k)) as u8), taps, table)
 }
 
 /// 8 output values `b .. b + 8` (mask codes at `m + k·f² + off`), exact (module documentation).
