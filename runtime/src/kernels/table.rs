@@ -182,6 +182,7 @@ pub static REFERENCE: PartKernels = {
 /// The table of a SIMD path whose CPU token `$cpu` implements every family's `*Loops` trait:
 /// each entry is the family's driver instantiated with the token. A path that replaces a driver
 /// for some op (the dot-product QKᵀ) overrides that field with struct-update syntax.
+#[cfg_attr(not(any(target_arch = "x86_64", target_arch = "aarch64")), allow(unused_macros))]
 macro_rules! driven_table {
     ($name:expr, $cpu:expr) => {
         $crate::kernels::table::PartKernels {
@@ -227,4 +228,5 @@ macro_rules! driven_table {
         }
     };
 }
+#[cfg_attr(not(any(target_arch = "x86_64", target_arch = "aarch64")), allow(unused_imports))]
 pub(crate) use driven_table;

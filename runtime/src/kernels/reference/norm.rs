@@ -356,6 +356,7 @@ pub(crate) fn inverse_std_with(n: usize, s1: i64, s2: i64, eps: u64, isqrt: impl
 /// `⌊√x⌋` from an estimate `root` within one of it (the f64 square root of `x`, saturated to an
 /// integer): the integer correction that makes the SIMD paths' fast square roots exact.
 #[inline(always)]
+#[cfg_attr(not(any(target_arch = "x86_64", target_arch = "aarch64")), allow(dead_code))]
 pub(crate) fn isqrt_correct(x: u64, root: u64) -> u64 {
     let mut q = root; // q ≤ 2^32
     while (q as u128) * (q as u128) > x as u128 {
