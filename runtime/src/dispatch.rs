@@ -327,8 +327,8 @@ pub(crate) fn window_attention(
 // ---------------------------------------------------------------------------------------------
 // Memory-bound families: elementwise ops split by element ranges, the others by pixels or rows.
 
-use crate::kernels::reference::attention::{ConvexUpsampleParams, ConvexUpsampleShape};
 use crate::kernels::reference::gru::AddS16Params;
+use crate::kernels::reference::upsample::{ConvexUpsampleParams, ConvexUpsampleShape};
 use crate::kernels::reference::warp::{SquaredDiffMeanParams, WarpParams, WarpShape};
 use crate::kernels::reference::{
     AddParams, ConcatInput, ConcatShape, LayerNormShape, NormParams, PixelShuffleShape, RequantS16S8Params,

@@ -3,7 +3,7 @@
 
 use crate::format::{BlobView, FormatError, ItemRef};
 use crate::kernels::packed::PackedLayout;
-use crate::kernels::reference::attention::CONVEX_EXP_LEN;
+use crate::kernels::reference::upsample::CONVEX_EXP_LEN;
 use crate::kernels::reference::{check_packed_weights, PackedConv2dParams};
 use crate::kernels::{Conv2dShape, KernelError, Padding, LUT_S16_LEN, LUT_S8_LEN};
 use crate::program::{DType, Op, ProgramHeader, StreamPlan, TensorDesc, TENSOR_RECORD_LEN};

@@ -14,10 +14,10 @@
 use core::ops::Range;
 
 use crate::kernels::reference::attention::{
-    AttentionApplyParams, AttentionMatrixParams, AttentionShape, ConvexUpsampleParams, ConvexUpsampleShape,
-    WindowAttentionParams, WindowAttentionShape,
+    AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams, WindowAttentionShape,
 };
 use crate::kernels::reference::gru::AddS16Params;
+use crate::kernels::reference::upsample::{ConvexUpsampleParams, ConvexUpsampleShape};
 use crate::kernels::reference::warp::{SquaredDiffMeanParams, WarpParams, WarpShape};
 use crate::kernels::reference::{
     AddParams, ConcatInput, ConcatShape, LayerNormShape, NormParams, PackedConv2dParams, PixelShuffleShape,
@@ -153,7 +153,7 @@ impl core::fmt::Debug for PartKernels {
 
 /// The scalar reference kernels (the oracle; every target).
 pub static REFERENCE: PartKernels = {
-    use crate::kernels::reference::{add, attention, conv2d, gru, lut, movement, norm, warp};
+    use crate::kernels::reference::{add, attention, conv2d, gru, lut, movement, norm, upsample, warp};
     PartKernels {
         name: "reference",
         conv2d: conv2d::conv2d_s8_packed_rows,
@@ -175,7 +175,7 @@ pub static REFERENCE: PartKernels = {
         squared_diff_mean_s8: warp::squared_diff_mean_s8_part,
         resize_bilinear_s8: movement::resize_bilinear_s8_part,
         pixel_shuffle_s8: movement::pixel_shuffle_s8_part,
-        convex_upsample_s16: attention::convex_upsample_s16_part,
+        convex_upsample_s16: upsample::convex_upsample_s16_part,
     }
 };
 

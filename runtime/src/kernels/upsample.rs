@@ -7,7 +7,7 @@
 
 use core::ops::Range;
 
-use crate::kernels::reference::attention::{
+use crate::kernels::reference::upsample::{
     check_convex_upsample, convex_upsample_scratch_bytes, ConvexUpsampleParams, ConvexUpsampleShape, CONVEX_EXP_LEN,
     CONVEX_TAPS,
 };
@@ -32,7 +32,7 @@ pub(crate) trait UpsampleLoops: Copy {
     );
 }
 
-/// [`convex_upsample_s16_part`](crate::kernels::reference::attention::convex_upsample_s16_part)
+/// [`convex_upsample_s16_part`](crate::kernels::reference::upsample::convex_upsample_s16_part)
 /// on `cpu`'s inner loop.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn convex_upsample_s16_part<L: UpsampleLoops>(

@@ -1,5 +1,5 @@
 //! NEON convex upsampling: the inner loops of the upsample family's driver ([`crate::kernels::upsample`]),
-//! bit-identical to the reference part kernel [`convex_upsample_s16_part`](crate::kernels::reference::attention::convex_upsample_s16_part):
+//! bit-identical to the reference part kernel [`convex_upsample_s16_part`](crate::kernels::reference::upsample::convex_upsample_s16_part):
 //! the same contract (the driver checks with the reference's `check_*` helpers), the same scratch
 //! (none) and the same bytes. Nothing allocates; per-call tables live on the stack (a few KiB at most).
 //!
@@ -13,7 +13,7 @@ use core::arch::aarch64::*;
 use core::ops::Range;
 
 use super::Neon;
-use crate::kernels::reference::attention::{ConvexUpsampleShape, CONVEX_EXP_LEN, CONVEX_TAPS};
+use crate::kernels::reference::upsample::{ConvexUpsampleShape, CONVEX_EXP_LEN, CONVEX_TAPS};
 use crate::kernels::upsample::{convex_value, UpsampleLoops};
 
 // ---------------------------------------------------------------------------------------------

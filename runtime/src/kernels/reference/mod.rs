@@ -17,6 +17,7 @@
 //! | [`resize_bilinear_s8`] (align_corners = False), [`adaptive_avg_pool_s8`] | [`movement`] |
 //! | [`layer_norm_s8`], [`group_norm_s8`]: integer-only norms with per-channel affine and clamp | [`norm`] |
 //! | [`mul_q15`], [`gru_update_q15`], [`lut_s8_to_s16`], [`add_s16`]: Q15 / int16 GRU kernels | [`gru`] |
+//! | [`upsample::convex_upsample_s16`]: convex ×f upsampling of the inverse depth | [`upsample`] |
 
 pub mod add;
 pub mod attention;
@@ -28,6 +29,7 @@ pub mod norm;
 pub mod pool;
 pub mod pose;
 pub mod softmax;
+pub mod upsample;
 pub mod warp;
 
 pub use add::{add_s8, AddParams};

@@ -1,5 +1,5 @@
 //! AVX2 convex upsampling: the inner loops of the upsample family's driver ([`crate::kernels::upsample`]),
-//! bit-identical to the reference part kernel [`convex_upsample_s16_part`](crate::kernels::reference::attention::convex_upsample_s16_part):
+//! bit-identical to the reference part kernel [`convex_upsample_s16_part`](crate::kernels::reference::upsample::convex_upsample_s16_part):
 //! the same contract (the driver checks with the reference's `check_*` helpers), the same scratch
 //! (none) and the same bytes. Nothing allocates; per-call tables live on the stack (a few KiB at most).
 //!
@@ -22,7 +22,7 @@ use core::ops::Range;
 #[allow(unused_imports)]
 use super::lanes::*;
 use super::Avx2;
-use crate::kernels::reference::attention::{ConvexUpsampleShape, CONVEX_EXP_LEN, CONVEX_TAPS};
+use crate::kernels::reference::upsample::{ConvexUpsampleShape, CONVEX_EXP_LEN, CONVEX_TAPS};
 use crate::kernels::upsample::{convex_value, UpsampleLoops};
 
 // ---------------------------------------------------------------------------------------------
