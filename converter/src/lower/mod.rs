@@ -17,14 +17,16 @@
 //!   (`requantize_s16_s8`) with the tensor's own calibrated int8 range, or the concat's output
 //!   parameters when it feeds a concat.
 
+mod context;
 mod stream;
+
+use context::{perr, real_range, sanitize, L, Q};
 
 use crate::blob::{BlobError, BlobWriter};
 use crate::calibrate::{default_precision, Calibration, ClipMethod, Precision, QuantParams, TensorStats};
 use crate::checkpoint::{fold_batchnorm, Checkpoint, CheckpointError};
 use crate::graph::{Act, Graph, GraphInput, Op as GOp};
 use crate::plan::{self, Buffer};
-use ctadepth_runtime::format::ItemRef;
 use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::reference::attention::{build_convex_exp_table, AttentionShape, WindowAttentionShape};
 use ctadepth_runtime::kernels::reference::softmax::{
@@ -103,121 +105,6 @@ pub struct Lowered {
     pub names: Vec<String>,
     /// Description of every program tensor.
     pub tensors: Vec<TensorDesc>,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq)]
-struct Q {
-    dtype: DType,
-    scale: f32,
-    zp: i32,
-    /// `[C, H, W]`.
-    shape: [usize; 3],
-}
-
-fn sanitize(q: QuantParams) -> QuantParams {
-    if q.scale < 1e-8 {
-        QuantParams::asymmetric_i8(-1e-2, 1e-2)
-    } else {
-        q
-    }
-}
-
-fn real_range(q: &Q) -> (f32, f32) {
-    (q.scale * (-128 - q.zp) as f32, q.scale * (127 - q.zp) as f32)
-}
-
-struct L<'g> {
-    g: &'g Graph,
-    ckpt: &'g Checkpoint,
-    q: Vec<Q>,
-    names: Vec<String>,
-    ops: Vec<Op>,
-    items: Vec<(Vec<u8>, u32)>,
-    probe: BlobWriter,
-    i8_of: HashMap<usize, u32>,
-    dedup: HashMap<Vec<u8>, ItemRef>,
-    i8_params: Vec<Option<QuantParams>>,
-    scratch: usize,
-    staging_channels: usize,
-}
-
-fn perr(node: &str, why: impl std::fmt::Display) -> LowerError {
-    LowerError::Param {
-        node: node.to_string(),
-        why: why.to_string(),
-    }
-}
-
-impl L<'_> {
-    fn item(&mut self, bytes: Vec<u8>) -> Result<ItemRef, LowerError> {
-        // Identical arrays (the refiner reuses its weights every iteration) are stored once.
-        if let Some(r) = self.dedup.get(&bytes) {
-            return Ok(*r);
-        }
-        let r = self.probe.add_item(&bytes, 16)?;
-        self.dedup.insert(bytes.clone(), r);
-        self.items.push((bytes, 16));
-        Ok(r)
-    }
-
-    fn item_i32(&mut self, v: &[i32]) -> Result<ItemRef, LowerError> {
-        self.item(v.iter().flat_map(|x| x.to_le_bytes()).collect())
-    }
-
-    fn temp(&mut self, name: String, q: Q) -> u32 {
-        self.q.push(q);
-        self.names.push(name);
-        (self.q.len() - 1) as u32
-    }
-
-    fn mult(&self, t: usize, m: f64) -> Result<Multiplier, LowerError> {
-        Multiplier::from_real(m).map_err(|e| perr(&self.names[t], e))
-    }
-
-    /// An int8 view of tensor `t`: itself, or an int8 temporary (`target` params, else its own
-    /// calibrated int8 range).
-    fn src8(&mut self, t: usize, target: Option<QuantParams>) -> Result<u32, LowerError> {
-        let q = self.q[t];
-        if q.dtype == DType::I8 {
-            return Ok(t as u32);
-        }
-        if target.is_none() {
-            if let Some(&c) = self.i8_of.get(&t) {
-                return Ok(c);
-            }
-        }
-        let p = match target {
-            Some(p) => p,
-            None => sanitize(self.i8_params[t].ok_or_else(|| LowerError::Uncalibrated(self.names[t].clone()))?),
-        };
-        let tq = Q {
-            dtype: DType::I8,
-            scale: p.scale,
-            zp: p.zero_point,
-            shape: q.shape,
-        };
-        let name = format!("{}.i8", self.names[t]);
-        let out = self.temp(name, tq);
-        let multiplier = self.mult(t, q.scale as f64 / p.scale as f64)?;
-        self.ops.push(Op::RequantS16S8 {
-            input: t as u32,
-            output: out,
-            multiplier,
-        });
-        if target.is_none() {
-            self.i8_of.insert(t, out);
-        }
-        Ok(out)
-    }
-
-    fn requant(&self, from: usize, to: usize) -> Result<Option<Multiplier>, LowerError> {
-        let (a, b) = (self.q[from], self.q[to]);
-        if a.scale == b.scale && a.zp == b.zp {
-            Ok(None)
-        } else {
-            Ok(Some(self.mult(to, a.scale as f64 / b.scale as f64)?))
-        }
-    }
 }
 
 fn preact(st: &TensorStats, act: Act) -> QuantParams {

@@ -8,7 +8,8 @@
 //! After lowering, [`plan`] checks that the encoders are op-for-op alike (same op kinds, outputs
 //! of the same type, shape and quantization) before it emits the plan.
 
-use super::{perr, LowerError, Q};
+use super::context::{perr, Q};
+use super::LowerError;
 use crate::calibrate::QuantParams;
 use crate::graph::{Graph, GraphInput};
 use ctadepth_runtime::program::{DType, Op, StreamFrame, StreamPlan, MAX_CACHE_SLOTS};
