@@ -5,7 +5,7 @@ use super::LowerError;
 use crate::blob::BlobWriter;
 use crate::calibrate::QuantParams;
 use crate::checkpoint::Checkpoint;
-use crate::graph::Graph;
+use crate::graph::{Graph, Node};
 use ctadepth_runtime::format::ItemRef;
 use ctadepth_runtime::program::{DType, Op};
 use ctadepth_runtime::quant::Multiplier;
@@ -148,5 +148,32 @@ impl L<'_> {
         } else {
             Ok(Some(self.mult(to, a.scale as f64 / b.scale as f64)?))
         }
+    }
+}
+
+/// The tensors of the graph node being lowered.
+pub(super) struct Io {
+    /// The output tensor.
+    pub(super) out: usize,
+    /// Its name (for errors and the names of temporaries).
+    pub(super) name: String,
+    /// The input tensors, in the order the graph op defines.
+    pub(super) ins: Vec<usize>,
+}
+
+impl Io {
+    /// The tensors of `node`.
+    pub(super) fn of(l: &L<'_>, node: &Node) -> Self {
+        let out = node.output.0;
+        Io {
+            out,
+            name: l.names[out].clone(),
+            ins: node.inputs.iter().map(|t| t.0).collect(),
+        }
+    }
+
+    /// The output as a program tensor index.
+    pub(super) fn o32(&self) -> u32 {
+        self.out as u32
     }
 }

@@ -18,16 +18,16 @@
 //!   parameters when it feeds a concat.
 
 mod context;
+mod conv;
 mod stream;
 
-use context::{perr, real_range, sanitize, L, Q};
+use context::{perr, real_range, sanitize, Io, L, Q};
 
 use crate::blob::{BlobError, BlobWriter};
-use crate::calibrate::{default_precision, Calibration, ClipMethod, Precision, QuantParams, TensorStats};
-use crate::checkpoint::{fold_batchnorm, Checkpoint, CheckpointError};
+use crate::calibrate::{default_precision, Calibration, ClipMethod, Precision, QuantParams};
+use crate::checkpoint::{Checkpoint, CheckpointError};
 use crate::graph::{Act, Graph, GraphInput, Op as GOp};
 use crate::plan::{self, Buffer};
-use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::reference::attention::{build_convex_exp_table, AttentionShape, WindowAttentionShape};
 use ctadepth_runtime::kernels::reference::softmax::{
     logit_from_real, logit_multiplier, prob_output_multiplier, MASK_LOGIT,
@@ -36,9 +36,7 @@ use ctadepth_runtime::kernels::reference::warp::SquaredDiffMeanParams;
 use ctadepth_runtime::kernels::reference::{
     build_lut_s8, build_lut_s8_to_s16, AddParams, AddS16Params, NormChannel, NormParams,
 };
-use ctadepth_runtime::kernels::scratch::conv2d_bytes;
 use ctadepth_runtime::kernels::scratch::{attention_apply_bytes, attention_matrix_bytes, window_attention_bytes};
-use ctadepth_runtime::kernels::{Conv2dShape, Padding};
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
 use ctadepth_runtime::program::{
     ConcatIn, DType, ModuleSpan, Op, ProgramHeader, TensorDesc, MAX_MODULE_SPANS, TENSOR_RECORD_LEN,
@@ -105,24 +103,6 @@ pub struct Lowered {
     pub names: Vec<String>,
     /// Description of every program tensor.
     pub tensors: Vec<TensorDesc>,
-}
-
-fn preact(st: &TensorStats, act: Act) -> QuantParams {
-    let inv = |y: f32| -> f32 {
-        let y = y as f64;
-        let x = match act {
-            Act::Sigmoid => {
-                let y = y.clamp(1e-4, 1.0 - 1e-4);
-                (y / (1.0 - y)).ln()
-            }
-            _ => y.clamp(-1.0 + 2e-4, 1.0 - 2e-4).atanh(),
-        };
-        x as f32
-    };
-    if !(st.min.is_finite() && st.max.is_finite()) {
-        return QuantParams::asymmetric_i8(-8.0, 8.0);
-    }
-    sanitize(QuantParams::asymmetric_i8(inv(st.min), inv(st.max)))
 }
 
 /// Scratch slots the plan reserves: one per worker an op may be split over (the target ECU has
@@ -251,117 +231,15 @@ pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMe
 }
 
 fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Result<(), LowerError> {
-    let out = node.output.0;
-    let name = l.names[out].clone();
-    let ins: Vec<usize> = node.inputs.iter().map(|t| t.0).collect();
-    let o32 = out as u32;
+    let io = Io::of(l, node);
+    let (out, o32) = (io.out, io.o32());
+    let name = io.name.clone();
+    let ins = io.ins.clone();
     match &node.op {
         GOp::Input => {}
         GOp::Zeros => l.ops.push(Op::Zeros { output: o32 }),
-        GOp::Conv(spec) => {
-            let x = l.src8(ins[0], None)?;
-            let xq = l.q[x as usize];
-            let w = l.ckpt.get(&format!("{}.weight", spec.key))?;
-            let b = if spec.bias {
-                Some(l.ckpt.get(&format!("{}.bias", spec.key))?)
-            } else {
-                None
-            };
-            let (wd, bd) = match &spec.bn {
-                Some(bn) => {
-                    let (w, b) = fold_batchnorm(w, b, bn, l.ckpt)?;
-                    (w.data, b.data)
-                }
-                None => (
-                    w.data.clone(),
-                    b.map_or_else(|| vec![0.0; spec.cout], |b| b.data.clone()),
-                ),
-            };
-            let (kh, kw) = spec.kernel;
-            let (co, ci) = (spec.cout, spec.cin);
-            let per = ci * kh * kw;
-            // Output of the conv itself: the tensor, or an int8 pre-activation.
-            let (conv_out, relu) = match spec.act {
-                Act::None | Act::Relu => (o32, spec.act == Act::Relu),
-                Act::Sigmoid | Act::Tanh => {
-                    let p = preact(&cal.stats[out], spec.act);
-                    let tq = Q {
-                        dtype: DType::I8,
-                        scale: p.scale,
-                        zp: p.zero_point,
-                        shape: l.q[out].shape,
-                    };
-                    (l.temp(format!("{name}.pre"), tq), false)
-                }
-            };
-            let yq = l.q[conv_out as usize];
-            let mut wq = vec![0i8; co * per];
-            let mut bias = vec![0i32; co];
-            let mut mults = Vec::with_capacity(2 * co);
-            for c in 0..co {
-                let wc = &wd[c * per..(c + 1) * per];
-                let m = wc.iter().fold(0.0f32, |a, v| a.max(v.abs()));
-                let sw = if m > 0.0 { m as f64 / 127.0 } else { 1.0 };
-                for i in 0..ci {
-                    for ky in 0..kh {
-                        for kx in 0..kw {
-                            let v = wc[(i * kh + ky) * kw + kx] as f64 / sw;
-                            wq[((c * kh + ky) * kw + kx) * ci + i] = v.round().clamp(-127.0, 127.0) as i8;
-                        }
-                    }
-                }
-                let sacc = xq.scale as f64 * sw;
-                bias[c] = (bd[c] as f64 / sacc).round().clamp(-1073741824.0, 1073741824.0) as i32;
-                let mm = l.mult(out, sacc / yq.scale as f64)?;
-                mults.push(mm.mantissa);
-                mults.push(mm.shift);
-            }
-            // The blob carries the weights in the kernels' packed layout (runtime kernels::packed).
-            let xs = l.q[x as usize].shape;
-            let kshape = Conv2dShape::new(xs[1], xs[2], ci, co, kh, kw)
-                .with_stride(spec.stride.0, spec.stride.1)
-                .with_padding(Padding::hw(spec.pad.0, spec.pad.1));
-            let layout = PackedLayout::of(&kshape).map_err(|e| perr(&name, e))?;
-            let mut packed = vec![0i8; layout.len().map_err(|e| perr(&name, e))?];
-            pack_weights(&layout, &wq, &mut packed).map_err(|e| perr(&name, e))?;
-            l.scratch = l.scratch.max(conv2d_bytes(&kshape));
-            let weights = l.item(packed.iter().map(|&v| v as u8).collect())?;
-            let bias = l.item_i32(&bias)?;
-            let multipliers = l.item_i32(&mults)?;
-            l.staging_channels = l.staging_channels.max(co);
-            l.ops.push(Op::Conv {
-                input: x,
-                output: conv_out,
-                kernel: (kh as u32, kw as u32),
-                stride: (spec.stride.0 as u32, spec.stride.1 as u32),
-                pad: (spec.pad.0 as u32, spec.pad.1 as u32),
-                weights,
-                bias,
-                multipliers,
-                relu,
-            });
-            if conv_out != o32 {
-                let f: fn(f64) -> f64 = if spec.act == Act::Sigmoid {
-                    |x| 1.0 / (1.0 + (-x).exp())
-                } else {
-                    f64::tanh
-                };
-                let table = build_lut_s8_to_s16(f, yq.scale as f64, yq.zp, l.q[out].scale as f64);
-                let table = l.item(table.iter().flat_map(|v| v.to_le_bytes()).collect())?;
-                l.ops.push(Op::LutS8ToS16 {
-                    input: conv_out,
-                    output: o32,
-                    table,
-                });
-            }
-        }
-        GOp::MaxPool { kernel, stride, pad } => l.ops.push(Op::MaxPool {
-            input: ins[0] as u32,
-            output: o32,
-            kernel: *kernel as u32,
-            stride: *stride as u32,
-            pad: *pad as u32,
-        }),
+        GOp::Conv(spec) => conv::conv(l, &io, spec, &cal.stats[out])?,
+        GOp::MaxPool { kernel, stride, pad } => conv::max_pool(l, &io, *kernel, *stride, *pad)?,
         GOp::AdaptiveAvgPool { .. } => l.ops.push(Op::AdaptiveAvgPool {
             input: ins[0] as u32,
             output: o32,
