@@ -19,6 +19,7 @@
 
 mod context;
 mod conv;
+mod movement;
 mod stream;
 
 use context::{perr, real_range, sanitize, Io, L, Q};
@@ -39,7 +40,7 @@ use ctadepth_runtime::kernels::reference::{
 use ctadepth_runtime::kernels::scratch::{attention_apply_bytes, attention_matrix_bytes, window_attention_bytes};
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
 use ctadepth_runtime::program::{
-    ConcatIn, DType, ModuleSpan, Op, ProgramHeader, TensorDesc, MAX_MODULE_SPANS, TENSOR_RECORD_LEN,
+    DType, ModuleSpan, Op, ProgramHeader, TensorDesc, MAX_MODULE_SPANS, TENSOR_RECORD_LEN,
 };
 use ctadepth_runtime::quant::Multiplier;
 use std::collections::HashMap;
@@ -237,30 +238,14 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
     let ins = io.ins.clone();
     match &node.op {
         GOp::Input => {}
-        GOp::Zeros => l.ops.push(Op::Zeros { output: o32 }),
+        GOp::Zeros => movement::zeros(l, &io)?,
         GOp::Conv(spec) => conv::conv(l, &io, spec, &cal.stats[out])?,
         GOp::MaxPool { kernel, stride, pad } => conv::max_pool(l, &io, *kernel, *stride, *pad)?,
-        GOp::AdaptiveAvgPool { .. } => l.ops.push(Op::AdaptiveAvgPool {
-            input: ins[0] as u32,
-            output: o32,
-        }),
-        GOp::ResizeBilinear => l.ops.push(Op::ResizeBilinear {
-            input: ins[0] as u32,
-            output: o32,
-        }),
-        GOp::PixelShuffle { factor } => l.ops.push(Op::PixelShuffle {
-            input: ins[0] as u32,
-            output: o32,
-            factor: *factor as u32,
-        }),
-        GOp::PadBottomRight => l.ops.push(Op::Pad {
-            input: ins[0] as u32,
-            output: o32,
-        }),
-        GOp::Crop => l.ops.push(Op::Crop {
-            input: ins[0] as u32,
-            output: o32,
-        }),
+        GOp::AdaptiveAvgPool { .. } => movement::adaptive_avg_pool(l, &io)?,
+        GOp::ResizeBilinear => movement::resize_bilinear(l, &io)?,
+        GOp::PixelShuffle { factor } => movement::pixel_shuffle(l, &io, *factor)?,
+        GOp::PadBottomRight => movement::pad(l, &io)?,
+        GOp::Crop => movement::crop(l, &io)?,
         GOp::GroupNorm { key, .. } | GOp::LayerNorm { key } => {
             let relu = matches!(node.op, GOp::GroupNorm { act: Act::Relu, .. });
             if let GOp::GroupNorm { act, .. } = &node.op {
@@ -354,47 +339,9 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
                 _ => return Err(perr(&name, "unsupported activation format")),
             }
         }
-        GOp::Scale(f) => {
-            let x = l.src8(ins[0], None)?;
-            let m = l.mult(out, *f as f64 * l.q[x as usize].scale as f64 / l.q[out].scale as f64)?;
-            l.ops.push(Op::RequantS8 {
-                input: x,
-                output: o32,
-                multiplier: m,
-            });
-        }
-        GOp::SliceChannels { start } => {
-            let x = l.src8(ins[0], None)?;
-            let requant = l.requant(x as usize, out)?;
-            l.ops.push(Op::Slice {
-                input: x,
-                output: o32,
-                start: *start as u32,
-                requant,
-            });
-        }
-        GOp::Concat => {
-            let yq = l.q[out];
-            let target = QuantParams {
-                scale: yq.scale,
-                zero_point: yq.zp,
-                qmin: -128,
-                qmax: 127,
-            };
-            let mut inputs = heapless::Vec::new();
-            for &t in &ins {
-                let x = if l.q[t].dtype == DType::I8 {
-                    t as u32
-                } else {
-                    l.src8(t, Some(target))?
-                };
-                let requant = l.requant(x as usize, out)?;
-                inputs
-                    .push(ConcatIn { tensor: x, requant })
-                    .map_err(|_| perr(&name, "too many concat inputs"))?;
-            }
-            l.ops.push(Op::Concat { output: o32, inputs });
-        }
+        GOp::Scale(f) => movement::scale(l, &io, *f)?,
+        GOp::SliceChannels { start } => movement::slice_channels(l, &io, *start)?,
+        GOp::Concat => movement::concat(l, &io)?,
         GOp::Add(act) => {
             let yq = l.q[out];
             match yq.dtype {
