@@ -20,6 +20,7 @@
 mod context;
 mod conv;
 mod movement;
+mod norm;
 mod stream;
 
 use context::{perr, real_range, sanitize, Io, L, Q};
@@ -34,15 +35,12 @@ use ctadepth_runtime::kernels::reference::softmax::{
     logit_from_real, logit_multiplier, prob_output_multiplier, MASK_LOGIT,
 };
 use ctadepth_runtime::kernels::reference::warp::SquaredDiffMeanParams;
-use ctadepth_runtime::kernels::reference::{
-    build_lut_s8, build_lut_s8_to_s16, AddParams, AddS16Params, NormChannel, NormParams,
-};
+use ctadepth_runtime::kernels::reference::{build_lut_s8, build_lut_s8_to_s16, AddParams, AddS16Params};
 use ctadepth_runtime::kernels::scratch::{attention_apply_bytes, attention_matrix_bytes, window_attention_bytes};
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
 use ctadepth_runtime::program::{
     DType, ModuleSpan, Op, ProgramHeader, TensorDesc, MAX_MODULE_SPANS, TENSOR_RECORD_LEN,
 };
-use ctadepth_runtime::quant::Multiplier;
 use std::collections::HashMap;
 
 /// Headroom of the shared inverse-depth scale over the calibrated magnitude.
@@ -246,58 +244,8 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
         GOp::PixelShuffle { factor } => movement::pixel_shuffle(l, &io, *factor)?,
         GOp::PadBottomRight => movement::pad(l, &io)?,
         GOp::Crop => movement::crop(l, &io)?,
-        GOp::GroupNorm { key, .. } | GOp::LayerNorm { key } => {
-            let relu = matches!(node.op, GOp::GroupNorm { act: Act::Relu, .. });
-            if let GOp::GroupNorm { act, .. } = &node.op {
-                if !matches!(act, Act::None | Act::Relu) {
-                    return Err(perr(&name, "group norm activation other than ReLU"));
-                }
-            }
-            let x = l.src8(ins[0], None)?;
-            let (xq, yq) = (l.q[x as usize], l.q[out]);
-            let gamma = l.ckpt.get(&format!("{key}.weight"))?.data.clone();
-            let beta = l.ckpt.get(&format!("{key}.bias"))?.data.clone();
-            let mut storage = vec![
-                NormChannel {
-                    gamma: Multiplier { mantissa: 0, shift: 0 },
-                    gamma_negative: false,
-                    beta: 0
-                };
-                gamma.len()
-            ];
-            let p = NormParams::from_float(
-                &gamma,
-                &beta,
-                (xq.scale as f64, xq.zp),
-                (yq.scale as f64, yq.zp),
-                1e-5,
-                &mut storage,
-            )
-            .map_err(|e| perr(&name, format!("{e:?}")))?;
-            let eps = p.eps;
-            let v: Vec<i32> = storage
-                .iter()
-                .flat_map(|c| [c.gamma.mantissa, c.gamma.shift, c.gamma_negative as i32, c.beta])
-                .collect();
-            let channels = l.item_i32(&v)?;
-            l.staging_channels = l.staging_channels.max(gamma.len());
-            l.ops.push(match &node.op {
-                GOp::GroupNorm { groups, .. } => Op::GroupNorm {
-                    input: x,
-                    output: o32,
-                    groups: *groups as u32,
-                    eps,
-                    channels,
-                    relu,
-                },
-                _ => Op::LayerNorm {
-                    input: x,
-                    output: o32,
-                    eps,
-                    channels,
-                },
-            });
-        }
+        GOp::GroupNorm { key, groups, act } => norm::group_norm(l, &io, key, *groups, *act)?,
+        GOp::LayerNorm { key } => norm::layer_norm(l, &io, key)?,
         GOp::Gelu | GOp::Activation(_) => {
             let x = l.src8(ins[0], None)?;
             let (xq, yq) = (l.q[x as usize], l.q[out]);
