@@ -19,6 +19,7 @@
 
 mod context;
 mod conv;
+mod elementwise;
 mod movement;
 mod norm;
 mod stream;
@@ -28,14 +29,13 @@ use context::{perr, real_range, sanitize, Io, L, Q};
 use crate::blob::{BlobError, BlobWriter};
 use crate::calibrate::{default_precision, Calibration, ClipMethod, Precision, QuantParams};
 use crate::checkpoint::{Checkpoint, CheckpointError};
-use crate::graph::{Act, Graph, GraphInput, Op as GOp};
+use crate::graph::{Graph, GraphInput, Op as GOp};
 use crate::plan::{self, Buffer};
 use ctadepth_runtime::kernels::reference::attention::{build_convex_exp_table, AttentionShape, WindowAttentionShape};
 use ctadepth_runtime::kernels::reference::softmax::{
     logit_from_real, logit_multiplier, prob_output_multiplier, MASK_LOGIT,
 };
 use ctadepth_runtime::kernels::reference::warp::SquaredDiffMeanParams;
-use ctadepth_runtime::kernels::reference::{build_lut_s8, build_lut_s8_to_s16, AddParams, AddS16Params};
 use ctadepth_runtime::kernels::scratch::{attention_apply_bytes, attention_matrix_bytes, window_attention_bytes};
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
 use ctadepth_runtime::program::{
@@ -246,104 +246,14 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
         GOp::Crop => movement::crop(l, &io)?,
         GOp::GroupNorm { key, groups, act } => norm::group_norm(l, &io, key, *groups, *act)?,
         GOp::LayerNorm { key } => norm::layer_norm(l, &io, key)?,
-        GOp::Gelu | GOp::Activation(_) => {
-            let x = l.src8(ins[0], None)?;
-            let (xq, yq) = (l.q[x as usize], l.q[out]);
-            let act = match node.op {
-                GOp::Activation(a) => Some(a),
-                _ => None,
-            };
-            match (act, yq.dtype) {
-                (Some(a @ (Act::Tanh | Act::Sigmoid)), DType::I16) => {
-                    let f: fn(f64) -> f64 = if a == Act::Sigmoid {
-                        |x| 1.0 / (1.0 + (-x).exp())
-                    } else {
-                        f64::tanh
-                    };
-                    let table = build_lut_s8_to_s16(f, xq.scale as f64, xq.zp, yq.scale as f64);
-                    let table = l.item(table.iter().flat_map(|v| v.to_le_bytes()).collect())?;
-                    l.ops.push(Op::LutS8ToS16 {
-                        input: x,
-                        output: o32,
-                        table,
-                    });
-                }
-                (_, DType::I8) => {
-                    let f: fn(f64) -> f64 = match act {
-                        None => |x| 0.5 * x * (1.0 + libm::erf(x / std::f64::consts::SQRT_2)),
-                        Some(Act::Relu) => |x| x.max(0.0),
-                        Some(Act::None) => |x| x,
-                        Some(Act::Sigmoid) => |x| 1.0 / (1.0 + (-x).exp()),
-                        Some(Act::Tanh) => f64::tanh,
-                    };
-                    let table = build_lut_s8(f, xq.scale as f64, xq.zp, yq.scale as f64, yq.zp);
-                    let table = l.item(table.iter().map(|&v| v as u8).collect())?;
-                    l.ops.push(Op::LutS8 {
-                        input: x,
-                        output: o32,
-                        table,
-                    });
-                }
-                _ => return Err(perr(&name, "unsupported activation format")),
-            }
-        }
+        GOp::Gelu => elementwise::activation(l, &io, None)?,
+        GOp::Activation(a) => elementwise::activation(l, &io, Some(*a))?,
         GOp::Scale(f) => movement::scale(l, &io, *f)?,
         GOp::SliceChannels { start } => movement::slice_channels(l, &io, *start)?,
         GOp::Concat => movement::concat(l, &io)?,
-        GOp::Add(act) => {
-            let yq = l.q[out];
-            match yq.dtype {
-                DType::F32 => l.ops.push(Op::AddPose {
-                    a: ins[0] as u32,
-                    b: ins[1] as u32,
-                    output: o32,
-                }),
-                DType::I16 => {
-                    let (a, b) = (l.q[ins[0]], l.q[ins[1]]);
-                    if a.dtype != DType::I16 || b.dtype != DType::I16 {
-                        return Err(perr(&name, "int16 add of a non-int16 input"));
-                    }
-                    let p = AddS16Params::from_scales(a.scale as f64, b.scale as f64, yq.scale as f64)
-                        .map_err(|e| perr(&name, e))?;
-                    l.ops.push(Op::AddS16 {
-                        a: ins[0] as u32,
-                        b: ins[1] as u32,
-                        output: o32,
-                        multiplier_a: p.multiplier_a,
-                        multiplier_b: p.multiplier_b,
-                    });
-                }
-                _ => {
-                    let a = l.src8(ins[0], None)?;
-                    let b = l.src8(ins[1], None)?;
-                    let (qa, qb) = (l.q[a as usize], l.q[b as usize]);
-                    let p =
-                        AddParams::from_scales(qa.scale as f64, qa.zp, qb.scale as f64, qb.zp, yq.scale as f64, yq.zp)
-                            .map_err(|e| perr(&name, e))?;
-                    l.ops.push(Op::AddS8 {
-                        a,
-                        b,
-                        output: o32,
-                        left_shift: p.left_shift,
-                        multiplier_a: p.input_multiplier,
-                        multiplier_b: p.input_b_multiplier,
-                        multiplier_out: p.output_multiplier,
-                        relu: *act == Act::Relu,
-                    });
-                }
-            }
-        }
-        GOp::Mul => l.ops.push(Op::MulQ15 {
-            a: ins[0] as u32,
-            b: ins[1] as u32,
-            output: o32,
-        }),
-        GOp::GruUpdate => l.ops.push(Op::GruUpdate {
-            h: ins[0] as u32,
-            z: ins[1] as u32,
-            q: ins[2] as u32,
-            output: o32,
-        }),
+        GOp::Add(act) => elementwise::add(l, &io, *act)?,
+        GOp::Mul => elementwise::mul(l, &io)?,
+        GOp::GruUpdate => elementwise::gru_update(l, &io)?,
         GOp::WindowAttention {
             bias_key,
             heads,
