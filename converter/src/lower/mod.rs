@@ -17,6 +17,7 @@
 //!   (`requantize_s16_s8`) with the tensor's own calibrated int8 range, or the concat's output
 //!   parameters when it feeds a concat.
 
+mod attention;
 mod context;
 mod conv;
 mod elementwise;
@@ -31,12 +32,7 @@ use crate::calibrate::{default_precision, Calibration, ClipMethod, Precision, Qu
 use crate::checkpoint::{Checkpoint, CheckpointError};
 use crate::graph::{Graph, GraphInput, Op as GOp};
 use crate::plan::{self, Buffer};
-use ctadepth_runtime::kernels::reference::attention::{build_convex_exp_table, AttentionShape, WindowAttentionShape};
-use ctadepth_runtime::kernels::reference::softmax::{
-    logit_from_real, logit_multiplier, prob_output_multiplier, MASK_LOGIT,
-};
 use ctadepth_runtime::kernels::reference::warp::SquaredDiffMeanParams;
-use ctadepth_runtime::kernels::scratch::{attention_apply_bytes, attention_matrix_bytes, window_attention_bytes};
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
 use ctadepth_runtime::program::{
     DType, ModuleSpan, Op, ProgramHeader, TensorDesc, MAX_MODULE_SPANS, TENSOR_RECORD_LEN,
@@ -259,43 +255,7 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
             heads,
             window,
             shift,
-        } => {
-            let (qk, v) = (l.src8(ins[0], None)?, l.src8(ins[1], None)?);
-            let (qq, vq, yq) = (l.q[qk as usize], l.q[v as usize], l.q[out]);
-            let table: Vec<i32> = l
-                .ckpt
-                .get(bias_key)?
-                .data
-                .iter()
-                .map(|&x| logit_from_real(x as f64))
-                .collect();
-            let bias = l.item_i32(&table)?;
-            let hd = yq.shape[0] / heads;
-            let scale = (hd as f32).powf(-0.5) as f64;
-            let lm = logit_multiplier(scale, qq.scale as f64, qq.scale as f64).map_err(|e| perr(&name, e))?;
-            let om = prob_output_multiplier(vq.scale as f64, yq.scale as f64).map_err(|e| perr(&name, e))?;
-            let shape = WindowAttentionShape {
-                height: yq.shape[1],
-                width: yq.shape[2],
-                channels: yq.shape[0],
-                heads: *heads,
-                window: *window,
-                shift: *shift,
-            };
-            l.scratch = l.scratch.max(window_attention_bytes(&shape));
-            l.ops.push(Op::WindowAttention {
-                qk,
-                v,
-                output: o32,
-                heads: *heads as u32,
-                window: *window as u32,
-                shift: *shift as u32,
-                bias,
-                logit_multiplier: lm,
-                output_multiplier: om,
-                mask_logit: MASK_LOGIT,
-            });
-        }
+        } => attention::window_attention(l, &io, bias_key, *heads, *window, *shift)?,
         GOp::PoseMean => {
             let x = l.src8(ins[0], None)?;
             l.ops.push(Op::PoseMean {
@@ -341,49 +301,9 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
                 multiplier: p.multiplier,
             });
         }
-        GOp::AttentionMatrix { scale } => {
-            let (a, b) = (l.src8(ins[0], None)?, l.src8(ins[1], None)?);
-            let (qa, qb) = (l.q[a as usize], l.q[b as usize]);
-            let m = logit_multiplier(*scale as f64, qa.scale as f64, qb.scale as f64).map_err(|e| perr(&name, e))?;
-            let shape = AttentionShape::new(qa.shape[1], qa.shape[2], qa.shape[0]);
-            l.scratch = l.scratch.max(attention_matrix_bytes(&shape));
-            l.ops.push(Op::AttentionMatrix {
-                q: a,
-                k: b,
-                output: o32,
-                logit_multiplier: m,
-            });
-        }
-        GOp::AttentionApply => {
-            let v = l.src8(ins[1], None)?;
-            let m = prob_output_multiplier(l.q[v as usize].scale as f64, l.q[out].scale as f64)
-                .map_err(|e| perr(&name, e))?;
-            let vs = l.q[v as usize].shape;
-            let shape = AttentionShape::new(vs[1], vs[2], vs[0]);
-            l.scratch = l.scratch.max(attention_apply_bytes(&shape));
-            l.ops.push(Op::AttentionApply {
-                a: ins[0] as u32,
-                v,
-                output: o32,
-                output_multiplier: m,
-            });
-        }
-        GOp::ConvexUpsample { factor } => {
-            let mask = l.src8(ins[1], None)?;
-            let t = build_convex_exp_table(l.q[mask as usize].scale as f64).map_err(|e| perr(&name, e))?;
-            let v: Vec<i32> = t.iter().map(|&x| x as i32).collect();
-            let exp_table = l.item_i32(&v)?;
-            if l.q[ins[0]].scale != l.q[out].scale {
-                return Err(perr(&name, "convex upsampling changes the inverse-depth scale"));
-            }
-            l.ops.push(Op::ConvexUpsample {
-                inverse_depth: ins[0] as u32,
-                mask,
-                output: o32,
-                factor: *factor as u32,
-                exp_table,
-            });
-        }
+        GOp::AttentionMatrix { scale } => attention::attention_matrix(l, &io, *scale)?,
+        GOp::AttentionApply => attention::attention_apply(l, &io)?,
+        GOp::ConvexUpsample { factor } => attention::convex_upsample(l, &io, *factor)?,
         GOp::DepthFromInverse => l.ops.push(Op::DepthOutput {
             input: ins[0] as u32,
             scale: l.q[ins[0]].scale,
