@@ -24,6 +24,7 @@ mod elementwise;
 mod movement;
 mod norm;
 mod stream;
+mod warp;
 
 use context::{perr, real_range, sanitize, Io, L, Q};
 
@@ -32,7 +33,6 @@ use crate::calibrate::{default_precision, Calibration, ClipMethod, Precision, Qu
 use crate::checkpoint::{Checkpoint, CheckpointError};
 use crate::graph::{Graph, GraphInput, Op as GOp};
 use crate::plan::{self, Buffer};
-use ctadepth_runtime::kernels::reference::warp::SquaredDiffMeanParams;
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
 use ctadepth_runtime::program::{
     DType, ModuleSpan, Op, ProgramHeader, TensorDesc, MAX_MODULE_SPANS, TENSOR_RECORD_LEN,
@@ -228,7 +228,6 @@ pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMe
 fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Result<(), LowerError> {
     let io = Io::of(l, node);
     let (out, o32) = (io.out, io.o32());
-    let name = io.name.clone();
     let ins = io.ins.clone();
     match &node.op {
         GOp::Input => {}
@@ -269,38 +268,8 @@ fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Re
             output: o32,
             scale: l.q[out].scale,
         }),
-        GOp::Warp { stride } => l.ops.push(Op::Warp {
-            feature: ins[0] as u32,
-            inverse_depth: ins[1] as u32,
-            pose: ins[2] as u32,
-            intrinsics: ins[3] as u32,
-            output: o32,
-            inverse_depth_scale: l.q[ins[1]].scale,
-            stride: *stride as u32,
-        }),
-        GOp::SquaredDiffMean => {
-            let r = l.q[ins[0]];
-            for &w in &ins[1..] {
-                if (l.q[w].scale, l.q[w].zp) != (r.scale, r.zp) {
-                    return Err(perr(&name, "warped and reference features have different parameters"));
-                }
-            }
-            let yq = l.q[out];
-            let p = SquaredDiffMeanParams::from_scales(r.scale as f64, ins.len() - 1, yq.scale as f64, yq.zp)
-                .map_err(|e| perr(&name, e))?;
-            let mut warped = heapless::Vec::new();
-            for &w in &ins[1..] {
-                warped
-                    .push(w as u32)
-                    .map_err(|_| perr(&name, "too many warped inputs"))?;
-            }
-            l.ops.push(Op::SquaredDiffMean {
-                reference: ins[0] as u32,
-                warped,
-                output: o32,
-                multiplier: p.multiplier,
-            });
-        }
+        GOp::Warp { stride } => warp::warp(l, &io, *stride)?,
+        GOp::SquaredDiffMean => warp::squared_diff_mean(l, &io)?,
         GOp::AttentionMatrix { scale } => attention::attention_matrix(l, &io, *scale)?,
         GOp::AttentionApply => attention::attention_apply(l, &io)?,
         GOp::ConvexUpsample { factor } => attention::convex_upsample(l, &io, *factor)?,
