@@ -16,6 +16,12 @@
 //! - an int16 tensor read by an int8 kernel (conv, concat, add) goes through an int8 temporary
 //!   (`requantize_s16_s8`) with the tensor's own calibrated int8 range, or the concat's output
 //!   parameters when it feeds a concat.
+//!
+//! [`lower`] lowers the graph node by node; each op's lowering lives in the child module of its
+//! op family, after the runtime's reference kernels: `conv` (conv, max pool), `movement` (fills,
+//! resampling, requantization, slice, concat), `norm`, `elementwise` (activation tables, adds,
+//! Q15 ops), `attention` (window attention, CTA, convex upsampling), `warp` (warp, cost) and
+//! `pose` (the f32 boundary). `context` holds the state they share, `stream` the stream plan.
 
 mod attention;
 mod context;
@@ -23,6 +29,7 @@ mod conv;
 mod elementwise;
 mod movement;
 mod norm;
+mod pose;
 mod stream;
 mod warp;
 
@@ -34,9 +41,7 @@ use crate::checkpoint::{Checkpoint, CheckpointError};
 use crate::graph::{Graph, GraphInput, Op as GOp};
 use crate::plan::{self, Buffer};
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
-use ctadepth_runtime::program::{
-    DType, ModuleSpan, Op, ProgramHeader, TensorDesc, MAX_MODULE_SPANS, TENSOR_RECORD_LEN,
-};
+use ctadepth_runtime::program::{DType, ModuleSpan, ProgramHeader, TensorDesc, MAX_MODULE_SPANS, TENSOR_RECORD_LEN};
 use std::collections::HashMap;
 
 /// Headroom of the shared inverse-depth scale over the calibrated magnitude.
@@ -225,60 +230,44 @@ pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMe
     finish(l, graph, ckpt, modules, &encoders)
 }
 
+/// Lowers one graph node into program ops through the function of its op family's module.
 fn lower_node(l: &mut L<'_>, node: &crate::graph::Node, cal: &Calibration) -> Result<(), LowerError> {
     let io = Io::of(l, node);
-    let (out, o32) = (io.out, io.o32());
-    let ins = io.ins.clone();
     match &node.op {
-        GOp::Input => {}
-        GOp::Zeros => movement::zeros(l, &io)?,
-        GOp::Conv(spec) => conv::conv(l, &io, spec, &cal.stats[out])?,
-        GOp::MaxPool { kernel, stride, pad } => conv::max_pool(l, &io, *kernel, *stride, *pad)?,
-        GOp::AdaptiveAvgPool { .. } => movement::adaptive_avg_pool(l, &io)?,
-        GOp::ResizeBilinear => movement::resize_bilinear(l, &io)?,
-        GOp::PixelShuffle { factor } => movement::pixel_shuffle(l, &io, *factor)?,
-        GOp::PadBottomRight => movement::pad(l, &io)?,
-        GOp::Crop => movement::crop(l, &io)?,
-        GOp::GroupNorm { key, groups, act } => norm::group_norm(l, &io, key, *groups, *act)?,
-        GOp::LayerNorm { key } => norm::layer_norm(l, &io, key)?,
-        GOp::Gelu => elementwise::activation(l, &io, None)?,
-        GOp::Activation(a) => elementwise::activation(l, &io, Some(*a))?,
-        GOp::Scale(f) => movement::scale(l, &io, *f)?,
-        GOp::SliceChannels { start } => movement::slice_channels(l, &io, *start)?,
-        GOp::Concat => movement::concat(l, &io)?,
-        GOp::Add(act) => elementwise::add(l, &io, *act)?,
-        GOp::Mul => elementwise::mul(l, &io)?,
-        GOp::GruUpdate => elementwise::gru_update(l, &io)?,
+        GOp::Input => Ok(()),
+        GOp::Zeros => movement::zeros(l, &io),
+        GOp::Conv(spec) => conv::conv(l, &io, spec, &cal.stats[io.out]),
+        GOp::MaxPool { kernel, stride, pad } => conv::max_pool(l, &io, *kernel, *stride, *pad),
+        GOp::AdaptiveAvgPool { .. } => movement::adaptive_avg_pool(l, &io),
+        GOp::ResizeBilinear => movement::resize_bilinear(l, &io),
+        GOp::PixelShuffle { factor } => movement::pixel_shuffle(l, &io, *factor),
+        GOp::PadBottomRight => movement::pad(l, &io),
+        GOp::Crop => movement::crop(l, &io),
+        GOp::GroupNorm { key, groups, act } => norm::group_norm(l, &io, key, *groups, *act),
+        GOp::LayerNorm { key } => norm::layer_norm(l, &io, key),
+        GOp::Gelu => elementwise::activation(l, &io, None),
+        GOp::Activation(a) => elementwise::activation(l, &io, Some(*a)),
+        GOp::Scale(f) => movement::scale(l, &io, *f),
+        GOp::SliceChannels { start } => movement::slice_channels(l, &io, *start),
+        GOp::Concat => movement::concat(l, &io),
+        GOp::Add(act) => elementwise::add(l, &io, *act),
+        GOp::Mul => elementwise::mul(l, &io),
+        GOp::GruUpdate => elementwise::gru_update(l, &io),
         GOp::WindowAttention {
             bias_key,
             heads,
             window,
             shift,
-        } => attention::window_attention(l, &io, bias_key, *heads, *window, *shift)?,
-        GOp::PoseMean => {
-            let x = l.src8(ins[0], None)?;
-            l.ops.push(Op::PoseMean {
-                input: x,
-                output: o32,
-                scale: l.q[x as usize].scale,
-            });
-        }
-        GOp::Broadcast => l.ops.push(Op::PoseToMap {
-            input: ins[0] as u32,
-            output: o32,
-            scale: l.q[out].scale,
-        }),
-        GOp::Warp { stride } => warp::warp(l, &io, *stride)?,
-        GOp::SquaredDiffMean => warp::squared_diff_mean(l, &io)?,
-        GOp::AttentionMatrix { scale } => attention::attention_matrix(l, &io, *scale)?,
-        GOp::AttentionApply => attention::attention_apply(l, &io)?,
-        GOp::ConvexUpsample { factor } => attention::convex_upsample(l, &io, *factor)?,
-        GOp::DepthFromInverse => l.ops.push(Op::DepthOutput {
-            input: ins[0] as u32,
-            scale: l.q[ins[0]].scale,
-        }),
+        } => attention::window_attention(l, &io, bias_key, *heads, *window, *shift),
+        GOp::PoseMean => pose::pose_mean(l, &io),
+        GOp::Broadcast => pose::broadcast(l, &io),
+        GOp::Warp { stride } => warp::warp(l, &io, *stride),
+        GOp::SquaredDiffMean => warp::squared_diff_mean(l, &io),
+        GOp::AttentionMatrix { scale } => attention::attention_matrix(l, &io, *scale),
+        GOp::AttentionApply => attention::attention_apply(l, &io),
+        GOp::ConvexUpsample { factor } => attention::convex_upsample(l, &io, *factor),
+        GOp::DepthFromInverse => pose::depth_from_inverse(l, &io),
     }
-    Ok(())
 }
 
 fn finish(
