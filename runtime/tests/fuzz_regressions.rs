@@ -176,8 +176,8 @@ fn replay(path: &Path) {
 /// cargo-fuzz `run_patch`, 2026-12-18 (artifact crash-4fa88070425dadd6b3c610ca348f4425a690ca5a,
 /// minimized to one patch): byte 19986 of the seed (in the op stream) 0x0f -> 0x00 makes an op
 /// decode as a `PixelShuffle` with a huge `factor`, and `Model::parse`'s check
-/// `y.c as u64 * f * f == i.c as u64` (runtime/src/model.rs) overflowed u64: "attempt to multiply
-/// with overflow" under overflow checks (wraps silently in release).
+/// `y.c as u64 * f * f == i.c as u64` (runtime/src/model/validate/movement.rs) overflowed u64:
+/// "attempt to multiply with overflow" under overflow checks (wraps silently in release).
 #[test]
 fn pixel_shuffle_factor_overflow() {
     let patch = [0x7e, 0x2d, 0x21, 0x00];
