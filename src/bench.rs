@@ -152,8 +152,8 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 
 /// `ctadepth bench`.
 pub fn bench(args: &BenchArgs) -> Result<()> {
-    let blob = crate::validate::read_blob(&args.model)?;
-    let model = crate::validate::parse_blob(&args.model, &blob)?;
+    let blob = crate::exec::read_blob(&args.model)?;
+    let model = crate::exec::parse_blob(&args.model, &blob)?;
     let exec = args.exec.exec()?;
     let mut outputs = crate::io::Outputs::new();
     let json = args

@@ -1,31 +1,26 @@
-//! `ctadepth convert` and `ctadepth run --model`: the integer path from the command line.
+//! `ctadepth convert`: a checkpoint calibrated and lowered to an int8 blob from the command line
+//! (`ctadepth run --model` runs one: [`crate::exec::run_int`]).
 
+use crate::compare;
 use crate::eval::data;
+use crate::frames::{check_offsets, load_frames};
 use crate::io;
-use crate::validate;
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use ctadepth_converter::blob::AlignedBytes;
 use ctadepth_converter::calibrate::{Calibration, ClipMethod};
 use ctadepth_converter::graph;
-use ctadepth_converter::host::{HostArena, HostExec};
+use ctadepth_converter::host::HostExec;
 use ctadepth_converter::lower::lower;
 use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
 use ctadepth_runtime::config::ModelConfig;
 use ctadepth_runtime::kernels::path::KernelChoice;
 use ctadepth_runtime::model::Model;
-use ctadepth_runtime::Intrinsics;
 use ctadepth_sim::render::{Camera, RenderOptions};
 use ctadepth_sim::Sequence;
 use ndarray::Array3;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-
-/// Frames by offset (float CHW) and intrinsics at the network size.
-type Frames = (BTreeMap<i32, Array3<f32>>, [f32; 4]);
-
-/// Depth `[H, W]` and poses by offset.
-type IntResult = (ndarray::Array2<f32>, Vec<(i32, [f32; 6])>);
 
 /// Arguments of `convert`.
 ///
@@ -82,50 +77,6 @@ fn at_least_one(s: &str) -> Result<usize, String> {
         Ok(n) => Ok(n),
         Err(_) => Err("must be a whole number of at least 1".into()),
     }
-}
-
-/// Frames at the network size (float CHW in [0, 1]) and the intrinsics at the network size.
-///
-/// Every frame must have the size of the first (one camera); the intrinsics must describe a camera
-/// ([`io::parse_camera_intrinsics`]).
-pub fn load_frames(args: &[String], intrinsics: &str, net_w: usize, net_h: usize) -> Result<Frames> {
-    let given = Intrinsics::from_array(io::parse_camera_intrinsics(intrinsics)?);
-    let mut frames = BTreeMap::new();
-    let mut original = None;
-    for arg in args {
-        let (offset, path) = io::parse_frame_arg(arg)?;
-        if frames.contains_key(&offset) {
-            bail!("frame {offset} is given twice");
-        }
-        let frame = io::load_frame(&path, net_w, net_h)?;
-        match original {
-            None => original = Some(frame.original_size),
-            Some(size) if size != frame.original_size => bail!(
-                "frame {offset} ({}) is {}x{}, the other frames are {}x{}: all frames must come from one camera at one size",
-                path.display(),
-                frame.original_size.0,
-                frame.original_size.1,
-                size.0,
-                size.1
-            ),
-            Some(_) => {}
-        }
-        frames.insert(offset, frame.chw);
-    }
-    let size = original.context("no frame given")?;
-    Ok((frames, given.resized(size, (net_w as u32, net_h as u32)).to_array()))
-}
-
-/// Checks that `frames` holds exactly the offsets `needed` (what `reader` reads), so that a
-/// missing or extra frame is named before anything runs.
-pub fn check_offsets<T>(frames: &BTreeMap<i32, T>, needed: &[i32], reader: &str) -> Result<()> {
-    if let Some(o) = needed.iter().find(|o| !frames.contains_key(o)) {
-        bail!("frame {o} is needed by {reader} but was not given (it reads frames {needed:?})");
-    }
-    if let Some(o) = frames.keys().find(|o| !needed.contains(o)) {
-        bail!("frame {o} was given but {reader} does not use it (it reads frames {needed:?})");
-    }
-    Ok(())
 }
 
 /// Photometric variants (gain and offset) of one frame set.
@@ -269,7 +220,7 @@ pub fn convert(args: &ConvertArgs) -> Result<()> {
     let blob = AlignedBytes::copy_from(&lowered.blob);
     let int = Model::parse(blob.as_slice()).map_err(|e| anyhow::anyhow!("the written blob: {e}"))?;
     let first = &samples[0];
-    let mut c = validate::compare(
+    let mut c = compare::compare(
         &model,
         &int,
         &first.frames,
@@ -279,7 +230,7 @@ pub fn convert(args: &ConvertArgs) -> Result<()> {
     c.rows.sort_by(|a, b| a.sqnr_db.total_cmp(&b.sqnr_db));
     c.rows.truncate(10);
     println!("worst SQNR (int8 vs float, first calibration sample):");
-    validate::print_table(&c.rows);
+    compare::print_table(&c.rows);
     println!(
         "final inverse depth mean relative error {:.3} %",
         100.0 * c.invdepth_mean_rel_error
@@ -289,28 +240,4 @@ pub fn convert(args: &ConvertArgs) -> Result<()> {
     }
     outputs.commit()?;
     Ok(())
-}
-
-/// `ctadepth run --model`: the integer engine; returns the depth `[H, W]` and the poses, with
-/// what `before_run` returned (called once every input is read and checked, before the engine
-/// runs: the place to reserve output files).
-pub fn run_int<T>(
-    model_path: &Path,
-    frames: &[String],
-    intrinsics: &str,
-    exec: &HostExec,
-    before_run: impl FnOnce() -> Result<T>,
-) -> Result<(IntResult, T)> {
-    let blob = validate::read_blob(model_path)?;
-    let model = validate::parse_blob(model_path, &blob)?;
-    let (h, w) = model.input_size();
-    let (frames, k) = load_frames(frames, intrinsics, w, h)?;
-    check_offsets(&frames, &validate::blob_offsets(&model), "the blob")?;
-    let reserved = before_run()?;
-    let mut arena = HostArena::new(model.arena_bytes());
-    let run = validate::run_engine(&model, &mut arena, &frames, k, exec)?;
-    Ok((
-        (ndarray::Array2::from_shape_vec((h, w), run.depth)?, run.poses),
-        reserved,
-    ))
 }

@@ -4,9 +4,11 @@
 //! `run` runs the float executor of `ctadepth-converter` on frames.
 
 mod bench;
+mod compare;
 mod convert;
 mod eval;
 mod exec;
+mod frames;
 mod io;
 mod validate;
 
@@ -341,7 +343,7 @@ fn run_model(model: &Path, args: &RunArgs) -> Result<()> {
         bail!("--dump is only for the float network (--weights); the int8 engine hands out only the final depth");
     }
     let ((depth, poses), files) =
-        convert::run_int(model, &args.frames, &args.intrinsics, &exec, || RunOutputs::new(args))?;
+        exec::run_int(model, &args.frames, &args.intrinsics, &exec, || RunOutputs::new(args))?;
     println!(
         "integer inference: {:.3} s (load and run; kernels {}, {} threads)",
         start.elapsed().as_secs_f64(),
@@ -368,9 +370,9 @@ fn run(args: &RunArgs) -> Result<()> {
     let model = FloatModel::new(graph, &ckpt)
         .with_context(|| format!("{}: weights do not fit the graph", weights.display()))?;
     let (net_w, net_h) = (cfg.width as usize, cfg.height as usize);
-    let (frames, intrinsics) = convert::load_frames(&args.frames, &args.intrinsics, net_w, net_h)?;
+    let (frames, intrinsics) = frames::load_frames(&args.frames, &args.intrinsics, net_w, net_h)?;
     let needed: Vec<i32> = cfg.frame_offsets().iter().copied().collect();
-    convert::check_offsets(&frames, &needed, "the model (its refine_offsets/lge_offsets)")?;
+    frames::check_offsets(&frames, &needed, "the model (its refine_offsets/lge_offsets)")?;
     let mut files = RunOutputs::new(args)?;
     let start = Instant::now();
     let outputs = model.run(&FloatInputs { frames, intrinsics })?;

@@ -191,7 +191,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         );
     }
     let float = args.weights.as_deref().map(FloatPredictor::open).transpose()?;
-    let blob = args.model.as_deref().map(crate::validate::read_blob).transpose()?;
+    let blob = args.model.as_deref().map(crate::exec::read_blob).transpose()?;
     let int8 = match (args.model.as_deref(), &blob) {
         (Some(path), Some(bytes)) => Some(Int8Blob::parse(path, bytes, args.exec.exec()?)?),
         _ => None,

@@ -78,7 +78,7 @@ impl FloatPredictor {
 }
 
 /// A validated integer blob, borrowed from the bytes the caller read with
-/// [`crate::validate::read_blob`] (parsed once, run on every sample).
+/// [`crate::exec::read_blob`] (parsed once, run on every sample).
 pub struct Int8Blob<'a> {
     model: Model<'a>,
     arena: HostArena,
@@ -88,7 +88,7 @@ pub struct Int8Blob<'a> {
 impl<'a> Int8Blob<'a> {
     /// Parses and validates `blob` (read from `path`, which errors name).
     pub fn parse(path: &Path, blob: &'a AlignedBytes, exec: HostExec) -> Result<Self> {
-        let model = crate::validate::parse_blob(path, blob)?;
+        let model = crate::exec::parse_blob(path, blob)?;
         let arena = HostArena::new(model.arena_bytes());
         Ok(Self { model, arena, exec })
     }
@@ -199,7 +199,7 @@ impl<'a> Predictors<'a> {
     ) -> Result<Vec<(Source, Array2<f32>)>> {
         let mut out = Vec::new();
         if let Some(i) = &mut self.int8 {
-            let run = crate::validate::run_engine(&i.model, &mut i.arena, &frames, intrinsics, &i.exec)?;
+            let run = crate::exec::run_engine(&i.model, &mut i.arena, &frames, intrinsics, &i.exec)?;
             out.push((Source::Int8Final, Array2::from_shape_vec(i.size(), run.inverse_depth)?));
         }
         if let Some(f) = &self.float {
