@@ -8,12 +8,14 @@
 //!
 //! Modules: [`rng`] (SplitMix64), [`texture`] (procedural textures), [`scene`] (scene content and
 //! its generation), [`traffic`] (parked and moving cars), [`trajectory`] (the ego drive),
-//! [`render`] (ray casting), [`shade`] (materials and lighting), [`dataset`] (the on-disk layout),
+//! [`ray`] (ray casting: hits, car states, intersections), [`render`] (the camera and the frame
+//! loop), [`shade`] (materials and lighting), [`dataset`] (the on-disk layout),
 //! [`colormap`] (the depth images' colour map), [`ecu`] (a host simulation of the ECU firmware running the runtime on the camera's frames).
 
 pub mod colormap;
 pub mod dataset;
 pub mod ecu;
+pub mod ray;
 pub mod render;
 pub mod rng;
 pub mod scene;

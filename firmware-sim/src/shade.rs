@@ -1,7 +1,7 @@
 //! Surface colours and lighting: textures per material, Lambert shading with a sun and an
 //! ambient term, car contact shadows, sky reflections on glass, and distance haze.
 
-use crate::render::{CarState, Hit, Target, WHEEL_R};
+use crate::ray::{CarState, Hit, Target, WHEEL_R};
 use crate::scene::{Material, Scene, Shape, GROUND_Y};
 use crate::texture::{asphalt, bricks, concrete, fbm, foliage, grey, hash2, hash2f, mix, paving, sky, value_noise};
 use glam::{DVec3, Vec3};
