@@ -6,11 +6,13 @@
 //! mask, the camera pose and the intrinsics; [`dataset`] writes them in the layout of
 //! `docs/dataset.md`.
 //!
-//! Modules: [`rng`] (SplitMix64), [`texture`] (procedural textures), [`scene`] (scene content and
-//! its generation), [`traffic`] (parked and moving cars), [`trajectory`] (the ego drive),
-//! [`ray`] (ray casting: hits, car states, intersections), [`render`] (the camera and the frame
-//! loop), [`shade`] (materials and lighting), [`dataset`] (the on-disk layout),
-//! [`colormap`] (the depth images' colour map), [`ecu`] (a host simulation of the ECU firmware running the runtime on the camera's frames).
+//! Modules: [`rng`] (SplitMix64), [`texture`] (procedural textures), [`scene`] (scene content;
+//! the private `scene_gen` generates it: [`Scene::generate`](scene::Scene::generate)),
+//! [`traffic`] (parked and moving cars), [`trajectory`] (the ego drive), [`ray`] (ray casting:
+//! hits, car states, intersections), [`render`] (the camera and the frame loop), [`shade`]
+//! (materials and lighting), [`dataset`] (the on-disk layout), [`colormap`] (the depth images'
+//! colour map), [`ecu`] (a host simulation of the ECU firmware running the runtime on the
+//! camera's frames).
 
 pub mod colormap;
 pub mod dataset;
@@ -19,6 +21,7 @@ pub mod ray;
 pub mod render;
 pub mod rng;
 pub mod scene;
+mod scene_gen;
 pub mod shade;
 pub mod texture;
 pub mod traffic;
