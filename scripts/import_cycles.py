@@ -16,11 +16,16 @@ Edges between a module and its ancestor or descendant are dropped (a parent re-e
 children is fine). Comments, string and character literals are blanked before the scan.
 
 Prints every strongly connected component of more than one module, with one example line per
-edge inside it, and exits 1; otherwise prints "no import cycles in N modules" and exits 0.
+edge inside it, and exits 1; otherwise prints "no import cycles in N modules" and exits 0. A `.rs`
+file under a `src/` that no crate root reaches (or a `mod` without its file) is a warning on
+stderr. Not handled: `#[path]` attributes, modules declared inside macros, and edges between
+inline modules of one file (an inline module's paths count for its file's module).
 """
 
+import glob
 import os
 import re
+import signal
 import sys
 
 try:
@@ -212,8 +217,6 @@ def workspace_crates(root):
         dirs.add(".")
     for pattern in members:
         if "*" in pattern:
-            import glob
-
             for d in glob.glob(os.path.join(root, pattern)):
                 if os.path.isfile(os.path.join(d, "Cargo.toml")):
                     dirs.add(os.path.relpath(d, root))
@@ -369,14 +372,18 @@ def show(path):
 
 
 def main(argv):
+    if hasattr(signal, "SIGPIPE"):  # quiet when piped into `head`
+        signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     root = argv[1] if len(argv) > 1 else os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
     root = os.path.normpath(root)
     os.chdir(root)
     warnings = []
     total, cycles = 0, 0
     for crate in workspace_crates("."):
+        seen = set()
         for root_file in crate_roots(".", crate):
             modules = module_tree(root_file, warnings.append)
+            seen.update(os.path.normpath(m.file) for m in modules.values())
             total += len(modules)
             edges = edges_of(modules)
             for comp in strongly_connected(modules, edges):
@@ -390,8 +397,16 @@ def main(argv):
                 for (a, b), (file, n, text) in sorted(edges.items()):
                     if a in members and b in members:
                         print(f"    {show(a)} -> {show(b)}  {os.path.relpath(file)}:{n}: {text}")
+        src = os.path.normpath(os.path.join(crate, "src"))
+        for d, _, files in os.walk(src):
+            for f in sorted(files):
+                p = os.path.normpath(os.path.join(d, f))
+                if f.endswith(".rs") and p not in seen:
+                    warnings.append(f"{p}: in no module tree of {crate} (not scanned)")
+    sys.stdout.flush()
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
+    sys.stderr.flush()
     if cycles:
         print(f"{cycles} import cycle(s) in {total} modules")
         return 1
