@@ -476,6 +476,19 @@ pub(crate) fn nonzero(value: usize, dim: Dim) -> Result<(), KernelError> {
     }
 }
 
+/// Checks that the part `rows` lies inside `0..total` (an empty part is accepted).
+pub(crate) fn check_part(rows: &core::ops::Range<usize>, total: usize) -> Result<(), KernelError> {
+    if rows.start > rows.end || rows.end > total {
+        Err(KernelError::PartRange {
+            start: rows.start,
+            end: rows.end,
+            total,
+        })
+    } else {
+        Ok(())
+    }
+}
+
 /// Checks that a slice has exactly the length a shape implies.
 pub(crate) fn check_len(buffer: Buffer, expected: usize, actual: usize) -> Result<(), KernelError> {
     if expected == actual {

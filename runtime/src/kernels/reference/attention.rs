@@ -81,7 +81,8 @@ pub use super::upsample::{
 };
 use crate::kernels::reference::softmax::softmax_row_by;
 use crate::kernels::{
-    check_len, check_scratch, check_zero_point, checked_len, nonzero, Buffer, Dim, KernelError, Operand, OutputRange,
+    check_len, check_part, check_scratch, check_zero_point, checked_len, nonzero, Buffer, Dim, KernelError, Operand,
+    OutputRange,
 };
 use crate::quant::{requantize, scale_rounded, Multiplier};
 use core::ops::Range;
@@ -127,19 +128,6 @@ fn check_multiplier(m: Multiplier, operand: Operand) -> Result<(), KernelError> 
         Ok(())
     } else {
         Err(KernelError::InvalidMultiplier { operand, index: 0 })
-    }
-}
-
-/// Checks that the part `rows` lies inside `0..total` (an empty part is accepted).
-pub(crate) fn check_part(rows: &Range<usize>, total: usize) -> Result<(), KernelError> {
-    if rows.start > rows.end || rows.end > total {
-        Err(KernelError::PartRange {
-            start: rows.start,
-            end: rows.end,
-            total,
-        })
-    } else {
-        Ok(())
     }
 }
 

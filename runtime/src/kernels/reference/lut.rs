@@ -35,7 +35,7 @@
 
 use core::ops::Range;
 
-use crate::kernels::reference::attention::check_part;
+use crate::kernels::check_part;
 use crate::kernels::{check_len, check_scratch, Buffer, ElementwiseShape, KernelError};
 
 /// Entries of an int8 table: one per input code.

@@ -75,7 +75,7 @@
 
 use core::ops::Range;
 
-use crate::kernels::reference::attention::check_part;
+use crate::kernels::check_part;
 use crate::kernels::reference::lut::check_elementwise_part;
 use crate::kernels::{
     check_len, check_scratch, check_zero_point, checked_len, nonzero, Buffer, Dim, ElementwiseShape, KernelError,
@@ -1001,7 +1001,7 @@ pub(crate) fn check_pixel_shuffle(
     )?;
     // The whole output must fit a usize, as for the whole call.
     checked_len(Buffer::Output, &[out_h, out_w, out_c])?;
-    crate::kernels::reference::attention::check_part(rows, out_h)?;
+    crate::kernels::check_part(rows, out_h)?;
     // rows.len() ≤ out_h, so the product fits.
     check_len(Buffer::Output, rows.len() * out_w * out_c, out_len)?;
     check_scratch(scratch.0, scratch.1)?;
@@ -1055,7 +1055,7 @@ pub(crate) fn check_resize_bilinear(
 ) -> Result<(), KernelError> {
     let (in_len, _) = shape.lengths()?;
     check_len(Buffer::Input, in_len, input_len)?;
-    crate::kernels::reference::attention::check_part(rows, shape.out_h)?;
+    crate::kernels::check_part(rows, shape.out_h)?;
     // rows.len() ≤ out_h, so the product is at most the output length (which fits).
     check_len(Buffer::Output, rows.len() * shape.out_w * shape.channels, out_len)?;
     check_scratch(scratch.0, scratch.1)

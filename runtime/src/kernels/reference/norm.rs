@@ -78,7 +78,7 @@ use core::fmt;
 
 use core::ops::Range;
 
-use crate::kernels::reference::attention::check_part;
+use crate::kernels::check_part;
 use crate::kernels::{
     check_len, check_scratch, check_zero_point, checked_len, nonzero, Buffer, Dim, KernelError, Operand, OutputRange,
 };

@@ -26,7 +26,7 @@
 
 use core::ops::Range;
 
-use crate::kernels::reference::attention::check_part;
+use crate::kernels::check_part;
 use crate::kernels::{check_len, check_scratch, checked_len, nonzero, Buffer, Dim, KernelError};
 use crate::quant::MultiplierError;
 

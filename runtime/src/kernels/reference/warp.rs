@@ -86,7 +86,7 @@
 use core::ops::Range;
 
 use crate::geometry::{grid_to_pixel, warp_to_grid, Intrinsics, RigidTransform};
-use crate::kernels::reference::attention::check_part;
+use crate::kernels::check_part;
 use crate::kernels::{
     check_len, check_scratch, check_zero_point, checked_len, nonzero, Buffer, Dim, KernelError, Operand, OutputRange,
     I8_MAX, I8_MIN,
