@@ -6,6 +6,8 @@
 //! The blobs here are written by a small writer of this file that places every header field at
 //! the byte offset `docs/format.md` gives, independently of `Header::encode`.
 
+mod support;
+
 use ctadepth_runtime::format::{
     AlignedBlob, BlobMeta, BlobView, FormatError, ItemRef, MetaError, Producer, RoundingMode, Section, BLOB_ALIGN,
     FORMAT_VERSION, HEADER_LEN,
@@ -319,7 +321,7 @@ fn wild_item(data_len: u32) -> impl Strategy<Value = ItemRef> {
 }
 
 proptest! {
-    #![proptest_config(prop_config(4096))]
+    #![proptest_config(prop_config(support::cases(4096)))]
 
     /// Up to 8 flipped bits anywhere: only the unchanged blob parses.
     #[test]

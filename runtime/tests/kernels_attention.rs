@@ -2,6 +2,8 @@
 //! reimplementations of the float executor's semantics (`converter/src/float/kernels.rs`), hand
 //! cases and error paths (public API only). Run with `--nocapture` to see the measured errors.
 
+mod support;
+
 use ctadepth_runtime::kernels::reference::attention::{
     attention_apply_s8, attention_apply_scratch_bytes, attention_matrix_s8, attention_matrix_scratch_bytes,
     build_convex_exp_table, convex_upsample_s16, convex_upsample_scratch_bytes, window_attention_s8,
@@ -15,37 +17,11 @@ use ctadepth_runtime::kernels::reference::softmax::{
 };
 use ctadepth_runtime::kernels::{Buffer, Dim, KernelError, Operand, OutputRange};
 use ctadepth_runtime::quant::{scale_rounded, Multiplier, MultiplierError};
+use support::quantize_f;
+use support::rng::Rng;
 
 // ---------------------------------------------------------------------------------------------
 // Helpers
-
-/// xorshift64: deterministic pseudo-random numbers, no dependency.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    /// Uniform in `[lo, hi]`.
-    fn int(&mut self, lo: i64, hi: i64) -> i64 {
-        lo + (self.next() % (hi - lo + 1) as u64) as i64
-    }
-    /// Uniform in `[lo, hi)`.
-    fn real(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * ((self.next() >> 11) as f64 / (1u64 << 53) as f64)
-    }
-    fn codes(&mut self, n: usize) -> Vec<i8> {
-        (0..n).map(|_| self.int(-128, 127) as i8).collect()
-    }
-}
-
-/// Round to nearest, ties toward +infinity (spec 2's tie rule), then clamp.
-fn quantize_f(v: f64, lo: i32, hi: i32) -> i32 {
-    ((v + 0.5).floor() as i64).clamp(lo as i64, hi as i64) as i32
-}
 
 /// f64 softmax (subtract the max, exponentiate, divide by the sum).
 fn softmax_f64(x: &[f64]) -> Vec<f64> {

@@ -2,6 +2,8 @@
 //! CHW implementations, float (f64, PyTorch semantics) references within ±1 code, extremes and
 //! error paths (public API only). Run with `--nocapture` to see the measured accuracy.
 
+mod support;
+
 use ctadepth_runtime::kernels::reference::gru::{
     add_s16, build_lut_s8_to_s16, gru_update_q15, gru_update_q15_one, lut_s8_to_s16, mul_q15, mul_q15_one,
     AddS16Params, Q15_SCALE,
@@ -18,52 +20,12 @@ use ctadepth_runtime::kernels::reference::norm::{
 };
 use ctadepth_runtime::kernels::{Buffer, Dim, ElementwiseShape, KernelError, Operand, OutputRange};
 use ctadepth_runtime::quant::{requantize, Multiplier, MultiplierError};
+use support::paths::buffer_len;
+use support::quantize_f;
+use support::rng::Rng;
 
 // ---------------------------------------------------------------------------------------------
 // Helpers
-
-/// xorshift64: deterministic pseudo-random numbers, no dependency.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    /// Uniform in `[lo, hi]`.
-    fn int(&mut self, lo: i64, hi: i64) -> i64 {
-        lo + (self.next() % (hi - lo + 1) as u64) as i64
-    }
-    fn usize(&mut self, lo: usize, hi: usize) -> usize {
-        self.int(lo as i64, hi as i64) as usize
-    }
-    /// Uniform in `[lo, hi)`.
-    fn real(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * ((self.next() >> 11) as f64 / (1u64 << 53) as f64)
-    }
-    /// Log-uniform in `[lo, hi)`.
-    fn log_real(&mut self, lo: f64, hi: f64) -> f64 {
-        self.real(lo.ln(), hi.ln()).exp()
-    }
-    fn codes(&mut self, n: usize) -> Vec<i8> {
-        (0..n).map(|_| self.int(-128, 127) as i8).collect()
-    }
-    /// A zero point, often at the ends of the range.
-    fn zero_point(&mut self) -> i32 {
-        match self.int(0, 5) {
-            0 => -128,
-            1 => 127,
-            _ => self.int(-128, 127) as i32,
-        }
-    }
-}
-
-/// Round half up (spec 2's tie rule), then clamp.
-fn quantize_f(v: f64, lo: i32, hi: i32) -> i32 {
-    ((v + 0.5).floor() as i64).clamp(lo as i64, hi as i64) as i32
-}
 
 /// Max |error| and the fraction exact of integer results against a reference.
 #[derive(Default)]
@@ -106,14 +68,6 @@ fn expect_err<T: Copy + PartialEq + std::fmt::Debug>(
     let mut out = vec![sentinel; len];
     assert_eq!(f(&mut out), Err(expected), "{what}");
     assert!(out.iter().all(|&v| v == sentinel), "{what}: output written");
-}
-
-fn len_err(buffer: Buffer, expected: usize, actual: usize) -> KernelError {
-    KernelError::BufferLength {
-        buffer,
-        expected,
-        actual,
-    }
 }
 
 fn nhwc_to_chw(x: &[i8], h: usize, w: usize, c: usize) -> Vec<i8> {
@@ -241,10 +195,10 @@ fn requantize_error_paths() {
     expect_err("zero length", KernelError::ZeroDimension(Dim::Length), 9i8, 0, |o| {
         requantize_s8_s8(&ElementwiseShape::new(0), &p, &[], o, &mut [])
     });
-    expect_err("input length", len_err(Buffer::Input, 3, 2), 9i8, 3, |o| {
+    expect_err("input length", buffer_len(Buffer::Input, 3, 2), 9i8, 3, |o| {
         requantize_s8_s8(&sh, &p, &x[..2], o, &mut [])
     });
-    expect_err("output length", len_err(Buffer::Output, 3, 4), 9i8, 4, |o| {
+    expect_err("output length", buffer_len(Buffer::Output, 3, 4), 9i8, 4, |o| {
         requantize_s8_s8(&sh, &p, &x, o, &mut [])
     });
     let bad = RequantS8Params {
@@ -289,7 +243,7 @@ fn requantize_error_paths() {
 
     let p16 = RequantS16S8Params::from_scales(1e-3, 0.1, 0).unwrap();
     let x16 = [1i16, 2, 3];
-    expect_err("s16 input length", len_err(Buffer::Input, 3, 1), 9i8, 3, |o| {
+    expect_err("s16 input length", buffer_len(Buffer::Input, 3, 1), 9i8, 3, |o| {
         requantize_s16_s8(&sh, &p16, &x16[..1], o, &mut [])
     });
     let bad = RequantS16S8Params {
@@ -314,9 +268,13 @@ fn requantize_error_paths() {
         |o| requantize_s16_s8(&sh, &bad, &x16, o, &mut []),
     );
     let p816 = RequantS8S16Params::from_scales(0.1, 0, 1e-3).unwrap();
-    expect_err("s8->s16 output length", len_err(Buffer::Output, 3, 2), 9i16, 2, |o| {
-        requantize_s8_s16(&sh, &p816, &x, o, &mut [])
-    });
+    expect_err(
+        "s8->s16 output length",
+        buffer_len(Buffer::Output, 3, 2),
+        9i16,
+        2,
+        |o| requantize_s8_s16(&sh, &p816, &x, o, &mut []),
+    );
     let bad = RequantS8S16Params {
         multiplier: BAD_MULTIPLIER,
         ..p816
@@ -559,10 +517,10 @@ fn concat_and_slice_error_paths() {
         4,
         |o| concat_channels_s8(&sh, &[inp(&A, 2, None), inp(&A, 0, None)], o, &mut []),
     );
-    expect_err("input length", len_err(Buffer::Input, 6, 4), 7i8, 10, |o| {
+    expect_err("input length", buffer_len(Buffer::Input, 6, 4), 7i8, 10, |o| {
         concat_channels_s8(&sh, &[inp(&A, 2, None), inp(&A, 3, None)], o, &mut [])
     });
-    expect_err("output length", len_err(Buffer::Output, 8, 7), 7i8, 7, |o| {
+    expect_err("output length", buffer_len(Buffer::Output, 8, 7), 7i8, 7, |o| {
         concat_channels_s8(&sh, &[inp(&A, 2, None), inp(&A, 2, None)], o, &mut [])
     });
     let bad = RequantS8Params {
@@ -620,10 +578,10 @@ fn concat_and_slice_error_paths() {
         2,
         |o| slice_channels_s8(&SliceShape { start: 5, ..ok }, None, &a, o, &mut []),
     );
-    expect_err("slice input length", len_err(Buffer::Input, 4, 3), 7i8, 2, |o| {
+    expect_err("slice input length", buffer_len(Buffer::Input, 4, 3), 7i8, 2, |o| {
         slice_channels_s8(&ok, None, &a[..3], o, &mut [])
     });
-    expect_err("slice output length", len_err(Buffer::Output, 2, 3), 7i8, 3, |o| {
+    expect_err("slice output length", buffer_len(Buffer::Output, 2, 3), 7i8, 3, |o| {
         slice_channels_s8(&ok, None, &a, o, &mut [])
     });
     expect_err(
@@ -766,10 +724,10 @@ fn pad_and_crop_error_paths() {
         6,
         |o| pad_bottom_right_s8(&shape, 128, &x, o, &mut []),
     );
-    expect_err("pad input length", len_err(Buffer::Input, 4, 3), 5i8, 6, |o| {
+    expect_err("pad input length", buffer_len(Buffer::Input, 4, 3), 5i8, 6, |o| {
         pad_bottom_right_s8(&shape, 0, &x[..3], o, &mut [])
     });
-    expect_err("pad output length", len_err(Buffer::Output, 6, 4), 5i8, 4, |o| {
+    expect_err("pad output length", buffer_len(Buffer::Output, 6, 4), 5i8, 4, |o| {
         pad_bottom_right_s8(&shape, 0, &x, o, &mut [])
     });
     expect_err(
@@ -834,10 +792,10 @@ fn pad_and_crop_error_paths() {
         2,
         |o| crop_s8(&CropShape { out_w: 0, ..crop }, &x, o, &mut []),
     );
-    expect_err("crop output length", len_err(Buffer::Output, 2, 3), 5i8, 3, |o| {
+    expect_err("crop output length", buffer_len(Buffer::Output, 2, 3), 5i8, 3, |o| {
         crop_s8(&crop, &x, o, &mut [])
     });
-    expect_err("crop input length", len_err(Buffer::Input, 4, 5), 5i8, 2, |o| {
+    expect_err("crop input length", buffer_len(Buffer::Input, 4, 5), 5i8, 2, |o| {
         crop_s8(&crop, &[0; 5], o, &mut [])
     });
 }
@@ -944,10 +902,10 @@ fn pixel_shuffle_hand_and_random() {
         },
     );
     let ok = PixelShuffleShape { in_c: 8, ..shape };
-    expect_err("output length", len_err(Buffer::Output, 8, 7), 3i8, 7, |o| {
+    expect_err("output length", buffer_len(Buffer::Output, 8, 7), 3i8, 7, |o| {
         pixel_shuffle_s8(&ok, &[0; 8], o, &mut [])
     });
-    expect_err("input length", len_err(Buffer::Input, 8, 9), 3i8, 8, |o| {
+    expect_err("input length", buffer_len(Buffer::Input, 8, 9), 3i8, 8, |o| {
         pixel_shuffle_s8(&ok, &[0; 9], o, &mut [])
     });
 }
@@ -1249,10 +1207,10 @@ fn resize_error_paths() {
             )
         },
     );
-    expect_err("input length", len_err(Buffer::Input, 4, 3), 1i8, 9, |o| {
+    expect_err("input length", buffer_len(Buffer::Input, 4, 3), 1i8, 9, |o| {
         resize_bilinear_s8(&shape, &x[..3], o, &mut [])
     });
-    expect_err("output length", len_err(Buffer::Output, 9, 8), 1i8, 8, |o| {
+    expect_err("output length", buffer_len(Buffer::Output, 9, 8), 1i8, 8, |o| {
         resize_bilinear_s8(&shape, &x, o, &mut [])
     });
 }
@@ -1365,10 +1323,10 @@ fn adaptive_pool_hand_and_random() {
         2,
         |o| adaptive_avg_pool_s8(&ResampleShape { out_w: 0, ..shape }, &[0; 3], o, &mut []),
     );
-    expect_err("input length", len_err(Buffer::Input, 3, 4), 1i8, 2, |o| {
+    expect_err("input length", buffer_len(Buffer::Input, 3, 4), 1i8, 2, |o| {
         adaptive_avg_pool_s8(&shape, &[0; 4], o, &mut [])
     });
-    expect_err("output length", len_err(Buffer::Output, 2, 3), 1i8, 3, |o| {
+    expect_err("output length", buffer_len(Buffer::Output, 2, 3), 1i8, 3, |o| {
         adaptive_avg_pool_s8(&shape, &[0; 3], o, &mut [])
     });
     expect_err(
@@ -2045,13 +2003,13 @@ fn norm_error_paths() {
             )
         },
     );
-    expect_err("input length", len_err(Buffer::Input, 8, 7), 9i8, 8, |o| {
+    expect_err("input length", buffer_len(Buffer::Input, 8, 7), 9i8, 8, |o| {
         layer_norm_s8(&ln, &p, &x[..7], o, &mut [])
     });
-    expect_err("output length", len_err(Buffer::Output, 8, 9), 9i8, 9, |o| {
+    expect_err("output length", buffer_len(Buffer::Output, 8, 9), 9i8, 9, |o| {
         layer_norm_s8(&ln, &p, &x, o, &mut [])
     });
-    expect_err("affine length", len_err(Buffer::Weights, 2, 4), 9i8, 8, |o| {
+    expect_err("affine length", buffer_len(Buffer::Weights, 2, 4), 9i8, 8, |o| {
         layer_norm_s8(&LayerNormShape { tokens: 4, channels: 2 }, &p, &x, o, &mut [])
     });
     let bad_z = NormParams {
@@ -2148,13 +2106,13 @@ fn norm_error_paths() {
         8,
         |o| group_norm_s8(&GroupNormShape { in_h: usize::MAX, ..gn }, &p, &x, o, &mut []),
     );
-    expect_err("gn input length", len_err(Buffer::Input, 8, 6), 9i8, 8, |o| {
+    expect_err("gn input length", buffer_len(Buffer::Input, 8, 6), 9i8, 8, |o| {
         group_norm_s8(&gn, &p, &x[..6], o, &mut [])
     });
-    expect_err("gn output length", len_err(Buffer::Output, 8, 4), 9i8, 4, |o| {
+    expect_err("gn output length", buffer_len(Buffer::Output, 8, 4), 9i8, 4, |o| {
         group_norm_s8(&gn, &p, &x, o, &mut [])
     });
-    expect_err("gn affine length", len_err(Buffer::Weights, 2, 4), 9i8, 4, |o| {
+    expect_err("gn affine length", buffer_len(Buffer::Weights, 2, 4), 9i8, 4, |o| {
         group_norm_s8(&GroupNormShape { channels: 2, ..gn }, &p, &x[..4], o, &mut [])
     });
 }
@@ -2259,7 +2217,7 @@ fn lut_s8_to_s16_tanh() {
     // NaN maps to 0.
     let table = build_lut_s8_to_s16(|_| f64::NAN, 1.0, 0, 1.0);
     assert!(table.iter().all(|&v| v == 0));
-    expect_err("lut input length", len_err(Buffer::Input, 4, 3), 5i16, 4, |o| {
+    expect_err("lut input length", buffer_len(Buffer::Input, 4, 3), 5i16, 4, |o| {
         lut_s8_to_s16(&ElementwiseShape::new(4), &table, &[0; 3], o, &mut [])
     });
     expect_err(
@@ -2323,25 +2281,25 @@ fn add_s16_hand_random_and_errors() {
         4,
         |o| add_s16(&sh, &bad, &[0; 4], &[0; 4], o, &mut []),
     );
-    expect_err("add b length", len_err(Buffer::InputB, 4, 3), 5i16, 4, |o| {
+    expect_err("add b length", buffer_len(Buffer::InputB, 4, 3), 5i16, 4, |o| {
         add_s16(&sh, &same, &[0; 4], &[0; 3], o, &mut [])
     });
-    expect_err("add output length", len_err(Buffer::Output, 4, 5), 5i16, 5, |o| {
+    expect_err("add output length", buffer_len(Buffer::Output, 4, 5), 5i16, 5, |o| {
         add_s16(&sh, &same, &[0; 4], &[0; 4], o, &mut [])
     });
-    expect_err("mul a length", len_err(Buffer::Input, 4, 2), 5i16, 4, |o| {
+    expect_err("mul a length", buffer_len(Buffer::Input, 4, 2), 5i16, 4, |o| {
         mul_q15(&sh, &[0; 2], &[0; 4], o, &mut [])
     });
     expect_err("mul zero", KernelError::ZeroDimension(Dim::Length), 5i16, 0, |o| {
         mul_q15(&ElementwiseShape::new(0), &[], &[], o, &mut [])
     });
-    expect_err("update q length", len_err(Buffer::InputC, 4, 3), 5i16, 4, |o| {
+    expect_err("update q length", buffer_len(Buffer::InputC, 4, 3), 5i16, 4, |o| {
         gru_update_q15(&sh, &[0; 4], &[0; 4], &[0; 3], o, &mut [])
     });
-    expect_err("update z length", len_err(Buffer::InputB, 4, 5), 5i16, 4, |o| {
+    expect_err("update z length", buffer_len(Buffer::InputB, 4, 5), 5i16, 4, |o| {
         gru_update_q15(&sh, &[0; 4], &[0; 5], &[0; 4], o, &mut [])
     });
-    expect_err("update output length", len_err(Buffer::Output, 4, 3), 5i16, 3, |o| {
+    expect_err("update output length", buffer_len(Buffer::Output, 4, 3), 5i16, 3, |o| {
         gru_update_q15(&sh, &[0; 4], &[0; 4], &[0; 4], o, &mut [])
     });
     assert!(matches!(

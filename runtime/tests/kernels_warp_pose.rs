@@ -3,6 +3,8 @@
 //!
 //! Run with `--nocapture` to see the measured accuracy.
 
+mod support;
+
 use ctadepth_runtime::geometry::{depth_from_inverse, grid_to_pixel, warp_to_grid, Intrinsics, RigidTransform};
 use ctadepth_runtime::kernels::reference::pose::{
     add_pose, inverse_depth_to_output, pose_mean_s8, pose_to_map_s8, GridShape, InverseDepthParams, PoseMapParams,
@@ -14,40 +16,11 @@ use ctadepth_runtime::kernels::reference::warp::{
 };
 use ctadepth_runtime::kernels::{Buffer, Dim, KernelError, Operand};
 use ctadepth_runtime::quant::{Multiplier, MultiplierError};
+use support::quantize_f;
+use support::rng::Rng;
 
 // ---------------------------------------------------------------------------------------------
 // Helpers
-
-/// xorshift64: deterministic pseudo-random numbers, no dependency.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    /// Uniform in `[lo, hi]`.
-    fn int(&mut self, lo: i64, hi: i64) -> i64 {
-        lo + (self.next() % (hi - lo + 1) as u64) as i64
-    }
-    fn usize(&mut self, lo: usize, hi: usize) -> usize {
-        self.int(lo as i64, hi as i64) as usize
-    }
-    /// Uniform in `[lo, hi)`.
-    fn real(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * ((self.next() >> 11) as f64 / (1u64 << 53) as f64)
-    }
-    fn codes(&mut self, n: usize, lo: i64, hi: i64) -> Vec<i8> {
-        (0..n).map(|_| self.int(lo, hi) as i8).collect()
-    }
-}
-
-/// Round to nearest, ties toward +infinity, then clamp.
-fn quantize_f(v: f64, lo: i32, hi: i32) -> i32 {
-    ((v + 0.5).floor() as i64).clamp(lo as i64, hi as i64) as i32
-}
 
 /// Max |a − b| and the count of equal codes.
 fn compare(a: &[i8], b: &[i8]) -> (i32, usize) {
@@ -247,7 +220,7 @@ fn warp_identity_pose_is_exact() {
     let mut rng = Rng(0x1d);
     for (h, w, c) in [(9usize, 17usize, 3usize), (5, 33, 8), (3, 5, 1)] {
         let z = rng.int(-128, 127) as i32;
-        let feature = rng.codes(h * w * c, -128, 127);
+        let feature = rng.codes_in(h * w * c, -128, 127);
         // Depths 0.5, 1, 2, 4: every geometry step is exact.
         let inv: Vec<i16> = (0..h * w).map(|_| [256i16, 512, 1024, 2048][rng.usize(0, 3)]).collect();
         let case = WarpCase {
@@ -289,7 +262,7 @@ fn warp_translation_by_whole_pixels_shifts_the_map() {
     let (h, w, c) = (9usize, 17usize, 2usize);
     let mut rng = Rng(0x5e);
     let z = 11;
-    let feature = rng.codes(h * w * c, -128, 127);
+    let feature = rng.codes_in(h * w * c, -128, 127);
     let inv = vec![512i16; h * w]; // depth 2: a shift of fx' · t_x / 2 = 4 t_x pixels
     for (tx, shift) in [(0.5f32, 2i64), (-0.5, -2), (1.0, 4), (-0.25, -1)] {
         let case = WarpCase {
@@ -370,7 +343,7 @@ fn warp_random_against_float() {
         let feature = if smooth {
             smooth_feature(&mut rng, h, w, c, z)
         } else {
-            rng.codes(h * w * c, -128, 127)
+            rng.codes_in(h * w * c, -128, 127)
         };
         let (inv, s_inv) = random_inverse_depth(&mut rng, h * w);
         let case = WarpCase {
@@ -417,7 +390,7 @@ fn warp_degenerate_inputs_are_defined() {
     let (h, w, c) = (6usize, 10usize, 3usize);
     let mut rng = Rng(0xdead);
     let z = -20;
-    let feature = rng.codes(h * w * c, -128, 127);
+    let feature = rng.codes_in(h * w * c, -128, 127);
     let base = WarpCase {
         shape: WarpShape::new(h, w, c),
         params: WarpParams::new(z, 1e-3, 8),
@@ -509,7 +482,7 @@ fn warp_golden_bytes() {
         shape: WarpShape::new(h, w, c),
         params: WarpParams::new(3, s_inv, 8),
         scale: 0.1,
-        feature: rng.codes(h * w * c, -128, 127),
+        feature: rng.codes_in(h * w * c, -128, 127),
         inv,
         pose: [0.12, -0.03, 0.9, 0.011, -0.024, 0.007],
         intrinsics: kitti_intrinsics(),
@@ -571,7 +544,7 @@ fn squared_diff_mean_random_against_float() {
         let z_out = rng.int(-128, -100) as i32;
         let p = SquaredDiffMeanParams::from_scales(s, k, s_out, z_out).unwrap();
         // Warped maps near the reference, as in a converged cost, and some far.
-        let r = rng.codes(n, -128, 127);
+        let r = rng.codes_in(n, -128, 127);
         let warped: Vec<Vec<i8>> = (0..k)
             .map(|_| {
                 let spread = [8i64, 40, 255][rng.usize(0, 2)];
@@ -697,7 +670,7 @@ fn pose_round_trip_and_float() {
         }
 
         // A random map against the float semantics (f64 mean of dequantized values).
-        let map = rng.codes(shape.pose_map_len().unwrap(), -128, 127);
+        let map = rng.codes_in(shape.pose_map_len().unwrap(), -128, 127);
         pose_mean_s8(&shape, &p, &map, &mut mean, &mut []).unwrap();
         let n = (shape.height * shape.width) as f64;
         for (c, &got) in mean.iter().enumerate() {

@@ -1,6 +1,8 @@
 //! Scalar reference kernels against hand-computed cases, an independent i64 oracle, float
 //! computations and their error paths (public API only).
 
+mod support;
+
 use ctadepth_runtime::kernels::reference::lut::lut_s16_interp_one;
 use ctadepth_runtime::kernels::{
     add_s8, build_lut_s16_interp, build_lut_s8, conv2d_s8, lut_s16_interp, lut_s8, max_pool_s8, AddParams, Buffer,
@@ -8,40 +10,11 @@ use ctadepth_runtime::kernels::{
     LUT_S16_LEN,
 };
 use ctadepth_runtime::quant::{requantize, Multiplier, MultiplierError};
+use support::quantize_f;
+use support::rng::Rng;
 
 // ---------------------------------------------------------------------------------------------
 // Helpers
-
-/// xorshift64: deterministic pseudo-random numbers, no dependency.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    /// Uniform in `[lo, hi]`.
-    fn int(&mut self, lo: i64, hi: i64) -> i64 {
-        lo + (self.next() % (hi - lo + 1) as u64) as i64
-    }
-    fn usize(&mut self, lo: usize, hi: usize) -> usize {
-        self.int(lo as i64, hi as i64) as usize
-    }
-    /// Uniform in `[lo, hi)`.
-    fn real(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * ((self.next() >> 11) as f64 / (1u64 << 53) as f64)
-    }
-    fn codes(&mut self, n: usize, lo: i64, hi: i64) -> Vec<i8> {
-        (0..n).map(|_| self.int(lo, hi) as i8).collect()
-    }
-}
-
-/// Round to nearest, ties toward +infinity (spec 2's tie rule), then clamp.
-fn quantize_f(v: f64, lo: i32, hi: i32) -> i32 {
-    ((v + 0.5).floor() as i64).clamp(lo as i64, hi as i64) as i32
-}
 
 fn dims(shape: &Conv2dShape) -> (usize, usize) {
     let p = shape.padding;
@@ -130,8 +103,8 @@ fn conv_float(shape: &Conv2dShape, input: &[i8], s_in: f64, z_in: i32, w: &[i8],
 /// Random weights, bias and scales for `shape`; checks the kernel equals the oracle exactly and
 /// is within ±1 of the float result quantized with the same scales. Returns (equal, total).
 fn random_conv_case(rng: &mut Rng, shape: &Conv2dShape, relu: bool) -> (usize, usize) {
-    let input = rng.codes(shape.input_len().unwrap(), -128, 127);
-    let weights = rng.codes(shape.weights_len().unwrap(), -127, 127);
+    let input = rng.codes_in(shape.input_len().unwrap(), -128, 127);
+    let weights = rng.codes_in(shape.weights_len().unwrap(), -127, 127);
     let z_in = rng.int(-128, 127) as i32;
     let s_in = rng.real(0.005, 0.1);
     let s_w: Vec<f64> = (0..shape.out_c).map(|_| rng.real(0.0005, 0.02)).collect();
@@ -635,8 +608,8 @@ fn add_random_against_float() {
             params.range = OutputRange::relu(z_out);
         }
         let n = 64;
-        let a = rng.codes(n, -128, 127);
-        let b = rng.codes(n, -128, 127);
+        let a = rng.codes_in(n, -128, 127);
+        let b = rng.codes_in(n, -128, 127);
         let mut out = vec![0i8; n];
         add_s8(&ElementwiseShape::new(n), &params, &a, &b, &mut out, &mut []).unwrap();
         for i in 0..n {
