@@ -1513,6 +1513,13 @@ impl NormCase {
             eps,
         }
     }
+
+    /// `NormParams::from_float` of the case for the input scale `s_in`, the output `(s_out, z_out)`
+    /// and `eps`, its channels in `storage`.
+    fn params<'a>(&self, s_in: f64, out: (f64, i32), eps: f64, storage: &'a mut Vec<NormChannel>) -> NormParams<'a> {
+        *storage = vec![NormChannel::from_float(1.0, 0.0, 1.0, 0).unwrap(); self.gamma.len()];
+        NormParams::from_float(&self.gamma, &self.beta, (s_in, self.z_in), out, eps, storage).unwrap()
+    }
 }
 
 /// Compares the kernel outputs `got` with the float reference for one group: `idx` are the flat
@@ -1624,17 +1631,10 @@ fn layer_norm_random_against_float() {
         } else {
             OutputRange::FULL
         };
-        let mut storage = vec![NormChannel::from_float(1.0, 0.0, 1.0, 0).unwrap(); channels];
-        let p = NormParams::from_float(
-            &case.gamma,
-            &case.beta,
-            (case.s_in, case.z_in),
-            (s_out, z_out),
-            case.eps,
-            &mut storage,
-        )
-        .unwrap()
-        .with_range(range);
+        let mut storage = Vec::new();
+        let p = case
+            .params(case.s_in, (s_out, z_out), case.eps, &mut storage)
+            .with_range(range);
         let mut out = vec![0i8; tokens * channels];
         layer_norm_s8(&LayerNormShape { tokens, channels }, &p, &x, &mut out, &mut []).unwrap();
         for (t, &kind) in kinds.iter().enumerate() {
@@ -1688,17 +1688,10 @@ fn group_norm_random_against_float() {
         } else {
             OutputRange::FULL
         };
-        let mut storage = vec![NormChannel::from_float(1.0, 0.0, 1.0, 0).unwrap(); channels];
-        let p = NormParams::from_float(
-            &case.gamma,
-            &case.beta,
-            (case.s_in, case.z_in),
-            (s_out, z_out),
-            case.eps,
-            &mut storage,
-        )
-        .unwrap()
-        .with_range(range);
+        let mut storage = Vec::new();
+        let p = case
+            .params(case.s_in, (s_out, z_out), case.eps, &mut storage)
+            .with_range(range);
         let shape = GroupNormShape {
             in_h: h,
             in_w: w,
@@ -1717,16 +1710,8 @@ fn group_norm_random_against_float() {
     // GroupNorm with groups = 1 on a 1 x 1 map equals LayerNorm over the channels.
     let case = NormCase::random(&mut rng, 32);
     let x = rng.codes(32);
-    let mut storage = vec![NormChannel::from_float(1.0, 0.0, 1.0, 0).unwrap(); 32];
-    let p = NormParams::from_float(
-        &case.gamma,
-        &case.beta,
-        (case.s_in, case.z_in),
-        (0.02, 5),
-        1e-5,
-        &mut storage,
-    )
-    .unwrap();
+    let mut storage = Vec::new();
+    let p = case.params(case.s_in, (0.02, 5), 1e-5, &mut storage);
     let (mut a, mut b) = (vec![0i8; 32], vec![0i8; 32]);
     layer_norm_s8(
         &LayerNormShape {
@@ -1768,17 +1753,9 @@ fn group_norm_largest_group() {
         z_in: -128,
         eps: 1e-5,
     };
-    let mut storage = vec![NormChannel::from_float(1.0, 0.0, 1.0, 0).unwrap(); c];
     let s_out = 2.0 / 127.0;
-    let p = NormParams::from_float(
-        &case.gamma,
-        &case.beta,
-        (case.s_in, case.z_in),
-        (s_out, 0),
-        case.eps,
-        &mut storage,
-    )
-    .unwrap();
+    let mut storage = Vec::new();
+    let p = case.params(case.s_in, (s_out, 0), case.eps, &mut storage);
     let shape = GroupNormShape {
         in_h: h,
         in_w: w,
@@ -1838,16 +1815,8 @@ fn layer_norm_large_gamma_and_dominant_eps() {
             .fold(1e-12, f64::max);
         let s_out = (maxabs / 127.0).max(2.0 / 60000.0);
         max_gamma_out = max_gamma_out.max(2.0 / s_out);
-        let mut storage = vec![NormChannel::from_float(1.0, 0.0, 1.0, 0).unwrap(); channels];
-        let p = NormParams::from_float(
-            &case.gamma,
-            &case.beta,
-            (s_in, case.z_in),
-            (s_out, 0),
-            eps,
-            &mut storage,
-        )
-        .unwrap();
+        let mut storage = Vec::new();
+        let p = case.params(s_in, (s_out, 0), eps, &mut storage);
         let mut out = vec![0i8; channels];
         layer_norm_s8(&LayerNormShape { tokens: 1, channels }, &p, &x, &mut out, &mut []).unwrap();
         let idx: Vec<usize> = (0..channels).collect();
@@ -1868,17 +1837,9 @@ fn norm_eps_zero_and_builders() {
         case.eps = 0.0;
         let mut x = rng.codes(channels);
         x[0] = x[1].wrapping_add(1);
-        let mut storage = vec![NormChannel::from_float(1.0, 0.0, 1.0, 0).unwrap(); channels];
         let s_out = 4.0 / 127.0;
-        let p = NormParams::from_float(
-            &case.gamma,
-            &case.beta,
-            (case.s_in, case.z_in),
-            (s_out, 0),
-            0.0,
-            &mut storage,
-        )
-        .unwrap();
+        let mut storage = Vec::new();
+        let p = case.params(case.s_in, (s_out, 0), 0.0, &mut storage);
         assert_eq!(p.eps, 0);
         let mut out = vec![0i8; channels];
         layer_norm_s8(&LayerNormShape { tokens: 1, channels }, &p, &x, &mut out, &mut []).unwrap();
