@@ -4,7 +4,7 @@
 #![allow(dead_code)]
 
 pub mod attention_cases;
-pub mod conv_cases;
+pub mod conv2d_cases;
 pub mod elementwise_cases;
 pub mod fixture;
 pub mod norm_warp_cases;

@@ -1,16 +1,16 @@
-//! The convolution cases shared by `tests/x86_conv.rs` and `tests/aarch64_conv.rs`: the case
-//! struct, its random generators and strategies, the packed weights, and the reference runners
-//! (OHWI and packed, on output parts split at arbitrary pixels). Arch-neutral: only the reference
-//! kernels; each test file brings its own fast kernels.
-#![allow(dead_code)]
+//! The convolution cases of `tests/paths_conv2d.rs` (the `conv2d` part kernels): the case
+//! struct, its random generators and strategies, the packed weights, a path's run on output parts
+//! split at arbitrary pixels, and the check of every path against the OHWI reference's full call.
 
 use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
-use ctadepth_runtime::kernels::reference::{
-    check_packed_weights, conv2d_s8, conv2d_s8_packed_rows, Conv2dParams, PackedConv2dParams,
-};
+use ctadepth_runtime::kernels::path::Kernels;
+use ctadepth_runtime::kernels::reference::{check_packed_weights, conv2d_s8, Conv2dParams, PackedConv2dParams};
+use ctadepth_runtime::kernels::scratch::conv2d_bytes;
 use ctadepth_runtime::kernels::{Conv2dShape, KernelError, OutputRange, Padding};
 use ctadepth_runtime::quant::Multiplier;
 use proptest::prelude::*;
+
+use super::rng::Rng;
 
 /// One random convolution problem.
 #[derive(Debug, Clone)]
@@ -33,17 +33,6 @@ pub fn code(kind: u8, r: u32) -> i8 {
         0 => -128,
         1 => 127,
         _ => (r % 256) as u8 as i8,
-    }
-}
-
-/// A small xorshift generator (the data of a case from one seed).
-pub fn rng(seed: u64) -> impl FnMut() -> u32 {
-    let mut s = seed | 1;
-    move || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 11) as u32
     }
 }
 
@@ -86,17 +75,17 @@ pub fn max_acc(shape: &Conv2dShape, input: &[i8], weights: &[i8], bias: &[i32], 
 /// 2^(5..9): outputs mostly inside the clamp, so the rounding is visible; small accumulators
 /// give multipliers of 1/2 and more, the 64-bit epilogue), 4 `from_real` near `2^exp`, 5 a raw
 /// valid multiplier with any shift in `[-31, 30]` (saturating outputs), 6 zero.
-pub fn multiplier(kind: u8, exp: i32, max_acc: i64, next: &mut impl FnMut() -> u32) -> Multiplier {
-    let f = 0.5 + (next() % 1000) as f64 / 2000.0;
+pub fn multiplier(kind: u8, exp: i32, max_acc: i64, rng: &mut Rng) -> Multiplier {
+    let f = 0.5 + (rng.u32() % 1000) as f64 / 2000.0;
     match kind {
         5 => Multiplier {
-            mantissa: (1 << 30) + (next() % (1 << 30)) as i32,
-            shift: (next() % 62) as i32 - 31,
+            mantissa: (1 << 30) + (rng.u32() % (1 << 30)) as i32,
+            shift: (rng.u32() % 62) as i32 - 31,
         },
         6 => Multiplier { mantissa: 0, shift: 0 },
-        4 => Multiplier::from_real(f * 2f64.powi(exp - (next() % 3) as i32)).unwrap(),
+        4 => Multiplier::from_real(f * 2f64.powi(exp - (rng.u32() % 3) as i32)).unwrap(),
         _ => {
-            let target = 2f64.powi(5 + (next() % 5) as i32);
+            let target = 2f64.powi(5 + (rng.u32() % 5) as i32);
             let m = (f * target / max_acc.max(1) as f64).min(2f64.powi(29));
             Multiplier::from_real(m).unwrap()
         }
@@ -126,13 +115,13 @@ fn build_with(
             right: pr,
         });
     shape.output_dims().ok()?;
-    let mut next = rng(seed);
+    let mut rng = Rng::new(seed);
     // One case in four has small data (codes near z_in, weights in [-3, 3], small bias): small
     // accumulators, so multipliers reach 1/2 and above with informative outputs.
     let small = !plain && (seed >> 40) % 4 == 0;
     let input: Vec<i8> = (0..in_h * in_w * in_c)
         .map(|_| {
-            let r = next();
+            let r = rng.u32();
             if small {
                 return (z_in + (r % 9) as i32 - 4).clamp(-128, 127) as i8;
             }
@@ -142,7 +131,7 @@ fn build_with(
     let k = kh * kw * in_c;
     let weights: Vec<i8> = (0..out_c * k)
         .map(|_| {
-            let r = next();
+            let r = rng.u32();
             if small {
                 return ((r % 7) as i32 - 3) as i8;
             }
@@ -157,11 +146,11 @@ fn build_with(
     let bias: Vec<i32> = (0..out_c)
         .map(|_| {
             if small {
-                (next() % 101) as i32 - 50
+                (rng.u32() % 101) as i32 - 50
             } else if big_bias {
-                (next() as i32) >> 1 // up to ±2^30: near the accumulator bound
+                (rng.u32() as i32) >> 1 // up to ±2^30: near the accumulator bound
             } else {
-                (next() % 200_001) as i32 - 100_000
+                (rng.u32() % 200_001) as i32 - 100_000
             }
         })
         .collect();
@@ -169,8 +158,8 @@ fn build_with(
     let multipliers: Vec<Multiplier> = max
         .iter()
         .map(|&a| {
-            let kind = if mk < 7 { mk } else { (next() % 7) as u8 };
-            multiplier(kind, exp, a, &mut next)
+            let kind = if mk < 7 { mk } else { (rng.u32() % 7) as u8 };
+            multiplier(kind, exp, a, &mut rng)
         })
         .collect();
     Some(Case {
@@ -378,13 +367,20 @@ pub fn reference_ohwi(c: &Case) -> Result<Vec<i8>, KernelError> {
     Ok(out)
 }
 
-/// A conv kernel on one part: params, pixel range, output part, scratch.
-pub type PartKernel<'k> =
-    &'k dyn Fn(&PackedConv2dParams<'_>, std::ops::Range<usize>, &mut [i8], &mut [u8]) -> Result<(), KernelError>;
+/// The scratch bytes a path's conv2d part needs: none on the reference, [`conv2d_bytes`] (what the
+/// plan reserves for every path) on the others.
+pub fn scratch_need(k: Kernels, shape: &Conv2dShape) -> usize {
+    if k.is_reference() {
+        0
+    } else {
+        conv2d_bytes(shape)
+    }
+}
 
-/// Runs `kernel` on two parts split at `c.split` (with stale scratch between them) and
-/// concatenates them; `None` if the weights fail `check_packed_weights` (the accumulator bound).
-pub fn run_split(c: &Case, packed: &[i8], scratch_len: usize, kernel: PartKernel<'_>) -> Option<Vec<i8>> {
+/// Runs path `k`'s conv2d part on two parts split at `c.split` (with the scratch it needs, filled
+/// with `c.fill` and stale between the parts) and concatenates them; `None` if the weights fail
+/// `check_packed_weights` (the accumulator bound).
+pub fn run_path(c: &Case, packed: &[i8], k: Kernels) -> Option<Vec<i8>> {
     let (oh, ow) = c.shape.output_dims().unwrap();
     let pixels = oh * ow;
     let cut = ((pixels as f64) * c.split) as usize;
@@ -396,15 +392,25 @@ pub fn run_split(c: &Case, packed: &[i8], scratch_len: usize, kernel: PartKernel
     }
     let mut out = vec![0x33i8; pixels * c.shape.out_c];
     let (a, b) = out.split_at_mut(cut * c.shape.out_c);
-    let mut scratch = vec![c.fill; scratch_len];
-    kernel(&p, 0..cut, a, &mut scratch).unwrap();
-    kernel(&p, cut..pixels, b, &mut scratch).unwrap();
+    let mut scratch = vec![c.fill; scratch_need(k, &c.shape)];
+    let conv = k.table().conv2d;
+    conv(&c.shape, &p, &c.input, 0..cut, a, &mut scratch).unwrap();
+    conv(&c.shape, &p, &c.input, cut..pixels, b, &mut scratch).unwrap();
     Some(out)
 }
 
-/// The packed reference on the parts of [`run_split`] (it needs no scratch).
-pub fn reference(c: &Case, w: &[i8]) -> Option<Vec<i8>> {
-    run_split(c, w, 0, &|p, r, o, s| {
-        conv2d_s8_packed_rows(&c.shape, p, &c.input, r, o, s)
-    })
+/// Every path of `paths` on the parts of [`run_path`] gives the bytes of the OHWI reference's full
+/// call (and accepts the packed weights where that call does). `false` (nothing compared) where
+/// the OHWI reference refuses the case (the accumulator bound).
+pub fn check_case(c: &Case, paths: &[Kernels]) -> bool {
+    let want = match reference_ohwi(c) {
+        Ok(v) => v,
+        Err(KernelError::AccumulatorOverflow { .. }) => return false,
+        Err(e) => panic!("{e}"),
+    };
+    let w = packed(c);
+    for &k in paths {
+        assert_eq!(run_path(c, &w, k).as_ref(), Some(&want), "{}", k.name());
+    }
+    true
 }
