@@ -1,92 +1,62 @@
-//! The arch-neutral parts of the attention kernel tests (`tests/x86_attention.rs`,
-//! `tests/aarch64_attention.rs`): the case structs and their proptest strategies, the random
-//! generators, the reference runs of a case and of the network-sized and error inputs, and the
-//! comparison of a row range with the full output. Only the scalar reference kernels are called.
-#![allow(dead_code)]
+//! The cases of `tests/paths_attention.rs` (the `attention_matrix`, `attention_apply` and
+//! `window_attention` part kernels): the case structs and their proptest strategies, the scratch
+//! each path needs, the reference's full calls on a case and on the network-sized and error
+//! inputs, and the checks of every path's row ranges against the reference's full output.
 
 use core::ops::Range;
 
+use ctadepth_runtime::kernels::path::Kernels;
 use ctadepth_runtime::kernels::reference::attention::{
-    attention_apply_s8, attention_matrix_s8, attention_matrix_scratch_bytes, window_attention_s8,
-    window_attention_scratch_bytes, AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams,
-    WindowAttentionShape,
+    attention_apply_s8, attention_apply_scratch_bytes, attention_matrix_s8, attention_matrix_scratch_bytes,
+    window_attention_s8, window_attention_scratch_bytes, AttentionApplyParams, AttentionMatrixParams, AttentionShape,
+    WindowAttentionParams, WindowAttentionShape,
 };
 use ctadepth_runtime::kernels::reference::softmax::{logit_multiplier, MASK_LOGIT};
+use ctadepth_runtime::kernels::scratch::{
+    attention_apply_packed_bytes, attention_matrix_packed_bytes, window_attention_packed_bytes,
+};
 use ctadepth_runtime::kernels::{KernelError, OutputRange};
 use ctadepth_runtime::quant::Multiplier;
 use proptest::prelude::*;
 
+use super::paths::parts;
+use super::rng::{any_multiplier, codes_strategy, cuts, out_range, zero_point, Codes, Rng};
+
 // ---------------------------------------------------------------------------------------------
 // Helpers
 
-/// xorshift64 seeded by proptest: the bulk data of a case.
-pub struct Rng(u64);
-
-impl Rng {
-    pub fn new(seed: u64) -> Self {
-        Self(seed | 1)
-    }
-    pub fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    /// Uniform in `[lo, hi]`.
-    pub fn int(&mut self, lo: i64, hi: i64) -> i64 {
-        lo + (self.next() % (hi - lo + 1) as u64) as i64
+/// The scratch bytes a path's attention-matrix part needs: the reference's, or the packed (SIMD)
+/// layout's.
+pub fn matrix_need(k: Kernels, shape: &AttentionShape) -> usize {
+    if k.is_reference() {
+        attention_matrix_scratch_bytes(shape)
+    } else {
+        attention_matrix_packed_bytes(shape)
     }
 }
 
-/// How the int8 codes of a tensor are drawn.
-#[derive(Clone, Copy, Debug)]
-pub enum Codes {
-    Random,
-    AllMin,
-    AllMax,
-    /// Only -128 and 127.
-    Ends,
+/// The scratch bytes a path's attention-application part needs.
+pub fn apply_need(k: Kernels, shape: &AttentionShape) -> usize {
+    if k.is_reference() {
+        attention_apply_scratch_bytes(shape)
+    } else {
+        attention_apply_packed_bytes(shape)
+    }
 }
 
-pub fn codes(rng: &mut Rng, len: usize, how: Codes) -> Vec<i8> {
-    (0..len)
-        .map(|_| match how {
-            Codes::Random => rng.int(-128, 127) as i8,
-            Codes::AllMin => -128,
-            Codes::AllMax => 127,
-            Codes::Ends => {
-                if rng.next() & 1 == 0 {
-                    -128
-                } else {
-                    127
-                }
-            }
-        })
-        .collect()
+/// The scratch bytes a path's window-attention part needs.
+pub fn window_need(k: Kernels, shape: &WindowAttentionShape) -> usize {
+    if k.is_reference() {
+        window_attention_scratch_bytes(shape)
+    } else {
+        window_attention_packed_bytes(shape)
+    }
 }
 
-pub fn codes_strategy() -> impl Strategy<Value = Codes> {
-    prop_oneof![
-        4 => Just(Codes::Random),
-        1 => Just(Codes::AllMin),
-        1 => Just(Codes::AllMax),
-        1 => Just(Codes::Ends),
-    ]
-}
-
-/// A zero point, the ends of the range often.
-pub fn zero_point() -> impl Strategy<Value = i32> {
-    prop_oneof![1 => Just(-128), 1 => Just(127), 1 => Just(0), 3 => -128i32..=127]
-}
-
-/// A valid multiplier anywhere in the valid range (and the zero multiplier).
-pub fn multiplier() -> impl Strategy<Value = Multiplier> {
-    prop_oneof![
-        1 => Just(Multiplier { mantissa: 0, shift: 0 }),
-        1 => Just(Multiplier { mantissa: i32::MAX, shift: 30 }),
-        1 => Just(Multiplier { mantissa: 1 << 30, shift: -31 }),
-        8 => ((1i32 << 30)..=i32::MAX, -31i32..=30).prop_map(|(mantissa, shift)| Multiplier { mantissa, shift }),
-    ]
+/// A scratch buffer of `bytes` bytes starting `offset` bytes into a larger one, filled with
+/// garbage (so a kernel that reads scratch it did not write shows).
+pub fn scratch(bytes: usize, offset: usize) -> Vec<u8> {
+    vec![0xA5u8; bytes + offset]
 }
 
 /// A multiplier of the size an output requantization of probabilities has (`s_v / (65535 s_out)`
@@ -94,7 +64,7 @@ pub fn multiplier() -> impl Strategy<Value = Multiplier> {
 pub fn output_multiplier() -> impl Strategy<Value = Multiplier> {
     prop_oneof![
         3 => (-4.0f64..4.0).prop_map(|e| Multiplier::from_real(2f64.powf(e) / 65535.0).unwrap()),
-        1 => multiplier(),
+        1 => any_multiplier(),
     ]
 }
 
@@ -105,37 +75,8 @@ pub fn logit_mult(d: usize) -> impl Strategy<Value = Multiplier> {
             let s = 2f64.powf(e);
             logit_multiplier(1.0 / (d as f64).sqrt(), s, s).unwrap()
         }),
-        1 => multiplier(),
+        1 => any_multiplier(),
     ]
-}
-
-/// A valid output clamp (mostly the full range).
-pub fn out_range() -> impl Strategy<Value = OutputRange> {
-    prop_oneof![
-        3 => Just(OutputRange::FULL),
-        1 => (-128i32..=127, -128i32..=127).prop_map(|(a, b)| OutputRange { lo: a.min(b), hi: a.max(b) }),
-    ]
-}
-
-/// `total` split into consecutive parts at the (sorted, deduplicated) cut points `cuts % (total+1)`;
-/// empty parts are kept.
-pub fn parts(total: usize, cuts: &[usize]) -> Vec<Range<usize>> {
-    let mut c: Vec<usize> = cuts.iter().map(|&x| x % (total + 1)).collect();
-    c.sort_unstable();
-    let mut out = Vec::new();
-    let mut start = 0;
-    for &x in &c {
-        out.push(start..x);
-        start = x;
-    }
-    out.push(start..total);
-    out
-}
-
-/// A scratch buffer of `bytes` bytes starting `offset` bytes into a larger one, filled with
-/// garbage (so a kernel that reads scratch it did not write shows).
-pub fn scratch(bytes: usize, offset: usize) -> Vec<u8> {
-    vec![0xA5u8; bytes + offset]
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -204,8 +145,8 @@ pub fn apply_case(max_side: usize, max_c: usize) -> impl Strategy<Value = ApplyC
     (
         (1..=max_side, 1..=max_side, 1..=max_c),
         (zero_point(), zero_point(), output_multiplier(), out_range()),
-        (rows_strategy(), codes_strategy(), any::<u64>()),
-        (prop::collection::vec(any::<usize>(), 0..4), 0usize..32),
+        (rows_strategy(), codes_strategy(&[]), any::<u64>()),
+        (cuts(), 0usize..32),
     )
         .prop_map(
             |((h, w, c), (zv, zo, m, range), (rows, vcodes, seed), (cuts, offset))| {
@@ -221,7 +162,7 @@ pub fn apply_case(max_side: usize, max_c: usize) -> impl Strategy<Value = ApplyC
                         range,
                     },
                     a: matrix(&mut rng, n, rows),
-                    v: codes(&mut rng, n * c, vcodes),
+                    v: rng.codes8(n * c, vcodes),
                     cuts,
                     offset,
                 }
@@ -286,8 +227,8 @@ pub fn matrix_case(max_side: usize, max_d: usize) -> impl Strategy<Value = Matri
             (
                 Just((h, w, d, seed)),
                 (zero_point(), zero_point(), logit_mult(d)),
-                (codes_strategy(), codes_strategy()),
-                (prop::collection::vec(any::<usize>(), 0..4), 0usize..32),
+                (codes_strategy(&[]), codes_strategy(&[])),
+                (cuts(), 0usize..32),
             )
         })
         .prop_map(|((h, w, d, seed), (zq, zk, m), (cq, ck), (cuts, offset))| {
@@ -300,8 +241,8 @@ pub fn matrix_case(max_side: usize, max_d: usize) -> impl Strategy<Value = Matri
                     k_zero_point: zk,
                     logit_multiplier: m,
                 },
-                q: codes(&mut rng, n * d, cq),
-                k: codes(&mut rng, n * d, ck),
+                q: rng.codes8(n * d, cq),
+                k: rng.codes8(n * d, ck),
                 cuts,
                 offset,
             }
@@ -369,8 +310,8 @@ pub fn window_case_w(ws: impl Strategy<Value = usize>) -> impl Strategy<Value = 
                     prop_oneof![3 => Just(MASK_LOGIT), 1 => Just(0), 1 => Just(i32::MIN), 1 => Just(i32::MAX), 1 => any::<i32>()],
                     0u8..4,
                 ),
-                (codes_strategy(), codes_strategy()),
-                (prop::collection::vec(any::<usize>(), 0..4), 0usize..32),
+                (codes_strategy(&[]), codes_strategy(&[])),
+                (cuts(), 0usize..32),
             )
         })
         .prop_map(
@@ -395,8 +336,8 @@ pub fn window_case_w(ws: impl Strategy<Value = usize>) -> impl Strategy<Value = 
                     m_out,
                     mask,
                     range,
-                    qk: codes(&mut rng, pixels * 2 * shape.channels, cq),
-                    v: codes(&mut rng, pixels * shape.channels, cv),
+                    qk: rng.codes8(pixels * 2 * shape.channels, cq),
+                    v: rng.codes8(pixels * shape.channels, cv),
                     cuts,
                     offset,
                 }
@@ -416,24 +357,116 @@ pub fn apply_reference(case: &ApplyCase) -> (Result<(), KernelError>, Vec<i8>) {
     (want, full)
 }
 
-/// The reference's full matrix of a case, and the scratch it ran on (left as the kernel left it).
-pub fn matrix_reference(case: &MatrixCase) -> (Vec<u16>, Vec<u8>) {
+/// The reference's full matrix of a case.
+pub fn matrix_reference(case: &MatrixCase) -> Vec<u16> {
     let (shape, p) = (&case.shape, &case.params);
     let n = shape.height * shape.width;
     let mut full = vec![0u16; n * n];
     let mut s = scratch(attention_matrix_scratch_bytes(shape), 0);
     attention_matrix_s8(shape, p, &case.q, &case.k, &mut full, &mut s).unwrap();
-    (full, s)
+    full
 }
 
-/// The reference's full output of a window case, and the scratch it ran on (left as the kernel
-/// left it).
-pub fn window_reference(case: &WindowCase) -> (Vec<i8>, Vec<u8>) {
+/// The reference's full output of a window case.
+pub fn window_reference(case: &WindowCase) -> Vec<i8> {
     let shape = &case.shape;
     let mut full = vec![0i8; shape.height * shape.width * shape.channels];
     let mut s = scratch(window_attention_scratch_bytes(shape), 0);
     window_attention_s8(shape, &case.params(), &case.qk, &case.v, &mut full, &mut s).unwrap();
-    (full, s)
+    full
+}
+
+// ---------------------------------------------------------------------------------------------
+// Every path against the reference
+
+/// Every path's application parts (on misaligned scratch full of garbage) against the
+/// reference's full output or error; a failing part writes nothing.
+pub fn check_apply(case: &ApplyCase, paths: &[Kernels]) {
+    let (shape, p) = (&case.shape, &case.params);
+    let c = shape.channels;
+    let (want, full) = apply_reference(case);
+    for part in parts(shape.height * shape.width, &case.cuts) {
+        for &k in paths {
+            let mut out = vec![0x55i8; part.len() * c];
+            let mut s = scratch(apply_need(k, shape), case.offset);
+            let apply = k.table().attention_apply;
+            let got = apply(
+                shape,
+                p,
+                &case.a,
+                &case.v,
+                part.clone(),
+                &mut out,
+                &mut s[case.offset..],
+            );
+            check_part(&want, &got, &full, &out, &part, c, k.name());
+            if got.is_err() {
+                assert!(
+                    out.iter().all(|&x| x == 0x55),
+                    "{} wrote before failing, part {part:?}",
+                    k.name()
+                );
+            }
+        }
+    }
+}
+
+/// Every path's matrix parts (on misaligned scratch full of garbage) against the reference's full
+/// matrix.
+pub fn check_matrix(case: &MatrixCase, paths: &[Kernels]) {
+    let (shape, p) = (&case.shape, &case.params);
+    let n = shape.height * shape.width;
+    let full = matrix_reference(case);
+    for part in parts(n, &case.cuts) {
+        for &k in paths {
+            let mut out = vec![0x5555u16; part.len() * n];
+            let mut s = scratch(matrix_need(k, shape), case.offset);
+            let matrix = k.table().attention_matrix;
+            matrix(
+                shape,
+                p,
+                &case.q,
+                &case.k,
+                part.clone(),
+                &mut out,
+                &mut s[case.offset..],
+            )
+            .unwrap();
+            assert_eq!(out, &full[part.start * n..part.end * n], "{}, part {part:?}", k.name());
+        }
+    }
+}
+
+/// Every path's window-attention parts (on misaligned scratch full of garbage) against the
+/// reference's full output.
+pub fn check_window(case: &WindowCase, paths: &[Kernels]) {
+    let shape = &case.shape;
+    let p = case.params();
+    let row = shape.width * shape.channels;
+    let full = window_reference(case);
+    for part in parts(shape.height, &case.cuts) {
+        for &k in paths {
+            let mut out = vec![0x55i8; part.len() * row];
+            let mut s = scratch(window_need(k, shape), case.offset);
+            let window = k.table().window_attention;
+            window(
+                shape,
+                &p,
+                &case.qk,
+                &case.v,
+                part.clone(),
+                &mut out,
+                &mut s[case.offset..],
+            )
+            .unwrap();
+            assert_eq!(
+                out,
+                &full[part.start * row..part.end * row],
+                "{}, part {part:?}",
+                k.name()
+            );
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -460,9 +493,9 @@ pub fn network_cta() -> NetworkCta {
     let (h, w) = (12, 36);
     let n = h * w;
     let (d, c) = (32, 128);
-    let q = codes(&mut rng, n * d, Codes::Random);
-    let k = codes(&mut rng, n * d, Codes::Random);
-    let v = codes(&mut rng, n * c, Codes::Random);
+    let q = rng.codes8(n * d, Codes::Random);
+    let k = rng.codes8(n * d, Codes::Random);
+    let v = rng.codes8(n * c, Codes::Random);
     let mshape = AttentionShape::new(h, w, d);
     let mp = AttentionMatrixParams {
         q_zero_point: 3,
@@ -531,8 +564,8 @@ pub fn network_window(rng: &mut Rng, shift: usize) -> NetworkWindow {
     let e = heads * hd;
     let shape = WindowAttentionShape::new(28, 42, e, heads, w).with_shift(shift);
     let pixels = 28 * 42;
-    let qk = codes(rng, pixels * 2 * e, Codes::Random);
-    let v = codes(rng, pixels * e, Codes::Random);
+    let qk = rng.codes8(pixels * 2 * e, Codes::Random);
+    let v = rng.codes8(pixels * e, Codes::Random);
     let bias: Vec<i32> = (0..shape.bias_len().unwrap())
         .map(|_| rng.int(-2000, 2000) as i32)
         .collect();
@@ -607,9 +640,4 @@ pub fn error_window_params(bias: &[i32]) -> WindowAttentionParams<'_> {
         mask_logit: MASK_LOGIT,
         range: OutputRange::FULL,
     }
-}
-
-/// The error of a part outside the output.
-pub fn part_err(start: usize, end: usize, total: usize) -> Result<(), KernelError> {
-    Err(KernelError::PartRange { start, end, total })
 }
