@@ -7,6 +7,7 @@ pub mod attention_cases;
 pub mod conv2d_cases;
 pub mod elementwise_cases;
 pub mod fixture;
+pub mod movement_cases;
 pub mod norm_warp_cases;
 pub mod paths;
 pub mod rng;
