@@ -1,10 +1,12 @@
-//! The channel-movement part kernels `concat_channels_s8` and `slice_channels_s8` of every path
-//! this CPU runs (`Kernels::available()`: AVX2, NEON, the dot product) against the scalar
-//! reference's full call, byte for byte, over parts split at arbitrary points and over the whole
-//! range: pixel parts of maps down to 1 pixel, channel counts of every copy width class, inputs
-//! copied and requantized, runs above the kernels' stack buffers. Errors: every path's part
-//! refuses what the reference part refuses, with the same error, and writes nothing. Each
-//! property also runs on the reference's part variants alone, with fewer cases under emulation.
+//! The channel-movement part kernels (`concat_channels_s8`, `slice_channels_s8`,
+//! `resize_bilinear_s8`, `pixel_shuffle_s8`) of every path this CPU runs (`Kernels::available()`:
+//! AVX2, NEON, the dot product) against the scalar reference's full call, byte for byte, over
+//! parts split at arbitrary points (and, for concat and slice, over the whole range): pixel parts
+//! of maps down to 1 pixel, channel counts of every copy width class, inputs copied and
+//! requantized, runs above the kernels' stack buffers; resize weights of exactly 2^15 and the
+//! network's shapes. Errors: every path's part refuses what the reference part refuses, with the
+//! same error, and writes nothing. Each property also runs on the reference's part variants
+//! alone, with fewer cases under emulation.
 //!
 //! Run: `cargo test -p ctadepth-runtime --features std --test paths_movement -- --nocapture`
 //! (prints the paths tested).
@@ -37,4 +39,26 @@ fn concat_and_slice_wide_and_long() {
 #[test]
 fn concat_and_slice_errors_match_reference() {
     property((800, 1000), faults(), check_concat_and_slice_errors);
+}
+
+#[test]
+fn resize_matches_reference() {
+    property((1500, 1500), resize_case(), check_resize);
+}
+
+/// Weights of exactly 2^15 on either tap, and the PPM's 1/2/3/6 → feature-size upsamplings.
+#[test]
+fn resize_full_weights_and_network_shapes() {
+    check_resize_full_weights_and_network_shapes(&all_paths());
+}
+
+#[test]
+fn pixel_shuffle_matches_reference() {
+    property((1500, 1500), shuffle_case(), check_shuffle);
+}
+
+/// Resize and pixel shuffle: the exact error, and the output untouched.
+#[test]
+fn resize_and_shuffle_errors_match_reference() {
+    check_resize_and_shuffle_errors(&all_paths());
 }

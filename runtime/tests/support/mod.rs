@@ -1,6 +1,7 @@
 //! Test support shared by the test files: one random generator and the strategies built on it
 //! (`rng`), running checks over every kernel path this CPU runs (`paths`), the cases and checks of
-//! the kernel tests (`*_cases`), and the exactness fixture (`fixture`).
+//! each op family as `kernels::table::PartKernels` groups them (`*_cases`), and the exactness
+//! fixture (`fixture`).
 #![allow(dead_code)]
 
 pub mod attention_cases;
@@ -8,9 +9,11 @@ pub mod conv2d_cases;
 pub mod elementwise_cases;
 pub mod fixture;
 pub mod movement_cases;
-pub mod norm_warp_cases;
+pub mod norm_cases;
 pub mod paths;
 pub mod rng;
+pub mod upsample_cases;
+pub mod warp_cases;
 
 /// The proptest case count of a reference-only property: `n`, or `max(n / 8, 4)` where the
 /// environment variable `CTADEPTH_EMULATED` is set (CI's qemu runs, where the native x86-64 run

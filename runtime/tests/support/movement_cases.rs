@@ -1,17 +1,20 @@
-//! The cases of `tests/paths_movement.rs` (the `concat_channels_s8` and `slice_channels_s8` part
-//! kernels): the cases, their strategies, and the checks of every path's parts against the
-//! reference's full call, byte for byte, and of the errors of bad calls.
+//! The cases of `tests/paths_movement.rs` (the `concat_channels_s8`, `slice_channels_s8`,
+//! `resize_bilinear_s8` and `pixel_shuffle_s8` part kernels): the cases, their strategies, and
+//! the checks of every path's parts against the reference's full call, byte for byte, and of the
+//! errors of bad calls.
 
 use ctadepth_runtime::kernels::path::Kernels;
 use ctadepth_runtime::kernels::reference::movement::{
-    concat_channels_s8, slice_channels_s8, ConcatInput, ConcatShape, RequantS8Params, SliceShape,
+    concat_channels_s8, pixel_shuffle_s8, resize_bilinear_s8, slice_channels_s8, ConcatInput, ConcatShape,
+    PixelShuffleShape, RequantS8Params, ResampleShape, SliceShape,
 };
+use ctadepth_runtime::kernels::{Buffer, Dim, KernelError};
 use ctadepth_runtime::quant::Multiplier;
 use proptest::prelude::*;
 
 use super::elementwise_cases::{requant_s8_params, Faults};
-use super::paths::{check_paths, same_faults};
-use super::rng::{codes_strategy, cuts, Codes, Rng};
+use super::paths::{buffer_len, check_paths, part_range, refuses, same_faults};
+use super::rng::{channels, codes_strategy, cuts, Codes, Rng};
 
 // ---------------------------------------------------------------------------------------------
 // Concat and slice
@@ -259,4 +262,178 @@ pub fn check_concat_and_slice_errors(f: &Faults, paths: &[Kernels]) {
         |o| slice_channels_s8(&sshape, srq.as_ref(), &input, o, &mut []),
         |k, r, o| (k.table().slice_channels_s8)(&sshape, srq.as_ref(), &input, r, o, &mut []),
     );
+}
+
+// ---------------------------------------------------------------------------------------------
+// Bilinear resize
+
+#[derive(Debug)]
+pub struct ResizeCase {
+    pub shape: ResampleShape,
+    pub input: Vec<i8>,
+    pub cuts: Vec<usize>,
+}
+
+pub fn resize_case() -> impl Strategy<Value = ResizeCase> {
+    (
+        (1usize..=9, 1usize..=9, prop_oneof![2 => 1usize..=40, 1 => channels()]),
+        (1usize..=20, 1usize..=80),
+        (codes_strategy(&[Codes::Few, Codes::Near]), any::<u64>()),
+        cuts(),
+    )
+        .prop_map(|((in_h, in_w, c), (out_h, out_w), (how, seed), cuts)| {
+            let mut rng = Rng::new(seed);
+            ResizeCase {
+                shape: ResampleShape {
+                    in_h,
+                    in_w,
+                    channels: c,
+                    out_h,
+                    out_w,
+                },
+                input: rng.codes8(in_h * in_w * c, how),
+                cuts,
+            }
+        })
+}
+
+pub fn check_resize(case: &ResizeCase, paths: &[Kernels]) {
+    let s = &case.shape;
+    let row = s.out_w * s.channels;
+    let mut full = vec![0i8; s.out_h * row];
+    resize_bilinear_s8(s, &case.input, &mut full, &mut []).unwrap();
+    check_paths("resize", paths, (s.out_h, row), &[&case.cuts], &full, |k, r, o| {
+        (k.table().resize_bilinear_s8)(s, &case.input, r, o, &mut [])
+    });
+}
+
+/// Weights of exactly 2^15 on either tap (`2 → 65536` columns has a column with `w1 = 2^15`), and
+/// the PPM's 1/2/3/6 → feature-size upsamplings.
+pub fn check_resize_full_weights_and_network_shapes(paths: &[Kernels]) {
+    let mut rng = Rng::new(5);
+    for (in_h, in_w, c, out_h, out_w) in [
+        (2, 2, 9, 3, 65_536),
+        (1, 2, 16, 1, 65_536),
+        (1, 1, 64, 12, 36),
+        (2, 2, 64, 12, 36),
+        (3, 3, 64, 12, 36),
+        (6, 6, 64, 12, 36),
+        (24, 72, 32, 48, 144),
+    ] {
+        let case = ResizeCase {
+            shape: ResampleShape {
+                in_h,
+                in_w,
+                channels: c,
+                out_h,
+                out_w,
+            },
+            input: rng.codes(in_h * in_w * c),
+            cuts: vec![rng.next() as usize],
+        };
+        check_resize(&case, paths);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Pixel shuffle
+
+#[derive(Debug)]
+pub struct ShuffleCase {
+    pub shape: PixelShuffleShape,
+    pub input: Vec<i8>,
+    pub cuts: Vec<usize>,
+}
+
+pub fn shuffle_case() -> impl Strategy<Value = ShuffleCase> {
+    (
+        (1usize..=7, 1usize..=7, prop_oneof![3 => Just(2usize), 1 => 1usize..=4]),
+        (prop_oneof![1 => 1usize..=20, 1 => channels()], any::<u64>()),
+        cuts(),
+    )
+        .prop_map(|((in_h, in_w, f), (out_c, seed), cuts)| {
+            let mut rng = Rng::new(seed);
+            let in_c = out_c * f * f;
+            ShuffleCase {
+                shape: PixelShuffleShape {
+                    in_h,
+                    in_w,
+                    in_c,
+                    factor: f,
+                },
+                input: rng.codes(in_h * in_w * in_c),
+                cuts,
+            }
+        })
+}
+
+pub fn check_shuffle(case: &ShuffleCase, paths: &[Kernels]) {
+    let s = &case.shape;
+    let (out_h, out_w, out_c) = s.output_dims().unwrap();
+    let row = out_w * out_c;
+    let mut full = vec![0i8; out_h * row];
+    pixel_shuffle_s8(s, &case.input, &mut full, &mut []).unwrap();
+    check_paths("pixel_shuffle", paths, (out_h, row), &[&case.cuts], &full, |k, r, o| {
+        (k.table().pixel_shuffle_s8)(s, &case.input, r, o, &mut [])
+    });
+}
+
+// ---------------------------------------------------------------------------------------------
+// Errors of resize and pixel shuffle
+
+/// Every path's resize and pixel-shuffle parts give the exact error of a bad call and leave the
+/// output untouched.
+pub fn check_resize_and_shuffle_errors(paths: &[Kernels]) {
+    let rs = ResampleShape {
+        in_h: 2,
+        in_w: 3,
+        channels: 4,
+        out_h: 5,
+        out_w: 6,
+    };
+    let ri = vec![0i8; 24];
+    let resize_cases = [
+        (
+            ResampleShape { out_w: 0, ..rs },
+            &ri[..],
+            0..0,
+            0,
+            KernelError::ZeroDimension(Dim::OutputWidth),
+        ),
+        (rs, &ri[..23], 0..5, 120, buffer_len(Buffer::Input, 24, 23)),
+        (rs, &ri, 4..6, 48, part_range(4, 6, 5)),
+        (rs, &ri, 4..5, 23, buffer_len(Buffer::Output, 24, 23)),
+    ];
+    for (s, x, r, n, want) in resize_cases {
+        refuses("resize", paths, want, (n, 0x33i8), |k, o| {
+            (k.table().resize_bilinear_s8)(&s, x, r.clone(), o, &mut [])
+        });
+    }
+    let ps = PixelShuffleShape {
+        in_h: 2,
+        in_w: 3,
+        in_c: 8,
+        factor: 2,
+    };
+    let pi = vec![0i8; 48];
+    let shuffle_cases = [
+        (
+            PixelShuffleShape { in_c: 6, ..ps },
+            &pi[..36],
+            0..4,
+            0,
+            KernelError::NotDivisible {
+                dim: Dim::InputChannels,
+                divisor: 4,
+            },
+        ),
+        (ps, &pi[..47], 0..4, 48, buffer_len(Buffer::Input, 48, 47)),
+        (ps, &pi, 2..5, 36, part_range(2, 5, 4)),
+        (ps, &pi, 1..2, 11, buffer_len(Buffer::Output, 12, 11)),
+    ];
+    for (s, x, r, n, want) in shuffle_cases {
+        refuses("pixel_shuffle", paths, want, (n, 0x33i8), |k, o| {
+            (k.table().pixel_shuffle_s8)(&s, x, r.clone(), o, &mut [])
+        });
+    }
 }
