@@ -62,6 +62,7 @@ pub struct Hit {
 }
 
 /// Entry distance and outward normal of the ray `o + t d` into box `b`, if `t >= NEAR`.
+#[inline]
 pub fn hit_box(o: DVec3, d: DVec3, b: &Aabb) -> Option<(f64, DVec3)> {
     let mut t0 = f64::NEG_INFINITY;
     let mut t1 = f64::INFINITY;
@@ -97,6 +98,7 @@ pub fn hit_box(o: DVec3, d: DVec3, b: &Aabb) -> Option<(f64, DVec3)> {
 
 /// Nearest hit of the ray with a cylinder of radius `r` about the axis `axis` (0 x, 1 y) through
 /// `c`, spanning `lo..hi` along the axis, caps included.
+#[inline]
 fn hit_cylinder(o: DVec3, d: DVec3, c: DVec3, r: f64, axis: usize, lo: f64, hi: f64) -> Option<(f64, DVec3)> {
     let (i, j) = if axis == 0 { (1, 2) } else { (0, 2) };
     let (oi, oj) = (o[i] - c[i], o[j] - c[j]);
@@ -133,6 +135,7 @@ fn hit_cylinder(o: DVec3, d: DVec3, c: DVec3, r: f64, axis: usize, lo: f64, hi: 
     best
 }
 
+#[inline]
 fn hit_sphere(o: DVec3, d: DVec3, c: DVec3, r: f64) -> Option<(f64, DVec3)> {
     let oc = o - c;
     let a = d.length_squared();
@@ -146,6 +149,7 @@ fn hit_sphere(o: DVec3, d: DVec3, c: DVec3, r: f64) -> Option<(f64, DVec3)> {
 }
 
 /// Hit of the ray with a static shape.
+#[inline]
 pub fn hit_shape(o: DVec3, d: DVec3, s: &Shape) -> Option<(f64, DVec3)> {
     match *s {
         Shape::Box(b) => hit_box(o, d, &b),
@@ -158,6 +162,7 @@ pub fn hit_shape(o: DVec3, d: DVec3, s: &Shape) -> Option<(f64, DVec3)> {
 pub const WHEEL_R: f64 = 0.32;
 
 /// Hit of the ray with a car: `(t, car-local normal, part)`.
+#[inline]
 pub fn hit_car(o: DVec3, d: DVec3, cs: &CarState) -> Option<(f64, DVec3, u8)> {
     let car = cs.car;
     let (lo, ld) = (cs.to_local(o), cs.dir_to_local(d));
