@@ -11,7 +11,7 @@ use ctadepth_converter::blob::AlignedBytes;
 use ctadepth_converter::calibrate::{Calibration, ClipMethod};
 use ctadepth_converter::graph;
 use ctadepth_converter::host::HostExec;
-use ctadepth_converter::lower::lower;
+use ctadepth_converter::lower::{lower_with, ConvMethod, LowerOptions};
 use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
 use ctadepth_runtime::config::ModelConfig;
 use ctadepth_runtime::kernels::path::KernelChoice;
@@ -65,6 +65,13 @@ pub struct ConvertArgs {
     /// set with models/tiny-sim-spec-loss.safetensors was 0.548 % (percentile), 0.552 % (minmax), 0.659 % (mse).
     #[arg(long, default_value = "percentile")]
     clip: String,
+    /// Convolution method: `auto` computes every 3x3 stride-1 convolution whose weights meet the
+    /// exactness bound with the integer Winograd F(2x2, 3x3) on the paths that have it (AVX2),
+    /// carrying its transformed weights beside the direct ones (a larger blob: 2.9 MB -> 8.1 MB
+    /// for tiny-sim); `direct` keeps every convolution direct (the smaller blob). Both give the
+    /// same output bytes on every path.
+    #[arg(long, value_name = "METHOD", default_value = "auto", value_parser = ["auto", "direct"])]
+    conv: String,
     /// Write the size report as JSON.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -202,7 +209,11 @@ pub fn convert(args: &ConvertArgs) -> Result<()> {
         bar.finish_and_clear();
     }
     let cal = Calibration::collect(&model, &samples)?;
-    let lowered = lower(model.graph(), &ckpt, &cal, method)?;
+    let conv = match args.conv.as_str() {
+        "direct" => ConvMethod::Direct,
+        _ => ConvMethod::Auto,
+    };
+    let lowered = lower_with(model.graph(), &ckpt, &cal, method, LowerOptions { conv })?;
     std::fs::write(&out_tmp, &lowered.blob).with_context(|| format!("writing {}", args.out.display()))?;
     let r = &lowered.report;
     let ckpt_bytes = std::fs::metadata(&args.weights).map(|m| m.len()).unwrap_or(0);

@@ -16,6 +16,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use ctadepth_converter::graph::{self, Graph};
 use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
+use ctadepth_runtime::program::Op;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -152,9 +153,25 @@ fn inspect_blob(path: &Path, bytes: &[u8]) -> Result<()> {
     let (mut first, mut last) = (vec![usize::MAX; n], vec![0usize; n]);
     let mut kinds: BTreeMap<&'static str, usize> = BTreeMap::new();
     let mut ops = 0;
+    // Distinct weight items (the refiner's iterations share theirs): direct and Winograd bytes.
+    let (mut direct_items, mut winograd_items) = (BTreeMap::new(), BTreeMap::new());
     for (i, op) in model.ops().enumerate() {
         let op = op.map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         *kinds.entry(op.kind()).or_default() += 1;
+        match &op {
+            Op::Conv { weights, .. } => {
+                direct_items.insert(weights.offset, weights.len);
+            }
+            Op::ConvWinograd {
+                weights,
+                transformed_weights,
+                ..
+            } => {
+                direct_items.insert(weights.offset, weights.len);
+                winograd_items.insert(transformed_weights.offset, transformed_weights.len);
+            }
+            _ => {}
+        }
         op.for_each_input(|t| {
             let t = t as usize;
             first[t] = first[t].min(i);
@@ -202,9 +219,17 @@ fn inspect_blob(path: &Path, bytes: &[u8]) -> Result<()> {
         "scratch      {} slots x {} bytes (one per worker; the largest op scratch of any kernel path, e.g. the conv im2col panel)",
         h.scratch_slots, h.scratch_bytes
     );
+    let sum = |m: &BTreeMap<u32, u32>| m.values().fold(0.0, |s, &l| s + l as f64);
     println!(
-        "weights      conv weights packed 16x4 (blob format {}; docs/format.md)",
+        "weights      conv weights packed 16x4, {:.2} MiB (blob format {}; docs/format.md)",
+        mib(sum(&direct_items)),
         model.view().header().version
+    );
+    let convs = kinds.get("conv").copied().unwrap_or(0) + kinds.get("conv_winograd").copied().unwrap_or(0);
+    println!(
+        "winograd     {} of {convs} convs exact Winograd F(2x2, 3x3) on avx2 (the other paths: direct); transformed weights {:.2} MiB (`convert --conv direct` leaves them out)",
+        kinds.get("conv_winograd").copied().unwrap_or(0),
+        mib(sum(&winograd_items))
     );
     match model.stream_plan() {
         Some(p) => println!(

@@ -261,3 +261,84 @@ fn a_program_without_a_stream_plan_still_runs_in_full() {
     let model = Model::parse(blob.as_slice()).unwrap();
     assert!(model.stream_plan().is_none());
 }
+
+/// The first Winograd conv of the tiny program (every 3x3 stride-1 conv is one: `--conv auto`).
+fn winograd_op(
+    p: &Program,
+) -> (
+    usize,
+    ctadepth_runtime::format::ItemRef,
+    ctadepth_runtime::format::ItemRef,
+) {
+    let k = p.find(|o| matches!(o, Op::ConvWinograd { .. }));
+    let Op::ConvWinograd {
+        weights,
+        transformed_weights,
+        ..
+    } = p.ops[k]
+    else {
+        unreachable!()
+    };
+    (k, weights, transformed_weights)
+}
+
+/// A transformed weight that is not the transform of the direct weights, or a direct weight
+/// changed under its transform, is refused: the Winograd and direct paths could disagree.
+#[test]
+fn winograd_weights_that_are_not_the_transform() {
+    for direct in [false, true] {
+        let mut p = tiny();
+        let (k, weights, transformed) = winograd_op(&p);
+        let at = if direct {
+            weights.offset as usize
+        } else {
+            transformed.offset as usize + 2
+        };
+        p.data[at] = p.data[at].wrapping_add(1);
+        match p.parse() {
+            Err(Error::Kernel {
+                op,
+                error: ctadepth_runtime::kernels::KernelError::WinogradMismatch { .. },
+            }) => assert_eq!(op, k as u32),
+            other => panic!("direct {direct}: {other:?}"),
+        }
+    }
+}
+
+/// A Winograd bias that is not `bias − z_in · Σ w` is refused.
+#[test]
+fn winograd_bias_that_is_not_the_transform() {
+    let mut p = tiny();
+    let k = p.find(|o| matches!(o, Op::ConvWinograd { .. }));
+    let Op::ConvWinograd { transformed_bias, .. } = p.ops[k] else {
+        unreachable!()
+    };
+    let at = transformed_bias.offset as usize + 4;
+    p.data[at] ^= 1;
+    assert_eq!(
+        p.parse(),
+        Err(Error::Kernel {
+            op: k as u32,
+            error: ctadepth_runtime::kernels::KernelError::WinogradMismatch {
+                buffer: ctadepth_runtime::kernels::Buffer::TransformedBias,
+                index: 1
+            }
+        })
+    );
+}
+
+/// `ConvWinograd` exists from format version 4 on: a version 3 blob (CRC resealed) with one is
+/// refused.
+#[test]
+fn winograd_op_in_a_version_3_blob() {
+    use ctadepth_runtime::format::{body_checksum, Header, HEADER_LEN};
+    let p = tiny();
+    let (k, _, _) = winograd_op(&p);
+    let mut bytes = p.encode();
+    let mut h = Header::decode(bytes[..HEADER_LEN].try_into().unwrap());
+    h.version = 3;
+    h.crc32 = body_checksum(3, &bytes[HEADER_LEN..]);
+    bytes[..HEADER_LEN].copy_from_slice(&h.encode());
+    let blob = AlignedBytes::copy_from(&bytes);
+    assert_eq!(Model::parse(blob.as_slice()).map(|_| ()), Err(Error::Param(k as u32)));
+}

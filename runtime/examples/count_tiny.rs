@@ -63,13 +63,15 @@ fn main() {
     let inv_bytes: Vec<u8> = inv.iter().flat_map(|v| v.to_bits().to_le_bytes()).collect();
     let mut conv_macs = 0u64;
     for op in model.ops() {
-        if let Ok(Op::Conv {
-            input, output, kernel, ..
-        }) = op
-        {
-            let (i, y) = (model.tensor(input).unwrap(), model.tensor(output).unwrap());
-            conv_macs += y.h as u64 * y.w as u64 * y.c as u64 * kernel.0 as u64 * kernel.1 as u64 * i.c as u64;
-        }
+        let (input, output, kernel) = match op {
+            Ok(Op::Conv {
+                input, output, kernel, ..
+            }) => (input, output, kernel),
+            Ok(Op::ConvWinograd { input, output, .. }) => (input, output, (3, 3)),
+            _ => continue,
+        };
+        let (i, y) = (model.tensor(input).unwrap(), model.tensor(output).unwrap());
+        conv_macs += y.h as u64 * y.w as u64 * y.c as u64 * kernel.0 as u64 * kernel.1 as u64 * i.c as u64;
     }
     println!("anchor {:x}", ctadepth_count_anchor());
     println!("conv_macs {conv_macs}");

@@ -16,6 +16,7 @@ use crate::kernels::path::Kernels;
 use crate::kernels::reference::attention::{
     AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams, WindowAttentionShape,
 };
+use crate::kernels::reference::winograd::{check_winograd, WinogradConv2dParams, WINOGRAD_TILE};
 use crate::kernels::reference::{check_packed, PackedConv2dParams};
 use crate::kernels::{Buffer, Conv2dShape, KernelError};
 use crate::workers::Workers;
@@ -238,6 +239,36 @@ pub(crate) fn conv(
         unit,
     };
     let part = kernels.table().conv2d;
+    split(workers, scratch, cut, output, &|r, o, s| {
+        part(shape, params, input, r, o, s)
+    })
+}
+
+/// A Winograd convolution on the selected path, split into whole pairs of output rows (a
+/// 2×2 output tile never straddles two parts).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv_winograd(
+    kernels: &Kernels,
+    workers: &dyn Workers,
+    scratch: &ScratchSlots,
+    shape: &Conv2dShape,
+    params: &WinogradConv2dParams<'_>,
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), KernelError> {
+    let (oh, ow) = shape.output_dims()?;
+    let pixels = oh * ow;
+    check_winograd(shape, params, input, &(0..pixels), output, (0, 0))?;
+    let macs = pixels.saturating_mul(shape.out_c).saturating_mul(9 * shape.in_c);
+    let unit = WINOGRAD_TILE * ow;
+    let parts = parts_for(workers, macs, pixels.div_ceil(unit));
+    let cut = Cut {
+        rows: pixels,
+        row_len: shape.out_c,
+        parts,
+        unit,
+    };
+    let part = kernels.table().conv2d_winograd;
     split(workers, scratch, cut, output, &|r, o, s| {
         part(shape, params, input, r, o, s)
     })

@@ -5,6 +5,7 @@
 
 use crate::config::MAX_OFFSETS;
 use crate::dispatch::{self, ScratchSlots};
+use crate::format::ItemRef;
 use crate::geometry::Intrinsics;
 use crate::kernels::path::Kernels;
 use crate::kernels::reference::attention::{
@@ -16,6 +17,7 @@ use crate::kernels::reference::pose::{
     add_pose, inverse_depth_to_output, pose_mean_s8, pose_to_map_s8, GridShape, InverseDepthParams, PoseMapParams,
 };
 use crate::kernels::reference::warp::{SquaredDiffMeanParams, WarpParams, WarpShape};
+use crate::kernels::reference::winograd::WinogradConv2dParams;
 use crate::kernels::reference::PackedConv2dParams;
 use crate::kernels::reference::{
     adaptive_avg_pool_s8, crop_s8, group_norm_s8, max_pool_s8, pad_bottom_right_s8, AddParams, ConcatInput,
@@ -265,6 +267,33 @@ fn range_of(relu: bool, z: i32) -> OutputRange {
     }
 }
 
+/// The parameters of a direct convolution from its items (the multipliers staged as
+/// [`Multiplier`]s in `staging`).
+fn conv_params<'a>(
+    view: &crate::format::BlobView<'a>,
+    staging: &'a mut [u8],
+    op: u32,
+    (i, y): (&TensorDesc, &TensorDesc),
+    (weights, bias, multipliers): (ItemRef, ItemRef, ItemRef),
+    relu: bool,
+) -> Result<PackedConv2dParams<'a>, Error> {
+    let item = |error| Error::Item { op, error };
+    let m = view.item_i32(multipliers).map_err(item)?;
+    let mults = stage(staging, m.len() / 2, |c| Multiplier {
+        mantissa: m[2 * c],
+        shift: m[2 * c + 1],
+    })
+    .ok_or(Error::StagingTooSmall(op))?;
+    Ok(PackedConv2dParams {
+        weights: view.item_i8(weights).map_err(item)?,
+        bias: view.item_i32(bias).map_err(item)?,
+        multipliers: mults,
+        input_zero_point: i.zero_point,
+        output_zero_point: y.zero_point,
+        range: range_of(relu, y.zero_point),
+    })
+}
+
 impl Engine {
     /// Runs the model on `frames` (offset, u8 RGB `H·W·3` HWC at the network size) and the
     /// intrinsics `[fx, fy, cx, cy]` at the network size.
@@ -415,21 +444,37 @@ impl Engine {
             } => {
                 let (i, y) = (desc(*input)?, desc(*output)?);
                 let shape = crate::model::conv_shape(&i, &y, *kernel, *stride, *pad);
-                let m = view.item_i32(*multipliers).map_err(item)?;
-                let mults = stage(staging, m.len() / 2, |c| Multiplier {
-                    mantissa: m[2 * c],
-                    shift: m[2 * c + 1],
-                })
-                .ok_or(Error::StagingTooSmall(op))?;
-                let params = PackedConv2dParams {
-                    weights: view.item_i8(*weights).map_err(item)?,
-                    bias: view.item_i32(*bias).map_err(item)?,
-                    multipliers: mults,
-                    input_zero_point: i.zero_point,
-                    output_zero_point: y.zero_point,
-                    range: range_of(*relu, y.zero_point),
-                };
+                let params = conv_params(&view, staging, op, (&i, &y), (*weights, *bias, *multipliers), *relu)?;
                 dispatch::conv(
+                    &options.kernels,
+                    options.workers,
+                    slots,
+                    &shape,
+                    &params,
+                    inp(&i),
+                    out8(&y),
+                )
+                .map_err(kerr)?;
+            }
+            Op::ConvWinograd {
+                input,
+                output,
+                pad,
+                weights,
+                bias,
+                multipliers,
+                relu,
+                transformed_weights,
+                transformed_bias,
+            } => {
+                let (i, y) = (desc(*input)?, desc(*output)?);
+                let shape = crate::model::conv_shape(&i, &y, (3, 3), (1, 1), *pad);
+                let params = WinogradConv2dParams {
+                    direct: conv_params(&view, staging, op, (&i, &y), (*weights, *bias, *multipliers), *relu)?,
+                    weights: view.item_i16(*transformed_weights).map_err(item)?,
+                    bias: view.item_i32(*transformed_bias).map_err(item)?,
+                };
+                dispatch::conv_winograd(
                     &options.kernels,
                     options.workers,
                     slots,

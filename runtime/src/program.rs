@@ -577,6 +577,29 @@ pub enum Op {
         /// Its real scale.
         scale: f32,
     },
+    /// A 3×3, stride-1 [`Op::Conv`] that the paths with Winograd loops compute with the exact
+    /// integer Winograd `F(2×2, 3×3)` (`kernels::reference::winograd`), the others by the direct
+    /// method on the same weights, with the same bytes. Format version 4.
+    ConvWinograd {
+        /// Input (I8).
+        input: u32,
+        /// Output (I8).
+        output: u32,
+        /// `(ph, pw)` on both sides.
+        pad: (u32, u32),
+        /// Packed int8 weights, as [`Op::Conv`]'s.
+        weights: ItemRef,
+        /// int32 bias, as [`Op::Conv`]'s.
+        bias: ItemRef,
+        /// int32 pairs `(mantissa, shift)`.
+        multipliers: ItemRef,
+        /// Fused ReLU (clamp at the output zero point).
+        relu: bool,
+        /// The transformed weights `Û`, i16 in the `8x4` Winograd layout.
+        transformed_weights: ItemRef,
+        /// `b̂ = bias − z_in · Σ w` per output channel, i32.
+        transformed_bias: ItemRef,
+    },
 }
 
 impl Op {
@@ -587,6 +610,7 @@ impl Op {
         match self {
             Zeros { output }
             | Conv { output, .. }
+            | ConvWinograd { output, .. }
             | MaxPool { output, .. }
             | AdaptiveAvgPool { output, .. }
             | ResizeBilinear { output, .. }
@@ -624,6 +648,7 @@ impl Op {
         match self {
             Zeros { .. } => {}
             Conv { input, .. }
+            | ConvWinograd { input, .. }
             | MaxPool { input, .. }
             | AdaptiveAvgPool { input, .. }
             | ResizeBilinear { input, .. }
@@ -693,6 +718,7 @@ impl Op {
         match self {
             Zeros { .. } => "zeros",
             Conv { .. } => "conv",
+            ConvWinograd { .. } => "conv_winograd",
             MaxPool { .. } => "max_pool",
             AdaptiveAvgPool { .. } => "adaptive_avg_pool",
             ResizeBilinear { .. } => "resize_bilinear",

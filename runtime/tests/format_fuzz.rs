@@ -10,7 +10,7 @@ mod support;
 
 use ctadepth_runtime::format::{
     AlignedBlob, BlobMeta, BlobView, FormatError, ItemRef, MetaError, Producer, RoundingMode, Section, BLOB_ALIGN,
-    FORMAT_VERSION, HEADER_LEN,
+    FORMAT_VERSION, HEADER_LEN, OLDEST_FORMAT_VERSION,
 };
 use ctadepth_runtime::ModelConfig;
 use proptest::prelude::*;
@@ -522,9 +522,23 @@ fn err_bad_magic() {
 
 #[test]
 fn a_version_bit_flip_between_readable_versions_fails_the_crc() {
-    // 3 -> 2 is one bit: the format-3 CRC covers the version, so the flipped blob is refused.
+    // The readable versions are 2, 3 and 4; only 3 -> 2 (and back) is one bit apart (4 is 0b100:
+    // its one-bit neighbours 0, 5 and 6 are unsupported). The CRC from version 3 on covers the
+    // version, so the flipped blob is refused.
+    assert_eq!(FORMAT_VERSION, 4);
+    assert_eq!(OLDEST_FORMAT_VERSION, 2);
+    let readable = |v: u16| (OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&v);
+    for bit in 0..16 {
+        let flipped = FORMAT_VERSION ^ (1 << bit);
+        assert!(
+            !readable(flipped),
+            "version {FORMAT_VERSION} is one bit from readable {flipped}"
+        );
+    }
     let mut b = valid_blob();
-    assert_eq!(FORMAT_VERSION, 3);
+    put_u16(&mut b, 8, 3);
+    reseal(&mut b);
+    assert!(parse(&b).is_ok());
     put_u16(&mut b, 8, 2);
     assert!(matches!(parse_err(&b), FormatError::CrcMismatch { .. }));
     // Resealed as version 2 it is a readable container again.

@@ -9,6 +9,9 @@
 //! errors with nothing written. Each property also runs on the reference's packed part variant
 //! alone (the packed reference equals the OHWI one), with fewer cases under emulation.
 //!
+//! The Winograd part kernels (`conv2d_winograd`) are held to the same direct reference, with the
+//! scalar Winograd algorithm beside them, at the exactness bound and on bad calls.
+//!
 //! Run: `cargo test -p ctadepth-runtime --features std --test paths_conv2d -- --nocapture`
 //! (prints the paths tested).
 
@@ -16,11 +19,16 @@ mod support;
 
 use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::path::{KernelChoice, Kernels};
+use ctadepth_runtime::kernels::reference::winograd::{
+    check_winograd_bound, check_winograd_weights, WinogradConv2dParams, WinogradLayout,
+};
 use ctadepth_runtime::kernels::reference::{check_packed_weights, PackedConv2dParams};
-use ctadepth_runtime::kernels::{Conv2dShape, KernelError, OutputRange, Padding};
+use ctadepth_runtime::kernels::scratch::conv2d_winograd_bytes;
+use ctadepth_runtime::kernels::{Buffer, Conv2dShape, KernelError, OutputRange, Padding};
 use ctadepth_runtime::quant::Multiplier;
 use support::conv2d_cases::{
-    case, check_case, plain_case, reference_ohwi, run_path, scratch_need, wide_case, wide_reduction_cases, Case,
+    case, check_case, check_winograd_case, plain_case, reference_ohwi, run_path, scratch_need, wide_case,
+    wide_reduction_cases, winograd_case, winograd_items, Case,
 };
 use support::paths::{all_paths, property};
 use support::rng::Rng;
@@ -280,4 +288,153 @@ fn paths_this_cpu_runs() {
             println!("dotprod path unavailable ({e}): its kernels are not tested on this CPU");
         }
     }
+}
+
+/// Winograd `F(2×2, 3×3)` (`conv2d_winograd`) on every path, and the scalar Winograd algorithm,
+/// against the direct OHWI reference: random 3x3 stride-1 shapes, maps smaller than a tile and of
+/// odd sides, padding 0..=2 on each side, extreme codes, zero points and weights.
+#[test]
+fn conv2d_winograd_cases_match_reference() {
+    property((256, 256), winograd_case(), |c, paths| {
+        check_winograd_case(c, paths);
+    });
+}
+
+/// At the channel count the bound allows for any weights (3669 input channels of ±127, extreme
+/// codes at the widest zero point), every path still equals the direct reference; one more input
+/// channel fails the bound, and the converter's check refuses it.
+#[test]
+fn conv2d_winograd_at_its_bound() {
+    let paths = all_paths();
+    for (x, w, z_in) in [(-128i8, 127i8, 127), (127, -127, -128), (-128, -127, 127)] {
+        let shape = Conv2dShape::new(3, 2, 3669, 2, 3, 3).with_padding(Padding::hw(1, 1));
+        let k = 9 * 3669;
+        let c = Case {
+            shape,
+            input: vec![x; 6 * 3669],
+            weights: (0..2 * k).map(|i| if i % 5 == 0 { -w } else { w }).collect(),
+            bias: vec![0; 2],
+            multipliers: vec![Multiplier::from_real(2e-9).unwrap(); 2],
+            z_in,
+            z_out: 0,
+            relu: false,
+            split: 0.5,
+            fill: 0xa5,
+        };
+        assert!(
+            check_winograd_case(&c, &paths),
+            "the accumulator bound refused {shape:?}"
+        );
+    }
+    let shape = Conv2dShape::new(2, 2, 3670, 1, 3, 3).with_padding(Padding::hw(1, 1));
+    let layout = PackedLayout::of(&shape).unwrap();
+    let mut w = vec![0i8; layout.len().unwrap()];
+    pack_weights(&layout, &vec![127i8; 9 * 3670], &mut w).unwrap();
+    assert_eq!(
+        check_winograd_bound(&shape, &w),
+        Err(KernelError::WinogradBound { channel: 0 })
+    );
+    // One weight less at 127 (Σ|w| = 2^22 − 1 ... below the limit) passes.
+    let mut w2 = vec![127i8; 9 * 3670];
+    let excess = (9 * 3670 * 127 - ((1usize << 22) - 1)) as i32;
+    let mut left = excess;
+    for v in w2.iter_mut() {
+        let cut = left.min(127);
+        *v = (127 - cut) as i8;
+        left -= cut;
+        if left == 0 {
+            break;
+        }
+    }
+    pack_weights(&layout, &w2, &mut w).unwrap();
+    assert_eq!(check_winograd_bound(&shape, &w), Ok(()));
+}
+
+/// A Winograd call on a shape that is not 3x3 stride 1 is refused on every path, and transformed
+/// weights or a bias that are not the transforms of the direct ones are refused by the blob check.
+#[test]
+fn conv2d_winograd_refuses_bad_calls() {
+    let paths = all_paths();
+    let mut rng = Rng::new(11);
+    let shape = Conv2dShape::new(4, 5, 6, 9, 3, 3).with_padding(Padding::hw(1, 1));
+    let c = Case {
+        shape,
+        input: (0..shape.input_len().unwrap()).map(|_| rng.u32() as i8).collect(),
+        weights: (0..9 * 54).map(|_| ((rng.u32() % 255) as i32 - 127) as i8).collect(),
+        bias: vec![5; 9],
+        multipliers: vec![Multiplier::from_real(0.002).unwrap(); 9],
+        z_in: 3,
+        z_out: -1,
+        relu: true,
+        split: 0.4,
+        fill: 0,
+    };
+    assert!(check_winograd_case(&c, &paths));
+    let packed = support::conv2d_cases::packed(&c);
+    let (tw, tb) = winograd_items(&c, &packed);
+    let good = WinogradConv2dParams {
+        direct: support::conv2d_cases::params(&c, &packed),
+        weights: &tw,
+        bias: &tb,
+    };
+    for bad in [shape.with_stride(2, 1), shape.with_dilation(1, 2)] {
+        for &k in &paths {
+            let mut out = vec![0x11i8; 9];
+            let mut scratch = vec![0u8; conv2d_winograd_bytes(&shape)];
+            assert_eq!(
+                (k.table().conv2d_winograd)(&bad, &good, &c.input, 0..1, &mut out, &mut scratch),
+                Err(KernelError::NotWinograd),
+                "{}",
+                k.name()
+            );
+            assert!(out.iter().all(|&b| b == 0x11));
+        }
+    }
+    for &k in &paths {
+        let need = if k.is_reference() {
+            0
+        } else {
+            conv2d_winograd_bytes(&shape)
+        };
+        let mut out = vec![0x11i8; 2 * 9];
+        let short = PackedConv2dParams { ..good.direct };
+        let p = WinogradConv2dParams {
+            weights: &tw[1..],
+            direct: short,
+            ..good
+        };
+        let mut scratch = vec![0u8; need];
+        assert!(matches!(
+            (k.table().conv2d_winograd)(&shape, &p, &c.input, 0..2, &mut out, &mut scratch),
+            Err(KernelError::BufferLength { .. })
+        ));
+        if need > 0 {
+            let mut small = vec![0u8; need - 1];
+            assert_eq!(
+                (k.table().conv2d_winograd)(&shape, &good, &c.input, 0..2, &mut out, &mut small),
+                Err(KernelError::ScratchTooSmall {
+                    required: need,
+                    actual: need - 1
+                })
+            );
+        }
+        assert!(out.iter().all(|&b| b == 0x11), "{}", k.name());
+    }
+    let mut tw2 = tw.clone();
+    tw2[WinogradLayout::of(&shape).index(5, 3, 2)] += 1;
+    let p = WinogradConv2dParams { weights: &tw2, ..good };
+    assert!(matches!(
+        check_winograd_weights(&shape, &p),
+        Err(KernelError::WinogradMismatch { .. })
+    ));
+    let mut tb2 = tb.clone();
+    tb2[4] ^= 1;
+    let p = WinogradConv2dParams { bias: &tb2, ..good };
+    assert_eq!(
+        check_winograd_weights(&shape, &p),
+        Err(KernelError::WinogradMismatch {
+            buffer: Buffer::TransformedBias,
+            index: 4
+        })
+    );
 }

@@ -1,7 +1,7 @@
 //! The state shared by the op families' lowering: the program under construction ([`L`]), the
 //! tensor parameters ([`Q`]) and the helpers that add data items and int8 views.
 
-use super::LowerError;
+use super::{LowerError, LowerOptions};
 use crate::blob::BlobWriter;
 use crate::calibrate::QuantParams;
 use crate::checkpoint::Checkpoint;
@@ -64,6 +64,8 @@ pub(super) struct L<'g> {
     pub(super) scratch: usize,
     /// Most per-channel constants any op stages.
     pub(super) staging_channels: usize,
+    /// The lowering's choices.
+    pub(super) options: LowerOptions,
 }
 
 /// A [`LowerError::Param`] of `node`.

@@ -109,8 +109,38 @@ pub struct Lowered {
 /// two cores; the engine refuses more workers than slots).
 pub const SCRATCH_SLOTS: usize = 2;
 
-/// Lowers `graph` with the weights of `ckpt` and the ranges of `cal` (clipped by `method`).
+/// How the converter computes convolutions.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ConvMethod {
+    /// Exact integer Winograd `F(2×2, 3×3)` for every 3×3 stride-1 convolution whose weights meet
+    /// its bound (`Op::ConvWinograd`), the direct method for the others.
+    #[default]
+    Auto,
+    /// The direct method for every convolution (`Op::Conv`): a smaller blob, the same bytes.
+    Direct,
+}
+
+/// The lowering's choices (everything but the quantization).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LowerOptions {
+    /// Convolution method.
+    pub conv: ConvMethod,
+}
+
+/// Lowers `graph` with the weights of `ckpt` and the ranges of `cal` (clipped by `method`), with
+/// the default [`LowerOptions`].
 pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMethod) -> Result<Lowered, LowerError> {
+    lower_with(graph, ckpt, cal, method, LowerOptions::default())
+}
+
+/// [`lower`] with explicit `options`.
+pub fn lower_with(
+    graph: &Graph,
+    ckpt: &Checkpoint,
+    cal: &Calibration,
+    method: ClipMethod,
+    options: LowerOptions,
+) -> Result<Lowered, LowerError> {
     let n = graph.tensors.len();
     let precision = default_precision(graph);
     let base = cal.params(&precision, method);
@@ -202,6 +232,7 @@ pub fn lower(graph: &Graph, ckpt: &Checkpoint, cal: &Calibration, method: ClipMe
         i8_params,
         scratch: 0,
         staging_channels: 0,
+        options,
     };
     let mut modules: heapless::Vec<ModuleSpan, MAX_MODULE_SPANS> = heapless::Vec::new();
     let mut encoder_nodes = Vec::new();

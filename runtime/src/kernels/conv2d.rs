@@ -5,13 +5,19 @@
 //! the same order, so the same errors), hands the path exactly
 //! [`conv2d_bytes`](crate::kernels::scratch::conv2d_bytes) of scratch and calls its inner loop
 //! ([`Conv2dLoops`]): panel filling, the micro-kernel and the epilogue are the only per-ISA code.
-//! A new convolution algorithm of a path (Winograd, say) is another method here and its loops.
+//!
+//! The Winograd convolutions (`reference::winograd`) have their own driver here with the same
+//! shape: the reference's `check_winograd`, exactly
+//! [`conv2d_winograd_bytes`](crate::kernels::scratch::conv2d_winograd_bytes) of scratch, and the
+//! path's [`Conv2dLoops::conv2d_winograd`]; a path without Winograd loops inherits the provided
+//! method, which runs its direct loops on the same op (the same bytes).
 
 use core::ops::Range;
 
 use crate::kernels::reference::conv2d::check_packed;
+use crate::kernels::reference::winograd::{check_winograd, WinogradConv2dParams};
 use crate::kernels::reference::PackedConv2dParams;
-use crate::kernels::scratch::conv2d_bytes;
+use crate::kernels::scratch::{conv2d_bytes, conv2d_winograd_bytes};
 use crate::kernels::{Conv2dShape, KernelError};
 
 /// The inner loops of one ISA, with the reference's bytes.
@@ -33,6 +39,35 @@ pub(crate) trait Conv2dLoops: Copy {
         output: &mut [i8],
         scratch: &mut [u8],
     );
+
+    /// Output pixels `pixels` of a Winograd convolution (`check_winograd` passed, `scratch` is
+    /// exactly `conv2d_winograd_bytes(shape)` long). Provided: the direct loops on
+    /// `params.direct`, for paths without Winograd loops.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn conv2d_winograd(
+        self,
+        shape: &Conv2dShape,
+        params: &WinogradConv2dParams<'_>,
+        input: &[i8],
+        out_w: usize,
+        pixels: Range<usize>,
+        output: &mut [i8],
+        scratch: &mut [u8],
+    ) {
+        // SAFETY: `check_winograd` ran `check_packed` on `params.direct`; `conv2d_bytes` ≤
+        // `conv2d_winograd_bytes` = the scratch's length.
+        unsafe {
+            self.conv2d(
+                shape,
+                &params.direct,
+                input,
+                out_w,
+                pixels,
+                output,
+                &mut scratch[..conv2d_bytes(shape)],
+            )
+        }
+    }
 }
 
 /// [`conv2d_s8_packed_rows`](crate::kernels::reference::conv2d_s8_packed_rows) on `cpu`'s inner
@@ -52,5 +87,25 @@ pub(crate) fn conv2d_s8_packed_rows<L: Conv2dLoops>(
     // SAFETY: `check_packed` proved every length the kernel indexes by (input, packed weights,
     // bias, multipliers, the output part, `need` bytes of scratch).
     unsafe { cpu.conv2d(shape, params, input, out_w, pixels, output, &mut scratch[..need]) };
+    Ok(())
+}
+
+/// [`conv2d_s8_winograd_rows`](crate::kernels::reference::winograd::conv2d_s8_winograd_rows) on
+/// `cpu`'s inner loops: output pixels `pixels` into `output` (`pixels.len() · out_c` codes), with
+/// at least [`conv2d_winograd_bytes`] bytes of `scratch`.
+pub(crate) fn conv2d_s8_winograd_rows<L: Conv2dLoops>(
+    cpu: L,
+    shape: &Conv2dShape,
+    params: &WinogradConv2dParams<'_>,
+    input: &[i8],
+    pixels: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let need = conv2d_winograd_bytes(shape);
+    let (_, out_w) = check_winograd(shape, params, input, &pixels, output, (need, scratch.len()))?;
+    // SAFETY: `check_winograd` proved every length the loops index by (`check_packed`'s, the
+    // transformed weights and bias, `need` bytes of scratch) and the 3x3 stride-1 shape.
+    unsafe { cpu.conv2d_winograd(shape, params, input, out_w, pixels, output, &mut scratch[..need]) };
     Ok(())
 }

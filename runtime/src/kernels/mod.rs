@@ -86,6 +86,10 @@ pub enum Buffer {
     Scratch,
     /// The second output of a kernel with two outputs.
     OutputB,
+    /// The Winograd-transformed weights of a convolution.
+    TransformedWeights,
+    /// The Winograd bias of a convolution (the input zero point folded in).
+    TransformedBias,
 }
 
 impl Buffer {
@@ -100,6 +104,8 @@ impl Buffer {
             Self::Output => "output",
             Self::Scratch => "scratch",
             Self::OutputB => "second output",
+            Self::TransformedWeights => "Winograd weights",
+            Self::TransformedBias => "Winograd bias",
         }
     }
 }
@@ -309,6 +315,21 @@ pub enum KernelError {
     },
     /// A convex-upsampling exp table whose entry for code difference 0 is 0 (a weight sum could be 0).
     InvalidExpTable,
+    /// A Winograd convolution whose shape is not 3×3, stride 1, dilation 1.
+    NotWinograd,
+    /// `Σ|w[c]| ≥ 2^22` for this output channel: the Winograd sums could wrap (see
+    /// `reference::winograd`), so the convolution must run the direct method.
+    WinogradBound {
+        /// The output channel.
+        channel: usize,
+    },
+    /// An entry of the Winograd weights or bias that is not the transform of the direct ones.
+    WinogradMismatch {
+        /// Which slice.
+        buffer: Buffer,
+        /// Flat index into it.
+        index: usize,
+    },
 }
 
 impl fmt::Display for KernelError {
@@ -362,6 +383,16 @@ impl fmt::Display for KernelError {
                 write!(f, "the int32 accumulator of attention row {row} could overflow")
             }
             Self::InvalidExpTable => write!(f, "convex-upsampling exp table has entry 0 equal to 0"),
+            Self::NotWinograd => write!(f, "a Winograd convolution must be 3x3 with stride 1 and dilation 1"),
+            Self::WinogradBound { channel } => write!(
+                f,
+                "output channel {channel} has a weight magnitude sum of 2^22 or more: Winograd would not be exact"
+            ),
+            Self::WinogradMismatch { buffer, index } => write!(
+                f,
+                "{} entry {index} is not the transform of the direct weights",
+                buffer.name()
+            ),
         }
     }
 }

@@ -8,11 +8,12 @@
 //! needs no scratch on any path. The `*Layout` types are the regions of the packed (SIMD) paths:
 //! the x86 and Arm kernels carve the same regions, each packed operand fitting its region.
 
-use crate::kernels::packed::{panel_pixels, PackedLayout};
+use crate::kernels::packed::{panel_pixels, PackedLayout, PANEL_MR};
 use crate::kernels::reference::attention::{
     attention_apply_scratch_bytes, attention_matrix_scratch_bytes, window_attention_scratch_bytes, AttentionShape,
     WindowAttentionShape,
 };
+use crate::kernels::reference::winograd::{WinogradLayout, WINOGRAD_NR, WINOGRAD_POINTS};
 use crate::kernels::Conv2dShape;
 
 /// Rows of one micro-kernel tile.
@@ -209,6 +210,27 @@ pub fn conv2d_bytes(shape: &Conv2dShape) -> usize {
             .saturating_add(32),
         Err(_) => 0,
     }
+}
+
+/// Winograd tiles per micro-kernel block of the paths' Winograd loops (the GEMM tile's rows).
+pub const WINOGRAD_BLOCK_TILES: usize = PANEL_MR;
+
+/// Bytes of the Winograd loops' two regions, each aligned to 32 bytes: the transformed-input
+/// panel, `16 · WINOGRAD_BLOCK_TILES · k_padded` i16 (`k_padded = in_c` rounded up to 4), and
+/// the transform-domain sums of one block of 8 channels, `16 · WINOGRAD_BLOCK_TILES · 8` i32.
+pub fn winograd_loops_bytes(shape: &Conv2dShape) -> usize {
+    let kp = WinogradLayout::of(shape).k_padded();
+    (WINOGRAD_POINTS * WINOGRAD_BLOCK_TILES)
+        .saturating_mul(kp)
+        .saturating_mul(2)
+        .saturating_add(WINOGRAD_POINTS * WINOGRAD_BLOCK_TILES * WINOGRAD_NR * 4)
+        .saturating_add(64)
+}
+
+/// Scratch bytes of one Winograd convolution call on any path: the Winograd loops' or, on a path
+/// that runs the direct method on the same op, [`conv2d_bytes`].
+pub fn conv2d_winograd_bytes(shape: &Conv2dShape) -> usize {
+    conv2d_bytes(shape).max(winograd_loops_bytes(shape))
 }
 
 /// Scratch bytes of one attention-matrix call on any path.

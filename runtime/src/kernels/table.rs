@@ -19,6 +19,7 @@ use crate::kernels::reference::attention::{
 use crate::kernels::reference::gru::AddS16Params;
 use crate::kernels::reference::upsample::{ConvexUpsampleParams, ConvexUpsampleShape};
 use crate::kernels::reference::warp::{SquaredDiffMeanParams, WarpParams, WarpShape};
+use crate::kernels::reference::winograd::WinogradConv2dParams;
 use crate::kernels::reference::{
     AddParams, ConcatInput, ConcatShape, LayerNormShape, NormParams, PackedConv2dParams, PixelShuffleShape,
     RequantS16S8Params, RequantS8Params, ResampleShape, SliceShape,
@@ -31,6 +32,10 @@ pub type PartResult = Result<(), KernelError>;
 /// Convolution with packed weights: output pixels `range` (`oy · out_w + ox`).
 pub type Conv2dPart =
     fn(&Conv2dShape, &PackedConv2dParams<'_>, &[i8], Range<usize>, &mut [i8], &mut [u8]) -> PartResult;
+/// Winograd convolution (exact `F(2×2, 3×3)`, or the direct method on the same op): output
+/// pixels `range`.
+pub type Conv2dWinogradPart =
+    fn(&Conv2dShape, &WinogradConv2dParams<'_>, &[i8], Range<usize>, &mut [i8], &mut [u8]) -> PartResult;
 /// CTA attention matrix `A = softmax(Q Kᵀ)`: query rows `range`.
 pub type AttentionMatrixPart =
     fn(&AttentionShape, &AttentionMatrixParams, &[i8], &[i8], Range<usize>, &mut [u16], &mut [u8]) -> PartResult;
@@ -103,6 +108,8 @@ pub struct PartKernels {
     pub name: &'static str,
     /// Convolution (packed weights).
     pub conv2d: Conv2dPart,
+    /// Winograd convolution.
+    pub conv2d_winograd: Conv2dWinogradPart,
     /// CTA attention matrix.
     pub attention_matrix: AttentionMatrixPart,
     /// CTA attention application.
@@ -153,10 +160,11 @@ impl core::fmt::Debug for PartKernels {
 
 /// The scalar reference kernels (the oracle; every target).
 pub static REFERENCE: PartKernels = {
-    use crate::kernels::reference::{add, attention, conv2d, gru, lut, movement, norm, upsample, warp};
+    use crate::kernels::reference::{add, attention, conv2d, gru, lut, movement, norm, upsample, warp, winograd};
     PartKernels {
         name: "reference",
         conv2d: conv2d::conv2d_s8_packed_rows,
+        conv2d_winograd: winograd::conv2d_s8_winograd_rows,
         attention_matrix: attention::attention_matrix_s8_rows,
         attention_apply: attention::attention_apply_s8_rows,
         window_attention: attention::window_attention_s8_rows,
@@ -188,6 +196,9 @@ macro_rules! driven_table {
         $crate::kernels::table::PartKernels {
             name: $name,
             conv2d: |s, p, i, r, o, x| $crate::kernels::conv2d::conv2d_s8_packed_rows($cpu, s, p, i, r, o, x),
+            conv2d_winograd: |s, p, i, r, o, x| {
+                $crate::kernels::conv2d::conv2d_s8_winograd_rows($cpu, s, p, i, r, o, x)
+            },
             attention_matrix: |s, p, q, k, r, o, x| {
                 $crate::kernels::attention::attention_matrix_s8_rows($cpu, s, p, q, k, r, o, x)
             },

@@ -4,8 +4,12 @@
 
 use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::path::Kernels;
+use ctadepth_runtime::kernels::reference::winograd::{
+    check_winograd_weights, conv2d_s8_winograd_scalar, transform_bias, transform_weights, WinogradConv2dParams,
+    WinogradLayout,
+};
 use ctadepth_runtime::kernels::reference::{check_packed_weights, conv2d_s8, Conv2dParams, PackedConv2dParams};
-use ctadepth_runtime::kernels::scratch::conv2d_bytes;
+use ctadepth_runtime::kernels::scratch::{conv2d_bytes, conv2d_winograd_bytes};
 use ctadepth_runtime::kernels::{Conv2dShape, KernelError, OutputRange, Padding};
 use ctadepth_runtime::quant::Multiplier;
 use proptest::prelude::*;
@@ -411,6 +415,84 @@ pub fn check_case(c: &Case, paths: &[Kernels]) -> bool {
     let w = packed(c);
     for &k in paths {
         assert_eq!(run_path(c, &w, k).as_ref(), Some(&want), "{}", k.name());
+    }
+    true
+}
+
+/// Winograd cases: 3x3, stride 1, dilation 1 (the shape `F(2×2, 3×3)` computes), maps from 1x1
+/// (smaller than a tile) to 14x15 (odd and even sides), padding 0..=2 on every side separately,
+/// `in_c` from 1 (not a multiple of 4 or 16) to 140, every data, weight and multiplier kind of
+/// [`case`] (extreme codes and zero points, weights at ±127, bias near the bound).
+pub fn winograd_case() -> impl Strategy<Value = Case> {
+    (
+        (
+            1usize..=14,
+            1usize..=15,
+            prop_oneof![1usize..=37, 60usize..=140],
+            1usize..=41,
+        ),
+        (0usize..=2, 0usize..=2, 0usize..=2, 0usize..=2),
+        (0u8..6, 0u8..6, 0u8..=9, any::<u64>()),
+        (
+            prop_oneof![Just(-128), Just(127), -128i32..=127],
+            prop_oneof![Just(-128), Just(127), -128i32..=127],
+            any::<bool>(),
+        ),
+        (-30i32..=1, 0.0f64..1.0, prop::bool::weighted(0.15)),
+    )
+        .prop_filter_map("output empty", |(dims, pad, e, f, g)| {
+            build((3, 3), dims, (1, 1, 1, 1), pad, e, f, g)
+        })
+}
+
+/// The transformed weights and bias of `c` (its packed weights `packed`).
+pub fn winograd_items(c: &Case, packed: &[i8]) -> (Vec<i16>, Vec<i32>) {
+    let mut w = vec![0i16; WinogradLayout::of(&c.shape).len().unwrap()];
+    transform_weights(&c.shape, packed, &mut w).unwrap();
+    let mut b = vec![0i32; c.shape.out_c];
+    transform_bias(&c.shape, packed, &c.bias, c.z_in, &mut b).unwrap();
+    (w, b)
+}
+
+/// Every path of `paths` on Winograd case `c` (parts split at `c.split`, the scratch of
+/// `conv2d_winograd_bytes` filled with `c.fill` and stale between the parts), and the scalar
+/// Winograd algorithm, give the bytes of the OHWI reference's full call; `false` where the
+/// reference refuses the case (the accumulator bound).
+pub fn check_winograd_case(c: &Case, paths: &[Kernels]) -> bool {
+    let want = match reference_ohwi(c) {
+        Ok(v) => v,
+        Err(KernelError::AccumulatorOverflow { .. }) => return false,
+        Err(e) => panic!("{e}"),
+    };
+    let packed = packed(c);
+    let (tw, tb) = winograd_items(c, &packed);
+    let p = WinogradConv2dParams {
+        direct: params(c, &packed),
+        weights: &tw,
+        bias: &tb,
+    };
+    check_winograd_weights(&c.shape, &p).unwrap();
+    let (oh, ow) = c.shape.output_dims().unwrap();
+    let pixels = oh * ow;
+    let mut scalar = vec![0x33i8; want.len()];
+    conv2d_s8_winograd_scalar(&c.shape, &p, &c.input, 0..pixels, &mut scalar).unwrap();
+    assert_eq!(scalar, want, "the scalar Winograd algorithm");
+    let cut = ((pixels as f64) * c.split) as usize;
+    for &k in paths {
+        let mut out = vec![0x33i8; want.len()];
+        let (a, b) = out.split_at_mut(cut * c.shape.out_c);
+        let mut scratch = vec![
+            c.fill;
+            if k.is_reference() {
+                0
+            } else {
+                conv2d_winograd_bytes(&c.shape)
+            }
+        ];
+        let conv = k.table().conv2d_winograd;
+        conv(&c.shape, &p, &c.input, 0..cut, a, &mut scratch).unwrap();
+        conv(&c.shape, &p, &c.input, cut..pixels, b, &mut scratch).unwrap();
+        assert_eq!(out, want, "{}", k.name());
     }
     true
 }

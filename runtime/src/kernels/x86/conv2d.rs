@@ -31,6 +31,7 @@ use core::ops::Range;
 use super::Avx2;
 use crate::kernels::conv2d::Conv2dLoops;
 use crate::kernels::packed::{panel_pixels, PackedLayout, PACK_KR, PACK_NR, PANEL_MR};
+use crate::kernels::reference::winograd::WinogradConv2dParams;
 use crate::kernels::reference::PackedConv2dParams;
 use crate::kernels::Conv2dShape;
 
@@ -38,7 +39,7 @@ use crate::kernels::Conv2dShape;
 const NR: usize = 8;
 
 /// The epilogue constants of 8 output channels (channels past `out_c` get multiplier 0).
-struct Epilogue {
+pub(super) struct Epilogue {
     bias: __m256i,
     mantissa: __m256i,
     /// `t = 31 − shift` of the even channels (0, 2, 4, 6) in 64-bit lanes, and of the odd ones.
@@ -54,7 +55,7 @@ struct Epilogue {
 
 impl Epilogue {
     #[target_feature(enable = "avx2")]
-    unsafe fn load(params: &PackedConv2dParams<'_>, first: usize, out_c: usize) -> Self {
+    pub(super) unsafe fn load(params: &PackedConv2dParams<'_>, first: usize, out_c: usize) -> Self {
         let mut bias = [0i32; NR];
         let mut mant = [0i32; NR];
         let mut t = [31i64; NR];
@@ -84,7 +85,7 @@ impl Epilogue {
 
     /// Requantizes 8 channel sums (channel order) to 8 i32 codes in `[lo, hi]`.
     #[target_feature(enable = "avx2")]
-    fn apply(&self, acc: __m256i, z_out: __m256i, lo: __m256i, hi: __m256i) -> __m256i {
+    pub(super) fn apply(&self, acc: __m256i, z_out: __m256i, lo: __m256i, hi: __m256i) -> __m256i {
         let acc = _mm256_add_epi32(acc, self.bias);
         let sign = _mm256_set1_epi64x(i64::MIN);
         let shift = |prod: __m256i, round: __m256i, t: __m256i, corr: __m256i| {
@@ -115,7 +116,7 @@ impl Epilogue {
 
 /// The codes of 8 i32 lanes in `[-128, 127]` as 8 bytes, lane 0 first.
 #[target_feature(enable = "avx2")]
-fn narrow8(v: __m256i) -> u64 {
+pub(super) fn narrow8(v: __m256i) -> u64 {
     let w = _mm256_packs_epi32(v, v); // per 128-bit half: c0..c3 c0..c3 | c4..c7 c4..c7
     let b = _mm256_packs_epi16(w, w);
     let lo = _mm_cvtsi128_si32(_mm256_castsi256_si128(b)) as u32 as u64;
@@ -146,27 +147,31 @@ unsafe fn widen_centered(src: *const i8, z: i32, dst: *mut i16, n: usize) {
     }
 }
 
-/// The 6x8 tile: 6 panel rows (`a`, row stride `kp` i16) times 8 channels of packed weights
-/// (`w`: the half line of the channel group, line stride 64 bytes) over `kq` groups of 4 taps.
-/// Returns the 6 pixels' 8 channel sums in channel order.
+/// The 6x8 tile: 6 panel rows (`a`, row stride `kp` i16) times 8 channels of weights over `kq`
+/// groups of 4 taps; `weights(q)` gives group `q`'s two registers of 4 channels × 4 taps as i16
+/// (channel-major, as the packed lines hold them). Returns the 6 pixels' 8 channel sums in
+/// channel order. Shared by the direct kernel (i8 weights, sign-extended) and the Winograd one
+/// (i16 transformed weights).
 ///
 /// # Safety
-/// AVX2; `a` valid for `6 · kp` i16, `w` for `kq` lines of 64 bytes (reading 32 of each).
+/// AVX2; `a` valid for `6 · kp` i16 with `4 · kq ≤ kp`, and `weights(q)` valid for `q < kq`.
 #[target_feature(enable = "avx2")]
-unsafe fn tile_6x8(a: *const i16, kp: usize, w: *const i8, kq: usize) -> [__m256i; PANEL_MR] {
+#[inline]
+pub(super) unsafe fn tile_6x8(
+    a: *const i16,
+    kp: usize,
+    kq: usize,
+    weights: impl Fn(usize) -> (__m256i, __m256i),
+) -> [__m256i; PANEL_MR] {
     let mut lo = [_mm256_setzero_si256(); PANEL_MR];
     let mut hi = [_mm256_setzero_si256(); PANEL_MR];
     for q in 0..kq {
-        // SAFETY: q < kq lines of 64 bytes; the row reads are `r · kp + 4q + 4 ≤ 6 · kp` i16.
-        unsafe {
-            let wq = w.add(q * PACK_NR * PACK_KR);
-            let w0 = _mm256_cvtepi8_epi16(_mm_loadu_si128(wq.cast()));
-            let w1 = _mm256_cvtepi8_epi16(_mm_loadu_si128(wq.add(16).cast()));
-            for r in 0..PANEL_MR {
-                let x = _mm256_set1_epi64x(core::ptr::read_unaligned(a.add(r * kp + q * PACK_KR).cast::<i64>()));
-                lo[r] = _mm256_add_epi32(lo[r], _mm256_madd_epi16(w0, x));
-                hi[r] = _mm256_add_epi32(hi[r], _mm256_madd_epi16(w1, x));
-            }
+        let (w0, w1) = weights(q);
+        for r in 0..PANEL_MR {
+            // SAFETY: the row reads are `r · kp + 4q + 4 ≤ 6 · kp` i16.
+            let x = _mm256_set1_epi64x(unsafe { core::ptr::read_unaligned(a.add(r * kp + q * PACK_KR).cast::<i64>()) });
+            lo[r] = _mm256_add_epi32(lo[r], _mm256_madd_epi16(w0, x));
+            hi[r] = _mm256_add_epi32(hi[r], _mm256_madd_epi16(w1, x));
         }
     }
     let mut out = [_mm256_setzero_si256(); PANEL_MR];
@@ -298,8 +303,19 @@ unsafe fn conv_avx2(
                     .add((g / 2) * kq * PACK_NR * PACK_KR + (g % 2) * NR * PACK_KR)
             };
             for t in 0..tiles {
+                // Group q: the half line of the channel group, sign-extended (2 × 16 bytes).
+                let weights = |q: usize| {
+                    // SAFETY: q < kq lines of 64 bytes; 32 bytes of each read.
+                    unsafe {
+                        let wq = w.add(q * PACK_NR * PACK_KR);
+                        (
+                            _mm256_cvtepi8_epi16(_mm_loadu_si128(wq.cast())),
+                            _mm256_cvtepi8_epi16(_mm_loadu_si128(wq.add(16).cast())),
+                        )
+                    }
+                };
                 // SAFETY: rows t·MR..t·MR + 6 of the panel, kq lines of weights.
-                let acc = unsafe { tile_6x8(panel.add(t * PANEL_MR * kp), kp, w, kq) };
+                let acc = unsafe { tile_6x8(panel.add(t * PANEL_MR * kp), kp, kq, weights) };
                 for (r, &a) in acc.iter().enumerate().take(n - t * PANEL_MR) {
                     let codes = narrow8(epi.apply(a, z_out, lo, hi)).to_le_bytes();
                     let at = (p0 - pixels.start + t * PANEL_MR + r) * out_c + first;
@@ -327,5 +343,19 @@ impl Conv2dLoops for Avx2 {
         scratch: &mut [u8],
     ) {
         unsafe { conv_avx2(shape, params, input, out_w, pixels, output, scratch) }
+    }
+
+    #[inline(always)]
+    unsafe fn conv2d_winograd(
+        self,
+        shape: &Conv2dShape,
+        params: &WinogradConv2dParams<'_>,
+        input: &[i8],
+        out_w: usize,
+        pixels: Range<usize>,
+        output: &mut [i8],
+        scratch: &mut [u8],
+    ) {
+        unsafe { super::winograd::conv_winograd_avx2(shape, params, input, out_w, pixels, output, scratch) }
     }
 }

@@ -31,6 +31,8 @@ mod norm;
 mod upsample;
 #[cfg(target_arch = "x86_64")]
 mod warp;
+#[cfg(target_arch = "x86_64")]
+mod winograd;
 
 /// Proof that this CPU executes AVX2 (and FMA-free integer AVX2 is all the kernels use).
 #[derive(Clone, Copy, Debug)]

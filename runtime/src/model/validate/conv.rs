@@ -1,16 +1,30 @@
-//! The checks of the convolution ([`Op::Conv`]): shape, packed weights, bias and multipliers.
+//! The checks of the convolutions ([`Op::Conv`], [`Op::ConvWinograd`]): shape, packed weights,
+//! bias and multipliers, and for Winograd the exactness bound and the transformed weights.
 
 use super::OpCheck;
+use crate::format::ItemRef;
 use crate::kernels::packed::PackedLayout;
+use crate::kernels::reference::winograd::{check_winograd_weights, WinogradConv2dParams, WinogradLayout};
 use crate::kernels::reference::{check_packed_weights, PackedConv2dParams};
-use crate::kernels::OutputRange;
+use crate::kernels::{Conv2dShape, OutputRange};
 use crate::model::{conv_shape, Error};
 use crate::program::DType::I8;
 use crate::program::Op;
 use crate::quant::Multiplier;
 
+/// The Winograd convolutions whose `O(weights)` checks already passed in this parse, by their
+/// items and parameters: the refiner runs each of its convolutions once per iteration on the same
+/// items, so each distinct one is checked once (the first 64; any beyond are checked every time).
+pub(super) struct Seen(heapless::Vec<[u32; 8], 64>);
+
+impl Seen {
+    pub(super) fn new() -> Self {
+        Self(heapless::Vec::new())
+    }
+}
+
 /// Checks op `o` of this family (any other: [`Error::Param`]).
-pub(super) fn check(c: &OpCheck<'_, '_>, o: &Op) -> Result<(), Error> {
+pub(super) fn check(c: &OpCheck<'_, '_>, o: &Op, seen: &mut Seen) -> Result<(), Error> {
     match o {
         Op::Conv {
             input,
@@ -23,36 +37,106 @@ pub(super) fn check(c: &OpCheck<'_, '_>, o: &Op) -> Result<(), Error> {
             multipliers,
             ..
         } => {
-            let (i, y) = (c.tensor(*input, I8)?, c.tensor(*output, I8)?);
-            let s = conv_shape(&i, &y, *kernel, *stride, *pad);
-            let dims = s.output_dims().map_err(|_| c.param())?;
-            c.shape(dims == (y.h as usize, y.w as usize), *output)?;
-            let layout = PackedLayout::of(&s).map_err(|_| c.param())?;
-            let wl = layout.len().map_err(|_| c.param())?;
-            c.item(*weights, wl)?;
-            c.item(*bias, 4 * y.c as usize)?;
-            // The O(weights) checks, once here instead of in every run (the kernels rely on
-            // them; see `check_packed_weights`).
-            let params = PackedConv2dParams {
-                weights: c.item_i8(*weights)?,
-                bias: c.item_i32(*bias)?,
-                multipliers: &[],
-                input_zero_point: i.zero_point,
-                output_zero_point: y.zero_point,
-                range: OutputRange::FULL,
-            };
-            check_packed_weights(&s, &params).map_err(|error| Error::Kernel { op: c.op, error })?;
-            c.item(*multipliers, 8 * y.c as usize)?;
-            let m = c.item_i32(*multipliers)?;
-            for p in m.chunks_exact(2) {
-                c.mult(&Multiplier {
-                    mantissa: p[0],
-                    shift: p[1],
-                })?;
+            direct(
+                c,
+                (*input, *output),
+                *kernel,
+                *stride,
+                *pad,
+                (*weights, *bias, *multipliers),
+            )?;
+        }
+        Op::ConvWinograd {
+            input,
+            output,
+            pad,
+            weights,
+            bias,
+            multipliers,
+            transformed_weights,
+            transformed_bias,
+            ..
+        } => {
+            // The op exists from format version 4 on.
+            if c.model.view().header().version < 4 {
+                return Err(c.param());
             }
-            c.staging(y.c as usize)?;
+            let (s, params) = direct(
+                c,
+                (*input, *output),
+                (3, 3),
+                (1, 1),
+                *pad,
+                (*weights, *bias, *multipliers),
+            )?;
+            let wl = WinogradLayout::of(&s).len().map_err(|_| c.param())?;
+            c.item(*transformed_weights, 2 * wl)?;
+            c.item(*transformed_bias, 4 * s.out_c)?;
+            let params = WinogradConv2dParams {
+                direct: params,
+                weights: c.item_i16(*transformed_weights)?,
+                bias: c.item_i32(*transformed_bias)?,
+            };
+            // The bound that makes Winograd exact, and the transformed items equal to the
+            // transforms of the direct weights: every path then computes the same bytes. The
+            // check reads only the four items (whole: their lengths were checked against the
+            // shape) and the input zero point.
+            let key = [
+                weights.offset,
+                bias.offset,
+                transformed_weights.offset,
+                transformed_bias.offset,
+                params.direct.input_zero_point as u32,
+                s.in_c as u32,
+                s.out_c as u32,
+                weights.len,
+            ];
+            if !seen.0.contains(&key) {
+                check_winograd_weights(&s, &params).map_err(|error| Error::Kernel { op: c.op, error })?;
+                let _ = seen.0.push(key);
+            }
         }
         _ => return Err(c.param()),
     }
     Ok(())
+}
+
+/// The checks of a direct convolution; returns its shape and its parameters (no multipliers).
+fn direct<'a>(
+    c: &OpCheck<'_, 'a>,
+    (input, output): (u32, u32),
+    kernel: (u32, u32),
+    stride: (u32, u32),
+    pad: (u32, u32),
+    (weights, bias, multipliers): (ItemRef, ItemRef, ItemRef),
+) -> Result<(Conv2dShape, PackedConv2dParams<'a>), Error> {
+    let (i, y) = (c.tensor(input, I8)?, c.tensor(output, I8)?);
+    let s = conv_shape(&i, &y, kernel, stride, pad);
+    let dims = s.output_dims().map_err(|_| c.param())?;
+    c.shape(dims == (y.h as usize, y.w as usize), output)?;
+    let layout = PackedLayout::of(&s).map_err(|_| c.param())?;
+    let wl = layout.len().map_err(|_| c.param())?;
+    c.item(weights, wl)?;
+    c.item(bias, 4 * y.c as usize)?;
+    // The O(weights) checks, once here instead of in every run (the kernels rely on
+    // them; see `check_packed_weights`).
+    let params = PackedConv2dParams {
+        weights: c.item_i8(weights)?,
+        bias: c.item_i32(bias)?,
+        multipliers: &[],
+        input_zero_point: i.zero_point,
+        output_zero_point: y.zero_point,
+        range: OutputRange::FULL,
+    };
+    check_packed_weights(&s, &params).map_err(|error| Error::Kernel { op: c.op, error })?;
+    c.item(multipliers, 8 * y.c as usize)?;
+    let m = c.item_i32(multipliers)?;
+    for p in m.chunks_exact(2) {
+        c.mult(&Multiplier {
+            mantissa: p[0],
+            shift: p[1],
+        })?;
+    }
+    c.staging(y.c as usize)?;
+    Ok((s, params))
 }

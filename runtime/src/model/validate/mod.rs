@@ -122,9 +122,10 @@ pub(super) fn program(model: &Model<'_>) -> Result<(), Error> {
     }
     // Ops.
     let mut ops = model.ops();
+    let mut seen = conv::Seen::new();
     for (index, op) in (&mut ops).enumerate() {
         let op = op?;
-        check_op(model, index as u32, &op, &defined)?;
+        check_op(model, index as u32, &op, &defined, &mut seen)?;
         if let Some(o) = op.output() {
             defined.set(o);
         }
@@ -140,7 +141,7 @@ pub(super) fn program(model: &Model<'_>) -> Result<(), Error> {
 
 /// Checks op `op`, `o`, given the tensors `defined` by the inputs and the ops before it: the
 /// operand checks common to every op, then its family's.
-fn check_op(model: &Model<'_>, op: u32, o: &Op, defined: &Bits) -> Result<(), Error> {
+fn check_op(model: &Model<'_>, op: u32, o: &Op, defined: &Bits, seen: &mut conv::Seen) -> Result<(), Error> {
     // Operand checks common to every op.
     let mut first_err = Ok(());
     o.for_each_input(|t| {
@@ -179,7 +180,7 @@ fn check_op(model: &Model<'_>, op: u32, o: &Op, defined: &Bits) -> Result<(), Er
     let c = OpCheck { model, op };
     match o {
         Op::Zeros { .. } => Ok(()),
-        Op::Conv { .. } => conv::check(&c, o),
+        Op::Conv { .. } | Op::ConvWinograd { .. } => conv::check(&c, o, seen),
         Op::MaxPool { .. }
         | Op::AdaptiveAvgPool { .. }
         | Op::ResizeBilinear { .. }
@@ -283,6 +284,12 @@ impl<'a> OpCheck<'_, 'a> {
     fn item_i8(&self, r: ItemRef) -> Result<&'a [i8], Error> {
         let op = self.op;
         self.model.view().item_i8(r).map_err(|error| Error::Item { op, error })
+    }
+
+    /// Data item `r` as int16 values.
+    fn item_i16(&self, r: ItemRef) -> Result<&'a [i16], Error> {
+        let op = self.op;
+        self.model.view().item_i16(r).map_err(|error| Error::Item { op, error })
     }
 
     /// Data item `r` as int32 values.
