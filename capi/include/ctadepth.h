@@ -15,14 +15,6 @@
 #define CTADEPTH_ALIGNED(n) __attribute__((aligned(n)))
 #endif
 
-/* Bare-metal builds only (the library built without its `std` feature): the firmware defines this
- * function; the library calls it on a Rust panic, and it should not return (reset or halt). */
-#ifdef __cplusplus
-extern "C" void ctadepth_on_panic(void);
-#else
-void ctadepth_on_panic(void);
-#endif
-
 // Version of this ABI (types, layouts, codes). Compare `ctadepth_abi_version()` with it at start-up
 // to catch a header that does not match the linked library. 2: streaming (`CtadepthStream`, the
 // `ctadepth_stream_*` calls, codes 21 to 23).
@@ -166,7 +158,8 @@ typedef struct CTADEPTH_ALIGNED(16) CtadepthStream {
 // A caller buffer of a query is too small (the needed count is still written).
 #define CTADEPTH_ERR_BUFFER_TOO_SMALL 7
 
-// The arena is smaller than `ctadepth_model_arena` says.
+// The arena is smaller than `ctadepth_model_arena` says. A larger one is accepted: the runtime
+// uses its first `ctadepth_model_arena` bytes and never touches the rest.
 #define CTADEPTH_ERR_ARENA_TOO_SMALL 8
 
 // The arena's first byte is not aligned as `ctadepth_model_arena` says.
@@ -185,6 +178,8 @@ typedef struct CTADEPTH_ALIGNED(16) CtadepthStream {
 #define CTADEPTH_ERR_OUTPUT_MISALIGNED 13
 
 // Two buffers that must be disjoint share bytes (arena, outputs, frames, blob, model storage).
+// Checked before any length: a frame whose `len` runs into the arena or an output is this, not
+// `CTADEPTH_ERR_FRAME_SIZE`.
 #define CTADEPTH_ERR_OVERLAP 14
 
 // Intrinsics not finite or with a focal length that is not positive.
@@ -294,7 +289,17 @@ CtadepthStatus ctadepth_model_max_workers(const struct CtadepthModel *model,
 // `pose_count` is 0. `message` (may be NULL) receives the reason as NUL-terminated text.
 //
 // The run touches no global state: runs of one model may proceed at the same time on different
-// threads, each with its own arena and outputs.
+// threads, each with its own arena and outputs. It reads the frames, the intrinsics and the
+// workers descriptor only while it runs: all may be reused once it returns.
+//
+// The checks, in this order (the first that fails is reported, and nothing is written but
+// `pose_count`): `output` NULL; the model; the kernel choice; the workers descriptor; `frames`
+// NULL and `frame_count` at most `CTADEPTH_MAX_FRAMES`; `intrinsics` and `arena` NULL; the output
+// buffers (NULL, 4-aligned); each frame's `rgb` NULL; every buffer inside the address space and no two sharing a byte where one
+// of them is written (`CTADEPTH_ERR_OVERLAP`: so a frame whose `len` runs into the arena or an
+// output reports OVERLAP, not FRAME_SIZE); the arena's length, then its alignment; the output
+// lengths; the intrinsics; the frame count, then each frame in array order (duplicate or unknown
+// offset, then its size).
 //
 // # Safety
 // `model` must be a `CtadepthModel` (parsed, or with any other contents: an unparsed one is
@@ -341,6 +346,12 @@ CtadepthStatus ctadepth_stream_init(const struct CtadepthModel *model,
 // frames at every offset have been encoded (the newest frame minus the lag; 0 when not ready):
 // the reference to pass to `ctadepth_stream_run_reference` after each encode.
 //
+// With frame offsets `min..=max` (`min <= 0 <= max`) and `n` frames encoded, the newest frame is
+// `n - 1` and the reference `r = n - 1 - max`, ready when `r + min >= 0`, that is from
+// `n = max - min + 1` frames on. The first reference is frame `-min`, ready once frame `max - min`
+// is encoded; after that each encode readies the next reference. Offsets `-2..=1`: nothing after
+// frames 0, 1 and 2, reference 2 after frame 3, reference 3 after frame 4, ...
+//
 // # Safety
 // `stream` a `CtadepthStream` (initialised, or with any other contents: reported) or NULL;
 // `ready` and `reference` writable or NULL.
@@ -369,7 +380,8 @@ CtadepthStatus ctadepth_stream_next_frame(const struct CtadepthStream *stream,
 // every camera frame, also for those whose reference you skip. The arena is `ctadepth_model_arena`
 // bytes, aligned as it says, and the same on every call of the stream (its first encoded frame
 // fixes it; another is `CTADEPTH_ERR_STREAM_MISMATCH`). `kernels`, `workers` and `message` as for
-// `ctadepth_run`.
+// `ctadepth_run`. The encoder copies `rgb` into the arena first: the buffer may be reused (the
+// camera's next frame written into it) once the call returns.
 //
 // A frame refused before the encoder runs (sizes, pointers, alignment) is not counted. On
 // `CTADEPTH_ERR_WORKERS` from a `run` that broke the contract the frame is counted (its number is
@@ -419,7 +431,10 @@ CtadepthStatus ctadepth_stream_run_reference(const struct CtadepthModel *model,
                                              char *message,
                                              size_t message_len);
 
-// Defined by the firmware: called once on a Rust panic; should not return.
+// Bare-metal builds only (the library built without its `std` feature, see
+// `capi/README.md`): the firmware defines this function, and the library's panic handler
+// calls it once on a Rust panic. It should not return (reset or halt); if it does, the
+// library spins. The host library never calls it and needs no definition.
 extern void ctadepth_on_panic(void);
 
 #ifdef __cplusplus

@@ -30,7 +30,10 @@ mod bare {
     //! whenever it builds this crate, and a `no_std` one must bring its own handler).
 
     extern "C" {
-        /// Defined by the firmware: called once on a Rust panic; should not return.
+        /// Bare-metal builds only (the library built without its `std` feature, see
+        /// `capi/README.md`): the firmware defines this function, and the library's panic handler
+        /// calls it once on a Rust panic. It should not return (reset or halt); if it does, the
+        /// library spins. The host library never calls it and needs no definition.
         fn ctadepth_on_panic();
     }
 
@@ -52,7 +55,7 @@ use core::ptr::addr_of_mut;
 use ctadepth_runtime::engine::{Engine, Output, RunOptions};
 use ctadepth_runtime::format::BLOB_ALIGN;
 use ctadepth_runtime::kernels::path::{KernelChoice, Kernels};
-use ctadepth_runtime::model::Model;
+use ctadepth_runtime::model::{Error, Model};
 use ctadepth_runtime::program::MAX_FRAMES;
 use ctadepth_runtime::workers::{SingleCore, Workers, MAX_WORKERS};
 use ctadepth_runtime::MAX_OFFSETS;
@@ -61,7 +64,7 @@ pub use status::*;
 pub use stream::*;
 pub use workers::{CtadepthTask, CtadepthWorkers};
 
-use status::{Failure, Message, WorkersFault};
+use status::{Failure, FramesFault, Message, Offsets, WorkersFault};
 use workers::CallerWorkers;
 
 /// Version of this ABI (types, layouts, codes). Compare `ctadepth_abi_version()` with it at start-up
@@ -331,9 +334,37 @@ pub unsafe extern "C" fn ctadepth_model_arena(
     unsafe {
         query(model, |m| {
             put(bytes, "bytes", m.arena_bytes())?;
-            // The engine also needs the arena 4-aligned for its f32 tensors.
-            put(align, "align", m.arena_align().max(4))
+            put(align, "align", arena_align(m))
         })
+    }
+}
+
+/// The alignment the arena's first byte needs: the blob's, and at least 4, as the engine also
+/// needs it for its f32 tensors.
+fn arena_align(m: &Model<'_>) -> usize {
+    m.arena_align().max(4)
+}
+
+/// The failure of a runtime error, with what the runtime's words leave out: where the arena is
+/// and what it should be aligned to, and (for a full run's `frames`) which frame misses the
+/// model's offsets.
+fn explain(e: Error, model: &Model<'_>, arena: *const u8, frames: &[(i32, &[u8])]) -> Failure {
+    match e {
+        Error::ArenaMisaligned => Failure::ArenaMisaligned {
+            address: arena as usize,
+            align: arena_align(model),
+        },
+        Error::Frames => {
+            let mut given = [0i32; MAX_FRAMES];
+            for (g, f) in given.iter_mut().zip(frames) {
+                *g = f.0;
+            }
+            let offsets = Offsets::new(model.header().frames.iter().map(|f| f.0));
+            // The runtime said the frames miss the offsets, so one of the checks finds it.
+            FramesFault::find(&given[..frames.len().min(MAX_FRAMES)], offsets)
+                .map_or(Failure::Model(e), Failure::Frames)
+        }
+        e => Failure::Model(e),
     }
 }
 
@@ -430,7 +461,17 @@ fn max_workers(m: &Model<'_>) -> usize {
 /// `pose_count` is 0. `message` (may be NULL) receives the reason as NUL-terminated text.
 ///
 /// The run touches no global state: runs of one model may proceed at the same time on different
-/// threads, each with its own arena and outputs.
+/// threads, each with its own arena and outputs. It reads the frames, the intrinsics and the
+/// workers descriptor only while it runs: all may be reused once it returns.
+///
+/// The checks, in this order (the first that fails is reported, and nothing is written but
+/// `pose_count`): `output` NULL; the model; the kernel choice; the workers descriptor; `frames`
+/// NULL and `frame_count` at most `CTADEPTH_MAX_FRAMES`; `intrinsics` and `arena` NULL; the output
+/// buffers (NULL, 4-aligned); each frame's `rgb` NULL; every buffer inside the address space and no two sharing a byte where one
+/// of them is written (`CTADEPTH_ERR_OVERLAP`: so a frame whose `len` runs into the arena or an
+/// output reports OVERLAP, not FRAME_SIZE); the arena's length, then its alignment; the output
+/// lengths; the intrinsics; the frame count, then each frame in array order (duplicate or unknown
+/// offset, then its size).
 ///
 /// # Safety
 /// `model` must be a `CtadepthModel` (parsed, or with any other contents: an unparsed one is
@@ -539,7 +580,7 @@ unsafe fn run(a: RunArgs) -> Result<(), Failure> {
     if caller.as_ref().is_some_and(CallerWorkers::broken) {
         return Err(Failure::Workers(WorkersFault::Contract));
     }
-    result?;
+    result.map_err(|e| explain(e, model, a.arena, &refs[..a.frame_count]))?;
     // SAFETY: the contract; the slices of `out` are not used again.
     unsafe { write_poses(output, &out) };
     Ok(())

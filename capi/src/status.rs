@@ -7,6 +7,7 @@ use core::fmt::{self, Write as _};
 use ctadepth_runtime::format::FormatError;
 use ctadepth_runtime::kernels::path::PathError;
 use ctadepth_runtime::model::Error;
+use ctadepth_runtime::program::MAX_FRAMES;
 
 /// The result of every fallible call: `CTADEPTH_OK` or one of the `CTADEPTH_ERR_*` codes.
 pub type CtadepthStatus = i32;
@@ -28,7 +29,8 @@ pub const CTADEPTH_ERR_STORAGE_MISALIGNED: CtadepthStatus = 5;
 pub const CTADEPTH_ERR_NOT_PARSED: CtadepthStatus = 6;
 /// A caller buffer of a query is too small (the needed count is still written).
 pub const CTADEPTH_ERR_BUFFER_TOO_SMALL: CtadepthStatus = 7;
-/// The arena is smaller than `ctadepth_model_arena` says.
+/// The arena is smaller than `ctadepth_model_arena` says. A larger one is accepted: the runtime
+/// uses its first `ctadepth_model_arena` bytes and never touches the rest.
 pub const CTADEPTH_ERR_ARENA_TOO_SMALL: CtadepthStatus = 8;
 /// The arena's first byte is not aligned as `ctadepth_model_arena` says.
 pub const CTADEPTH_ERR_ARENA_MISALIGNED: CtadepthStatus = 9;
@@ -41,6 +43,8 @@ pub const CTADEPTH_ERR_OUTPUT_SIZE: CtadepthStatus = 12;
 /// An output float buffer is not aligned to 4 bytes.
 pub const CTADEPTH_ERR_OUTPUT_MISALIGNED: CtadepthStatus = 13;
 /// Two buffers that must be disjoint share bytes (arena, outputs, frames, blob, model storage).
+/// Checked before any length: a frame whose `len` runs into the arena or an output is this, not
+/// `CTADEPTH_ERR_FRAME_SIZE`.
 pub const CTADEPTH_ERR_OVERLAP: CtadepthStatus = 14;
 /// Intrinsics not finite or with a focal length that is not positive.
 pub const CTADEPTH_ERR_BAD_INTRINSICS: CtadepthStatus = 15;
@@ -143,6 +147,123 @@ pub(crate) enum WorkersFault {
     Contract,
 }
 
+/// A model's frame offsets, for messages (`-2, -1, 0, 1`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Offsets {
+    values: [i32; MAX_FRAMES],
+    len: usize,
+}
+
+impl Offsets {
+    /// The offsets of `values` (the first `MAX_FRAMES`; a model has no more), in ascending order.
+    pub(crate) fn new(values: impl IntoIterator<Item = i32>) -> Self {
+        let mut o = Self {
+            values: [0; MAX_FRAMES],
+            len: 0,
+        };
+        for (slot, v) in o.values.iter_mut().zip(values) {
+            *slot = v;
+            o.len += 1;
+        }
+        o.values[..o.len].sort_unstable();
+        o
+    }
+
+    /// The offsets.
+    pub(crate) fn as_slice(&self) -> &[i32] {
+        &self.values[..self.len]
+    }
+}
+
+impl fmt::Display for Offsets {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for (i, o) in self.as_slice().iter().enumerate() {
+            if i > 0 {
+                f.write_str(", ")?;
+            }
+            write!(f, "{o}")?;
+        }
+        Ok(())
+    }
+}
+
+/// How the frames of a full run miss the model's frame offsets: the first problem in the order
+/// the runtime checks them (the count, then each frame in array order).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum FramesFault {
+    /// `given` frames, the model takes one per offset.
+    Count { given: usize, offsets: Offsets },
+    /// `frames[first]` and `frames[second]` have the same offset.
+    Duplicate {
+        offset: i32,
+        first: usize,
+        second: usize,
+        offsets: Offsets,
+    },
+    /// `frames[index]` has an offset the model does not take.
+    Unknown {
+        index: usize,
+        offset: i32,
+        offsets: Offsets,
+    },
+}
+
+impl FramesFault {
+    /// The first way `given` (the frames' offsets in array order) misses `offsets`, if any.
+    pub(crate) fn find(given: &[i32], offsets: Offsets) -> Option<Self> {
+        if given.len() != offsets.len {
+            return Some(Self::Count {
+                given: given.len(),
+                offsets,
+            });
+        }
+        for (i, &offset) in given.iter().enumerate() {
+            if let Some(first) = given[..i].iter().position(|&g| g == offset) {
+                return Some(Self::Duplicate {
+                    offset,
+                    first,
+                    second: i,
+                    offsets,
+                });
+            }
+            if !offsets.as_slice().contains(&offset) {
+                return Some(Self::Unknown {
+                    index: i,
+                    offset,
+                    offsets,
+                });
+            }
+        }
+        None
+    }
+}
+
+impl fmt::Display for FramesFault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Count { given, offsets } => write!(
+                f,
+                "{given} frames given, the model takes {}: one per frame offset (the model's frame offsets: {offsets})",
+                offsets.len
+            ),
+            Self::Duplicate {
+                offset,
+                first,
+                second,
+                offsets,
+            } => write!(
+                f,
+                "frames[{first}] and frames[{second}] both have offset {offset}; the model takes one frame per \
+                 offset (the model's frame offsets: {offsets})"
+            ),
+            Self::Unknown { index, offset, offsets } => write!(
+                f,
+                "frames[{index}] has offset {offset}, which is not one of the model's frame offsets ({offsets})"
+            ),
+        }
+    }
+}
+
 /// Everything a call can fail with, displayed into the caller's message buffer.
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum Failure {
@@ -160,6 +281,12 @@ pub(crate) enum Failure {
     /// Camera frame `frame` took its sequence number, but its encode broke the workers contract,
     /// so its cache slot holds no usable features.
     BrokenFrame { frame: u64 },
+    /// The frames of a full run do not match the model's frame offsets.
+    Frames(FramesFault),
+    /// The arena's first byte, at `address`, is not a multiple of `align`.
+    ArenaMisaligned { address: usize, align: usize },
+    /// A camera frame of a stream has `found` bytes, the model takes `height · width · 3`.
+    CameraFrameSize { found: usize, height: usize, width: usize },
     /// A query buffer holds `capacity` values, `needed` are needed.
     BufferTooSmall { needed: usize, capacity: usize },
     /// More frames than any model takes.
@@ -198,7 +325,9 @@ impl Failure {
             Failure::StreamMismatch(_) => CTADEPTH_ERR_STREAM_MISMATCH,
             Failure::BrokenFrame { .. } => CTADEPTH_ERR_NOT_CACHED,
             Failure::BufferTooSmall { .. } => CTADEPTH_ERR_BUFFER_TOO_SMALL,
-            Failure::TooManyFrames { .. } => CTADEPTH_ERR_FRAMES,
+            Failure::TooManyFrames { .. } | Failure::Frames(_) => CTADEPTH_ERR_FRAMES,
+            Failure::ArenaMisaligned { .. } => CTADEPTH_ERR_ARENA_MISALIGNED,
+            Failure::CameraFrameSize { .. } => CTADEPTH_ERR_FRAME_SIZE,
             Failure::OutputMisaligned(_) => CTADEPTH_ERR_OUTPUT_MISALIGNED,
             Failure::OutputTooLong(_) => CTADEPTH_ERR_OUTPUT_SIZE,
             Failure::Overlap(..) | Failure::Wraps(_) => CTADEPTH_ERR_OVERLAP,
@@ -269,6 +398,18 @@ impl fmt::Display for Failure {
             Failure::TooManyFrames { given, max } => {
                 write!(f, "{given} frames given, no model takes more than {max}")
             }
+            Failure::Frames(fault) => write!(f, "{fault}"),
+            Failure::ArenaMisaligned { address, align } => write!(
+                f,
+                "the arena's first byte is at {address:#x}, which is not a multiple of {align} (the alignment \
+                 ctadepth_model_arena gives)"
+            ),
+            Failure::CameraFrameSize { found, height, width } => write!(
+                f,
+                "the camera frame has {found} bytes, the model takes {} (H x W x 3 = {height} x {width} x 3 u8 RGB at \
+                 the network size)",
+                height * width * 3
+            ),
             Failure::OutputMisaligned(arg) => write!(f, "`{arg}` is not aligned to 4 bytes (it must point to floats)"),
             Failure::OutputTooLong(arg) => write!(f, "`{arg}`'s length overflows the address space"),
             Failure::Overlap(a, b) => write!(f, "`{a}` and `{b}` share bytes; they must be disjoint"),
@@ -400,6 +541,62 @@ mod tests {
         // A NULL buffer is never touched.
         // SAFETY: NULL means no buffer.
         unsafe { Message::new(core::ptr::null_mut(), 100).write("x") };
+    }
+
+    #[test]
+    fn frames_faults_name_the_first_frame_that_misses_the_offsets_in_the_runtime_s_order() {
+        let offsets = Offsets::new([0, -1, 1, -2]);
+        assert_eq!(offsets.as_slice(), [-2, -1, 0, 1]);
+        assert_eq!(FramesFault::find(&[1, 0, -2, -1], offsets), None);
+        assert_eq!(
+            FramesFault::find(&[0, -1, 1], offsets),
+            Some(FramesFault::Count { given: 3, offsets })
+        );
+        // A duplicate before an unknown offset, and the other way round: the first in array order.
+        let dup = FramesFault::find(&[0, 0, 7, 1], offsets);
+        assert_eq!(
+            dup,
+            Some(FramesFault::Duplicate {
+                offset: 0,
+                first: 0,
+                second: 1,
+                offsets
+            })
+        );
+        let unknown = FramesFault::find(&[0, 7, 0, 1], offsets);
+        assert_eq!(
+            unknown,
+            Some(FramesFault::Unknown {
+                index: 1,
+                offset: 7,
+                offsets
+            })
+        );
+        let text = |f: FramesFault| std::format!("{}", Failure::Frames(f));
+        assert_eq!(
+            text(FramesFault::Count { given: 3, offsets }),
+            "3 frames given, the model takes 4: one per frame offset (the model's frame offsets: -2, -1, 0, 1)"
+        );
+        assert_eq!(
+            text(dup.unwrap()),
+            "frames[0] and frames[1] both have offset 0; the model takes one frame per offset (the model's frame \
+             offsets: -2, -1, 0, 1)"
+        );
+        assert_eq!(
+            text(unknown.unwrap()),
+            "frames[1] has offset 7, which is not one of the model's frame offsets (-2, -1, 0, 1)"
+        );
+        assert_eq!(Failure::Frames(unknown.unwrap()).code(), CTADEPTH_ERR_FRAMES);
+        let misaligned = Failure::ArenaMisaligned {
+            address: 0x1001,
+            align: 16,
+        };
+        assert_eq!(misaligned.code(), CTADEPTH_ERR_ARENA_MISALIGNED);
+        assert_eq!(
+            std::format!("{misaligned}"),
+            "the arena's first byte is at 0x1001, which is not a multiple of 16 (the alignment ctadepth_model_arena \
+             gives)"
+        );
     }
 
     #[test]

@@ -23,9 +23,9 @@ use ctadepth_runtime::workers::{SingleCore, Workers};
 use crate::status::{Failure, Message, WorkersFault};
 use crate::workers::CallerWorkers;
 use crate::{
-    caller_workers, clear_poses, guard, model_ref, non_null, output_ranges, output_slices, put, query, read_intrinsics,
-    select_kernels, write_poses, CtadepthKernels, CtadepthModel, CtadepthOutput, CtadepthStatus, CtadepthWorkers,
-    Ranges,
+    caller_workers, clear_poses, explain, guard, model_ref, non_null, output_ranges, output_slices, put, query,
+    read_intrinsics, select_kernels, write_poses, CtadepthKernels, CtadepthModel, CtadepthOutput, CtadepthStatus,
+    CtadepthWorkers, Ranges,
 };
 
 /// Bytes of a `CtadepthStream`.
@@ -174,6 +174,12 @@ pub unsafe extern "C" fn ctadepth_stream_init(
 /// frames at every offset have been encoded (the newest frame minus the lag; 0 when not ready):
 /// the reference to pass to `ctadepth_stream_run_reference` after each encode.
 ///
+/// With frame offsets `min..=max` (`min <= 0 <= max`) and `n` frames encoded, the newest frame is
+/// `n - 1` and the reference `r = n - 1 - max`, ready when `r + min >= 0`, that is from
+/// `n = max - min + 1` frames on. The first reference is frame `-min`, ready once frame `max - min`
+/// is encoded; after that each encode readies the next reference. Offsets `-2..=1`: nothing after
+/// frames 0, 1 and 2, reference 2 after frame 3, reference 3 after frame 4, ...
+///
 /// # Safety
 /// `stream` a `CtadepthStream` (initialised, or with any other contents: reported) or NULL;
 /// `ready` and `reference` writable or NULL.
@@ -237,7 +243,8 @@ unsafe fn stream_query(
 /// every camera frame, also for those whose reference you skip. The arena is `ctadepth_model_arena`
 /// bytes, aligned as it says, and the same on every call of the stream (its first encoded frame
 /// fixes it; another is `CTADEPTH_ERR_STREAM_MISMATCH`). `kernels`, `workers` and `message` as for
-/// `ctadepth_run`.
+/// `ctadepth_run`. The encoder copies `rgb` into the arena first: the buffer may be reused (the
+/// camera's next frame written into it) once the call returns.
 ///
 /// A frame refused before the encoder runs (sizes, pointers, alignment) is not counted. On
 /// `CTADEPTH_ERR_WORKERS` from a `run` that broke the contract the frame is counted (its number is
@@ -334,7 +341,11 @@ unsafe fn encode(a: EncodeArgs) -> Result<(), Failure> {
     let seq = match result {
         Ok(seq) => seq,
         Err(_) if broken => return Err(Failure::Workers(WorkersFault::Contract)),
-        Err(e) => return Err(e.into()),
+        Err(Error::FrameSize { found, .. }) => {
+            let (height, width) = model.input_size();
+            return Err(Failure::CameraFrameSize { found, height, width });
+        }
+        Err(e) => return Err(explain(e, model, a.arena, &[])),
     };
     // The runtime's slot index for `seq` (`Stream` keeps the ring as `seq % slots`).
     state.broken[(seq % u64::from(plan.slots)) as usize] = if broken { seq } else { NONE };
@@ -459,7 +470,7 @@ unsafe fn run_reference(a: ReferenceArgs) -> Result<(), Failure> {
     if caller.as_ref().is_some_and(CallerWorkers::broken) {
         return Err(Failure::Workers(WorkersFault::Contract));
     }
-    result?;
+    result.map_err(|e| explain(e, model, a.arena, &[]))?;
     // SAFETY: the contract; the slices of `out` are not used again.
     unsafe { write_poses(output, &out) };
     Ok(())

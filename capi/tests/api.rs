@@ -272,3 +272,31 @@ fn an_arena_over_the_blob_or_the_model_is_refused() {
         assert!(r.message().contains(what), "{}", r.message());
     }
 }
+
+#[test]
+fn an_arena_larger_than_needed_runs_the_same_bytes_and_its_tail_is_untouched() {
+    let f = Fixture::load();
+    let m = parse(&f);
+    let mut r = Run::new(&m);
+    let (mut bytes, mut align) = (0, 0);
+    // SAFETY: a parsed model and writable out-values.
+    assert_eq!(
+        unsafe { ctadepth_model_arena(&*m, &mut bytes, &mut align) },
+        CTADEPTH_OK
+    );
+    // At least `bytes`: 4 KiB more than it says, the extra bytes a pattern.
+    let used = bytes.div_ceil(16);
+    let pattern = u128::from_le_bytes([0xa5; 16]);
+    r.arena.truncate(used);
+    r.arena.resize(used + 256, pattern);
+    assert!(r.arena.len() * 16 >= bytes + 4096);
+    assert_eq!(r.run(&m, &f, None), CTADEPTH_OK, "{}", r.message());
+    assert!(
+        r.result() == support::rust_run(&f, &SingleCore),
+        "a larger arena changed the bytes"
+    );
+    assert!(
+        r.arena[used..].iter().all(|&v| v == pattern),
+        "the run wrote past ctadepth_model_arena's bytes"
+    );
+}

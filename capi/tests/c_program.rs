@@ -195,12 +195,37 @@ fn expected_run_checks() -> &'static [(&'static str, &'static str, &'static str)
         ("run_null_arena", "CTADEPTH_ERR_NULL_POINTER", "`arena` is NULL"),
         ("run_null_output", "CTADEPTH_ERR_NULL_POINTER", "`output.depth` is NULL"),
         ("arena_small", "CTADEPTH_ERR_ARENA_TOO_SMALL", "the blob needs"),
-        ("arena_misaligned", "CTADEPTH_ERR_ARENA_MISALIGNED", "aligned"),
-        ("frames_missing", "CTADEPTH_ERR_FRAMES", "frame offsets"),
-        ("frames_duplicate", "CTADEPTH_ERR_FRAMES", "frame offsets"),
-        ("frames_unknown", "CTADEPTH_ERR_FRAMES", "frame offsets"),
+        (
+            "arena_misaligned",
+            "CTADEPTH_ERR_ARENA_MISALIGNED",
+            "which is not a multiple of 16",
+        ),
+        (
+            "frames_missing",
+            "CTADEPTH_ERR_FRAMES",
+            "3 frames given, the model takes 4: one per frame offset (the model's frame offsets: -2, -1, 0, 1)",
+        ),
+        (
+            "frames_duplicate",
+            "CTADEPTH_ERR_FRAMES",
+            "frames[0] and frames[1] both have offset",
+        ),
+        (
+            "frames_unknown",
+            "CTADEPTH_ERR_FRAMES",
+            "frames[0] has offset 1000, which is not one of the model's frame offsets (-2, -1, 0, 1)",
+        ),
         ("frames_too_many", "CTADEPTH_ERR_FRAMES", "10 frames"),
-        ("frame_size", "CTADEPTH_ERR_FRAME_SIZE", "H x W x 3"),
+        (
+            "frame_size",
+            "CTADEPTH_ERR_FRAME_SIZE",
+            "has 82943 bytes, the model takes 82944 (H x W x 3",
+        ),
+        (
+            "frame_size_in_arena",
+            "CTADEPTH_ERR_OVERLAP",
+            "`arena` and `frames[i].rgb` share bytes",
+        ),
         ("output_size", "CTADEPTH_ERR_OUTPUT_SIZE", "H x W"),
         ("output_misaligned", "CTADEPTH_ERR_OUTPUT_MISALIGNED", "`output.depth`"),
         ("overlap_outputs", "CTADEPTH_ERR_OVERLAP", "share bytes"),
@@ -298,10 +323,17 @@ fn c_stream_matches_the_rust_stream_and_the_full_run_hashes_and_reports_every_er
     }
 
     let model = ctadepth_runtime::model::Model::parse(f.blob()).unwrap();
+    // The stream start rule (capi/README.md): offsets min..=max, the first reference is frame
+    // -min, ready once max - min + 1 frames are encoded.
+    let offsets: Vec<i32> = model.header().frames.iter().map(|f| f.0).collect();
+    let (min, max) = (*offsets.iter().min().unwrap(), *offsets.iter().max().unwrap());
+    let start = format!("frames {} reference {}", max - min + 1, -min);
+    assert_eq!(start, "frames 4 reference 2", "the fixture's offsets are -2..=1");
     let cache = model.stream_plan().unwrap().cache_bytes();
     assert!(cache > 0 && cache < model.arena_bytes());
     let cache = cache.to_string();
     let expect: Vec<(&str, &str, &str)> = vec![
+        ("stream_start", "CTADEPTH_OK", start.as_str()),
         ("cache_bytes", "CTADEPTH_OK", cache.as_str()),
         ("cache_bytes_no_plan", "CTADEPTH_OK", "0"),
         ("init_no_plan", "CTADEPTH_ERR_NO_STREAM_PLAN", ""),
@@ -317,8 +349,17 @@ fn c_stream_matches_the_rust_stream_and_the_full_run_hashes_and_reports_every_er
         ("lag", "CTADEPTH_OK", "1"),
         ("encode_null_rgb", "CTADEPTH_ERR_NULL_POINTER", "`rgb` is NULL"),
         ("encode_null_stream", "CTADEPTH_ERR_NULL_POINTER", "`stream` is NULL"),
-        ("encode_frame_size", "CTADEPTH_ERR_FRAME_SIZE", "H x W x 3"),
+        (
+            "encode_frame_size",
+            "CTADEPTH_ERR_FRAME_SIZE",
+            "the camera frame has 82943 bytes, the model takes 82944 (H x W x 3 = 96 x 288 x 3",
+        ),
         ("encode_arena_small", "CTADEPTH_ERR_ARENA_TOO_SMALL", "the blob needs"),
+        (
+            "encode_arena_misaligned",
+            "CTADEPTH_ERR_ARENA_MISALIGNED",
+            "which is not a multiple of 16 (the alignment ctadepth_model_arena gives)",
+        ),
         ("encode_overlap_rgb_arena", "CTADEPTH_ERR_OVERLAP", "`rgb`"),
         (
             "encode_overlap_stream_arena",

@@ -114,6 +114,8 @@ static void check_run_errors(const Run *good, Buffer *arena_buf, float *spare) {
     r = *good; r.frames[0].offset = 1000; check_run("frames_unknown", &r);
     r = *good; r.frame_count = CTADEPTH_MAX_FRAMES + 1; check_run("frames_too_many", &r);
     r = *good; r.frames[2].len -= 1; check_run("frame_size", &r);
+    /* Overlap is checked before sizes: a frame inside the arena is OVERLAP, whatever its length. */
+    r = *good; r.frames[2].rgb = r.arena; r.frames[2].len -= 1; check_run("frame_size_in_arena", &r);
     r = *good; r.output.inverse_depth_len -= 1; check_run("output_size", &r);
     r = *good; r.output.depth = (float *)(void *)((uint8_t *)spare + 1); check_run("output_misaligned", &r);
     r = *good; r.output.depth = r.output.inverse_depth; check_run("overlap_outputs", &r);

@@ -76,6 +76,7 @@ static int stream_camera(const char *mode, const Ctx *c, const CtadepthWorkers *
         fprintf(stderr, "%s: init: %s\n", mode, ctadepth_error_name(s));
         return 0;
     }
+    int started = 0;
     for (i = 0; i < c->frames; i++) {
         uint64_t sequence = 0, reference = 0;
         uint8_t ready = 0;
@@ -89,6 +90,12 @@ static int stream_camera(const char *mode, const Ctx *c, const CtadepthWorkers *
         if (!ready) {
             continue;
         }
+        if (!started && strcmp(mode, "single") == 0) {
+            /* The stream start: the first reference and how many frames it took (the rule of
+             * ctadepth_stream_ready_reference; c_program.rs derives it from the offsets). */
+            printf("check stream_start CTADEPTH_OK frames %zu reference %" PRIu64 "\n", i + 1, reference);
+        }
+        started = 1;
         if (odd_are_late && reference % 2 == 1) {
             /* Its deadline has passed: drop it; the next frame's encode still runs. */
             printf("skip %s reference %" PRIu64 "\n", mode, reference);
@@ -176,6 +183,10 @@ static int check_stream_errors(const Ctx *c, const CtadepthModel *no_plan, uint8
     bad.arena_len -= 1;
     s = encode(&bad, &stream, 0, NULL, NULL, message, sizeof message);
     check("encode_arena_small", s, message);
+    bad = *c;
+    bad.arena = c->arena + 1; /* the buffer has room for it */
+    s = encode(&bad, &stream, 0, NULL, NULL, message, sizeof message);
+    check("encode_arena_misaligned", s, message);
     bad = *c;
     bad.camera = c->arena;
     s = encode(&bad, &stream, 0, NULL, NULL, message, sizeof message);

@@ -252,7 +252,7 @@ impl fmt::Display for Error {
                 found,
             } => write!(
                 f,
-                "frame {offset} has {found} bytes, the model takes {expected} (H x W x 3 u8 RGB)"
+                "the frame at offset {offset} has {found} bytes, the model takes {expected} (H x W x 3 u8 RGB)"
             ),
             Error::BadIntrinsics => write!(f, "intrinsics not finite or with a focal length that is not positive"),
             Error::OutputSize { expected, found } => {
@@ -452,7 +452,7 @@ mod tests {
                     expected: 300,
                     found: 299,
                 },
-                "frame -1 has 299 bytes, the model takes 300",
+                "the frame at offset -1 has 299 bytes, the model takes 300",
             ),
             (
                 Error::OutputSize {
