@@ -4,6 +4,7 @@
 //! `run` runs the float executor of `ctadepth-converter` on frames.
 
 mod bench;
+mod c_header;
 mod compare;
 mod convert;
 mod eval;
@@ -39,6 +40,16 @@ enum Command {
         /// A checkpoint (safetensors with the ctadepth config in its metadata) or a blob (.ctd
         /// from `ctadepth convert`).
         weights: PathBuf,
+        /// Blobs only: also write the blob's sizes as C `#define`s to FILE (`-`: stdout, instead
+        /// of the report): PREFIX_ARENA_BYTES, _ARENA_ALIGN, _CACHE_BYTES, _HEIGHT, _WIDTH,
+        /// _FRAME_BYTES, _OUTPUT_FLOATS, _FRAME_COUNT, _FRAME_OFFSETS, _POSE_COUNT, _MAX_WORKERS,
+        /// _STREAM_LAG, _STREAM_FIRST_REFERENCE, _STREAM_START_FRAMES and _BLOB_BYTES, for a
+        /// static arena in C firmware (capi/README.md).
+        #[arg(long, value_name = "FILE")]
+        c_header: Option<PathBuf>,
+        /// The prefix of the names `--c-header` writes (a C identifier).
+        #[arg(long, value_name = "PREFIX", default_value = c_header::DEFAULT_PREFIX, requires = "c_header")]
+        c_prefix: String,
     },
     /// Run the network in float on a reference frame and its neighbours.
     Run(RunArgs),
@@ -92,7 +103,11 @@ struct RunArgs {
 fn main() -> std::process::ExitCode {
     restore_default_sigpipe();
     let result = match Cli::parse().command {
-        Command::Inspect { weights } => inspect(&weights),
+        Command::Inspect {
+            weights,
+            c_header,
+            c_prefix,
+        } => inspect(&weights, c_header.as_deref(), &c_prefix),
         Command::Run(args) => run(&args),
         Command::Convert(args) => convert::convert(&args),
         Command::Validate(args) => validate::validate(&args),
@@ -141,10 +156,22 @@ fn load(weights: &Path) -> Result<(Checkpoint, Graph)> {
 }
 
 /// An integer blob: what the firmware needs to know before linking it.
-fn inspect_blob(path: &Path, bytes: &[u8]) -> Result<()> {
+fn inspect_blob(path: &Path, bytes: &[u8], c_out: Option<(&Path, &str)>) -> Result<()> {
     let aligned = ctadepth_converter::blob::AlignedBytes::copy_from(bytes);
     let model = ctadepth_runtime::model::Model::parse(aligned.as_slice())
         .map_err(|e| anyhow::anyhow!("{}: not a valid ctadepth blob: {e}", path.display()))?;
+    if let Some((out, prefix)) = c_out {
+        let name = path
+            .file_name()
+            .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
+        let text = c_header::render(&model, bytes.len(), &name, prefix);
+        if out == Path::new("-") {
+            print!("{text}");
+            return Ok(());
+        }
+        std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
+        eprintln!("wrote {}", out.display());
+    }
     let c = model.view().config();
     let n = model.tensor_count() as usize;
     // Lifetimes from the op order: a tensor lives from its first write (or op 0 for a graph
@@ -226,11 +253,20 @@ fn inspect_blob(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
-fn inspect(weights: &Path) -> Result<()> {
+fn inspect(weights: &Path, c_out: Option<&Path>, c_prefix: &str) -> Result<()> {
     let bytes = std::fs::read(weights).with_context(|| format!("reading {}", weights.display()))?;
     let is_blob_name = weights.extension().is_some_and(|e| e.eq_ignore_ascii_case("ctd"));
     if bytes.starts_with(b"CTADEPTH") || is_blob_name {
-        return inspect_blob(weights, &bytes);
+        if c_out.is_some() {
+            c_header::check_prefix(c_prefix)?;
+        }
+        return inspect_blob(weights, &bytes, c_out.map(|o| (o, c_prefix)));
+    }
+    if c_out.is_some() {
+        bail!(
+            "{}: --c-header describes a blob (.ctd from `ctadepth convert`), not a checkpoint",
+            weights.display()
+        );
     }
     drop(bytes);
     let (ckpt, graph) = load(weights)?;
