@@ -32,13 +32,29 @@ fn profile_dir() -> PathBuf {
 
 /// Builds the static library with the profile of this test and returns its path.
 fn static_library() -> PathBuf {
+    cargo_build(&["-p", "ctadepth-capi", "--lib"]);
+    let lib = profile_dir().join("libctadepth_capi.a");
+    assert!(lib.is_file(), "{} is missing", lib.display());
+    lib
+}
+
+/// Builds the `ctadepth` command line (for `inspect --c-header`) with the profile of this test
+/// and returns its path: already built where `cargo test --workspace` runs this test.
+fn ctadepth_cli() -> PathBuf {
+    cargo_build(&["-p", "ctadepth", "--bin", "ctadepth"]);
+    let exe = profile_dir().join("ctadepth");
+    assert!(exe.is_file(), "{} is missing", exe.display());
+    exe
+}
+
+/// `cargo build ARGS` with the cargo, profile and target directory of this test.
+fn cargo_build(args: &[&str]) {
     let dir = profile_dir();
     let profile = dir.file_name().unwrap().to_str().unwrap().to_string();
     let target_dir = dir.parent().unwrap();
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
-    cmd.args(["build", "-p", "ctadepth-capi", "--lib", "--target-dir"])
-        .arg(target_dir);
+    cmd.arg("build").args(args).arg("--target-dir").arg(target_dir);
     match profile.as_str() {
         "debug" => {}
         "release" => {
@@ -49,23 +65,34 @@ fn static_library() -> PathBuf {
         }
     }
     let status = cmd.current_dir(env!("CARGO_MANIFEST_DIR")).status().unwrap();
-    assert!(status.success(), "cargo build of the static library failed");
-    let lib = dir.join("libctadepth_capi.a");
-    assert!(lib.is_file(), "{} is missing", lib.display());
-    lib
+    assert!(status.success(), "cargo build {args:?} failed");
 }
 
 /// Compiles `tests/c/<program>.c` with `tests/c/support.c` (C99, warnings as errors) into `out`.
 fn compile(out: &Path, program: &str) -> PathBuf {
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let sources = [
+        manifest.join(format!("tests/c/{program}.c")),
+        manifest.join("tests/c/support.c"),
+    ];
+    compile_c(out, program, &sources, &[])
+}
+
+/// Compiles `sources` (C99, warnings as errors, with `include/` and `includes` on the include
+/// path) against the static library into `out/<name>`.
+fn compile_c(out: &Path, name: &str, sources: &[PathBuf], includes: &[&Path]) -> PathBuf {
     let lib = static_library();
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let exe = out.join(program);
+    let exe = out.join(name);
     let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
-    let output = Command::new(&cc)
-        .args(["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-I"])
-        .arg(manifest.join("include"))
-        .arg(manifest.join(format!("tests/c/{program}.c")))
-        .arg(manifest.join("tests/c/support.c"))
+    let mut cmd = Command::new(&cc);
+    cmd.args(["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-I"])
+        .arg(manifest.join("include"));
+    for dir in includes {
+        cmd.arg("-I").arg(dir);
+    }
+    let output = cmd
+        .args(sources)
         .arg(&lib)
         .args(["-lpthread", "-ldl", "-lm", "-o"])
         .arg(&exe)
@@ -389,5 +416,59 @@ fn c_stream_matches_the_rust_stream_and_the_full_run_hashes_and_reports_every_er
         ("late_reference_evicted", "CTADEPTH_ERR_NOT_CACHED", "camera frame 1 "),
     ];
     expect_checks(&stdout, &expect);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn the_example_streams_the_camera_fixture_with_a_static_arena_sized_by_inspect_c_header() {
+    let f = Fixture::load();
+    let cam = Camera::load(f.size);
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("capi-example-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let blob = dir.join("tiny.ctd");
+    std::fs::write(&blob, f.blob()).unwrap();
+    // model.h as the README says: `ctadepth inspect BLOB --c-header model.h`.
+    let header = dir.join("model.h");
+    let o = Command::new(ctadepth_cli())
+        .arg("inspect")
+        .arg(&blob)
+        .arg("--c-header")
+        .arg(&header)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let exe = compile_c(
+        &dir,
+        "depth_camera",
+        &[manifest.join("examples/depth_camera.c")],
+        &[dir.as_path()],
+    );
+    let output = Command::new(&exe)
+        .arg(&blob)
+        .arg(&cam.frames_path)
+        .arg(&cam.intrinsics_text)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    assert!(
+        output.status.success(),
+        "depth_camera failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    // Its stream is the full runs of hashes.txt, one reference per frame from the first on.
+    let streamed: Vec<&str> = stdout.lines().filter(|l| l.starts_with("reference ")).collect();
+    assert_eq!(streamed, cam.hashes, "the example's stream differs from hashes.txt");
+    // Its full run of the first reference is the stream's.
+    let full = stdout.lines().find_map(|l| l.strip_prefix("full ")).unwrap();
+    assert_eq!(full, cam.hashes[0], "the full run differs from the stream");
+    assert!(stdout.contains("first reference 2 after 4 frames"), "{stdout}");
+    for error in [
+        "error CTADEPTH_ERR_FRAME_SIZE: the camera frame has 82943 bytes",
+        "error CTADEPTH_ERR_NOT_CACHED: ",
+        "error CTADEPTH_ERR_FRAMES: frames[0] and frames[1] both have offset",
+    ] {
+        assert!(stdout.contains(error), "missing {error:?} in:\n{stdout}");
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
