@@ -4,7 +4,6 @@
 //! `run` runs the float executor of `ctadepth-converter` on frames.
 
 mod bench;
-mod c_header;
 mod compare;
 mod convert;
 mod eval;
@@ -49,7 +48,7 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         c_header: Option<PathBuf>,
         /// The prefix of the names `--c-header` writes (a C identifier).
-        #[arg(long, value_name = "PREFIX", default_value = c_header::DEFAULT_PREFIX, requires = "c_header")]
+        #[arg(long, value_name = "PREFIX", default_value = ctadepth_capi::c_header::DEFAULT_PREFIX, requires = "c_header")]
         c_prefix: String,
     },
     /// Run the network in float on a reference frame and its neighbours.
@@ -165,7 +164,7 @@ fn inspect_blob(path: &Path, bytes: &[u8], c_out: Option<(&Path, &str)>) -> Resu
         let name = path
             .file_name()
             .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
-        let text = c_header::render(&model, bytes.len(), &name, prefix);
+        let text = ctadepth_capi::c_header::render(&model, bytes.len(), &name, prefix);
         if out == Path::new("-") {
             print!("{text}");
             return Ok(());
@@ -283,7 +282,7 @@ fn inspect(weights: &Path, c_out: Option<&Path>, c_prefix: &str) -> Result<()> {
     let is_blob_name = weights.extension().is_some_and(|e| e.eq_ignore_ascii_case("ctd"));
     if bytes.starts_with(b"CTADEPTH") || is_blob_name {
         if c_out.is_some() {
-            c_header::check_prefix(c_prefix)?;
+            ctadepth_capi::c_header::check_prefix(c_prefix).map_err(anyhow::Error::msg)?;
         }
         return inspect_blob(weights, &bytes, c_out.map(|o| (o, c_prefix)));
     }

@@ -20,6 +20,8 @@
 #![deny(missing_docs)]
 #![deny(unsafe_op_in_unsafe_fn)]
 
+#[cfg(feature = "std")]
+pub mod c_header;
 mod status;
 mod stream;
 mod workers;

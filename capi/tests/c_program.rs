@@ -11,8 +11,9 @@
 //! The static library: cargo builds this package's `staticlib` beside the rlib this test links
 //! (both are crate types of the one lib target), but only `cargo build` puts it at the stable path
 //! `target/<profile>/libctadepth_capi.a`. So the test runs `cargo build -p ctadepth-capi --lib`
-//! itself, with the `cargo` that runs it (`CARGO`), the same profile and target directory: the lib
-//! is up to date by then, so this only links, and the archive is the one of this very source tree.
+//! itself, with the `cargo` that runs it (`CARGO`), the same profile (`test` where the directory
+//! is `debug`) and target directory: the lib and its dependencies are up to date by then, so this
+//! only copies the archive, and it is the one of this very source tree.
 #![cfg(unix)]
 
 mod support;
@@ -38,15 +39,6 @@ fn static_library() -> PathBuf {
     lib
 }
 
-/// Builds the `ctadepth` command line (for `inspect --c-header`) with the profile of this test
-/// and returns its path: already built where `cargo test --workspace` runs this test.
-fn ctadepth_cli() -> PathBuf {
-    cargo_build(&["-p", "ctadepth", "--bin", "ctadepth"]);
-    let exe = profile_dir().join("ctadepth");
-    assert!(exe.is_file(), "{} is missing", exe.display());
-    exe
-}
-
 /// `cargo build ARGS` with the cargo, profile and target directory of this test.
 fn cargo_build(args: &[&str]) {
     let dir = profile_dir();
@@ -56,7 +48,12 @@ fn cargo_build(args: &[&str]) {
     let mut cmd = Command::new(cargo);
     cmd.arg("build").args(args).arg("--target-dir").arg(target_dir);
     match profile.as_str() {
-        "debug" => {}
+        // `cargo test` builds with the test profile into `debug`: building the library with that
+        // profile too reuses the dependencies `cargo test` built (the dev profile would build
+        // them all again).
+        "debug" => {
+            cmd.args(["--profile", "test"]);
+        }
         "release" => {
             cmd.arg("--release");
         }
@@ -427,16 +424,17 @@ fn the_example_streams_the_camera_fixture_with_a_static_arena_sized_by_inspect_c
     std::fs::create_dir_all(&dir).unwrap();
     let blob = dir.join("tiny.ctd");
     std::fs::write(&blob, f.blob()).unwrap();
-    // model.h as the README says: `ctadepth inspect BLOB --c-header model.h`.
+    // model.h as `ctadepth inspect BLOB --c-header model.h` writes it (the CLI calls this
+    // function; tests/cli.rs runs the command itself).
     let header = dir.join("model.h");
-    let o = Command::new(ctadepth_cli())
-        .arg("inspect")
-        .arg(&blob)
-        .arg("--c-header")
-        .arg(&header)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let model = ctadepth_runtime::model::Model::parse(f.blob()).unwrap();
+    let text = ctadepth_capi::c_header::render(
+        &model,
+        f.blob().len(),
+        "tiny.ctd",
+        ctadepth_capi::c_header::DEFAULT_PREFIX,
+    );
+    std::fs::write(&header, text).unwrap();
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
     let exe = compile_c(
         &dir,

@@ -6,9 +6,11 @@ mod common;
 
 use ctadepth_converter::blob::{AlignedBytes, BlobWriter};
 use ctadepth_converter::host::HostArena;
-use ctadepth_runtime::engine::{Engine, Output};
+use ctadepth_runtime::engine::{Engine, Output, RunOptions};
 use ctadepth_runtime::format::{body_checksum, Header, HEADER_LEN};
+use ctadepth_runtime::kernels::path::{KernelChoice, Kernels};
 use ctadepth_runtime::model::{Error, Model};
+use ctadepth_runtime::workers::SingleCore;
 use std::sync::OnceLock;
 
 fn recrc(bytes: &mut [u8]) {
@@ -59,13 +61,25 @@ impl Runner {
         }
     }
 
-    /// `Engine::run` on the whole arena, or on `arena_range` of it.
+    /// `Engine::run` (the reference kernels) on the whole arena, or on `arena_range` of it.
     fn run(
         &mut self,
         model: &Model<'_>,
         arena_range: Option<std::ops::Range<usize>>,
         frames: std::ops::Range<usize>,
         k: [f32; 4],
+    ) -> Result<(), Error> {
+        self.run_on(model, arena_range, frames, k, Kernels::REFERENCE)
+    }
+
+    /// [`Runner::run`] on kernel path `kernels`.
+    fn run_on(
+        &mut self,
+        model: &Model<'_>,
+        arena_range: Option<std::ops::Range<usize>>,
+        frames: std::ops::Range<usize>,
+        k: [f32; 4],
+        kernels: Kernels,
     ) -> Result<(), Error> {
         let frames: Vec<(i32, &[u8])> = self.frames[frames].iter().map(|(o, v)| (*o, v.as_slice())).collect();
         let arena = self.storage.bytes_mut();
@@ -74,7 +88,11 @@ impl Runner {
             None => arena,
         };
         let mut out = Output::new(&mut self.inv, &mut self.depth);
-        Engine::run(model, arena, &frames, k, &mut out).map(|_| ())
+        let options = RunOptions {
+            kernels,
+            workers: &SingleCore,
+        };
+        Engine::run_with(model, arena, &frames, k, &mut out, &options).map(|_| ())
     }
 }
 
@@ -95,7 +113,9 @@ fn truncated_blobs_are_refused() {
 
 /// `count` programs with 1-3 random bit flips each (CRC recomputed, so the program decoder and
 /// the validation see the garbage): parsing never panics, and every corrupted program that still
-/// validates is also run (a whole inference each), up to 10 of them, to bound the test's time.
+/// validates is also run (a whole inference each), up to 10 of them, to bound the test's time:
+/// the first 2 on the reference kernels (about 6 s each), the others on the fastest path of this
+/// CPU (its `unsafe` SIMD code on garbage that passed validation).
 fn bit_flipped_programs_never_panic(seed: u64, count: usize) {
     let good = &fixture().lowered.blob;
     let (prog_start, prog_len) = {
@@ -110,6 +130,7 @@ fn bit_flipped_programs_never_panic(seed: u64, count: usize) {
     let mut runner = Runner::new();
     let k = runner.k;
     let all = 0..runner.frames.len();
+    let auto = Kernels::select(KernelChoice::Auto).unwrap();
     let mut rng = Rng(seed);
     let mut parsed = 0;
     let mut bytes = good.clone();
@@ -124,11 +145,15 @@ fn bit_flipped_programs_never_panic(seed: u64, count: usize) {
         if let Ok(model) = Model::parse(b.as_slice()) {
             parsed += 1;
             if parsed <= MAX_RUNS {
-                let _ = runner.run(&model, None, all.clone(), k);
+                let kernels = if parsed <= 2 { Kernels::REFERENCE } else { auto };
+                let _ = runner.run_on(&model, None, all.clone(), k, kernels);
             }
         }
     }
-    eprintln!("{parsed} of {count} bit-flipped programs still validated (the first {MAX_RUNS} ran without panicking)");
+    eprintln!(
+        "{parsed} of {count} bit-flipped programs still validated (the first {MAX_RUNS} ran without panicking: 2 on the reference, the others on {})",
+        auto.name()
+    );
 }
 
 // The 1000 corrupted programs in two halves, so that libtest runs them on two threads.

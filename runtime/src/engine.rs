@@ -444,7 +444,7 @@ impl Engine {
             } => {
                 let (i, y) = (desc(*input)?, desc(*output)?);
                 let shape = crate::model::conv_shape(&i, &y, *kernel, *stride, *pad);
-                let params = conv_params(&view, staging, op, (&i, &y), (*weights, *bias, *multipliers), *relu)?;
+                let params = conv_params(view, staging, op, (&i, &y), (*weights, *bias, *multipliers), *relu)?;
                 dispatch::conv(
                     &options.kernels,
                     options.workers,
@@ -470,7 +470,7 @@ impl Engine {
                 let (i, y) = (desc(*input)?, desc(*output)?);
                 let shape = crate::model::conv_shape(&i, &y, (3, 3), (1, 1), *pad);
                 let params = WinogradConv2dParams {
-                    direct: conv_params(&view, staging, op, (&i, &y), (*weights, *bias, *multipliers), *relu)?,
+                    direct: conv_params(view, staging, op, (&i, &y), (*weights, *bias, *multipliers), *relu)?,
                     weights: view.item_i16(*transformed_weights).map_err(item)?,
                     bias: view.item_i32(*transformed_bias).map_err(item)?,
                 };

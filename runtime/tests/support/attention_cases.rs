@@ -1,4 +1,4 @@
-//! The cases of `tests/paths_attention.rs` (the `attention_matrix`, `attention_apply` and
+//! The cases of `tests/paths/attention.rs` (the `attention_matrix`, `attention_apply` and
 //! `window_attention` part kernels): the case structs and their proptest strategies, the scratch
 //! each path needs, the reference's full calls on a case and on the network-sized and error
 //! inputs, and the checks of every path's row ranges against the reference's full output.

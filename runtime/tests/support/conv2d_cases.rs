@@ -1,4 +1,4 @@
-//! The convolution cases of `tests/paths_conv2d.rs` (the `conv2d` part kernels): the case
+//! The convolution cases of `tests/paths/conv2d.rs` (the `conv2d` part kernels): the case
 //! struct, its random generators and strategies, the packed weights, a path's run on output parts
 //! split at arbitrary pixels, and the check of every path against the OHWI reference's full call.
 

@@ -1,8 +1,8 @@
-//! The cases of `tests/paths_elementwise.rs` (the `add_s8`, `requantize_s8_s8`,
+//! The cases of `tests/paths/elementwise.rs` (the `add_s8`, `requantize_s8_s8`,
 //! `requantize_s16_s8`, `lut_s8`, `lut_s8_to_s16`, `mul_q15`, `add_s16` and `gru_update_q15` part
 //! kernels): the cases, their strategies, and the checks of every path's parts against the
 //! reference's full call, byte for byte; the faults of a call (shared with
-//! `tests/paths_movement.rs`).
+//! `tests/paths/movement.rs`).
 
 use core::ops::Range;
 

@@ -1,4 +1,4 @@
-//! The cases of `tests/paths_movement.rs` (the `concat_channels_s8`, `slice_channels_s8`,
+//! The cases of `tests/paths/movement.rs` (the `concat_channels_s8`, `slice_channels_s8`,
 //! `resize_bilinear_s8` and `pixel_shuffle_s8` part kernels): the cases, their strategies, and
 //! the checks of every path's parts against the reference's full call, byte for byte, and of the
 //! errors of bad calls.

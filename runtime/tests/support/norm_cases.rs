@@ -1,4 +1,4 @@
-//! The cases of `tests/paths_norm.rs` (the `layer_norm_s8` part kernel): the case struct, its
+//! The cases of `tests/paths/norm.rs` (the `layer_norm_s8` part kernel): the case struct, its
 //! generators and strategy, and the checks of every path's parts against the reference's full
 //! call, byte for byte, and of the errors of bad calls.
 

@@ -215,7 +215,7 @@ pub fn same_as_reference<T: Copy + PartialEq + Debug>(
     want
 }
 
-/// The faults of one call (`tests/paths_elementwise.rs`, `tests/paths_movement.rs`): the
+/// The faults of one call (`tests/paths/elementwise.rs`, `tests/paths/movement.rs`): the
 /// reference's full call (`full(out)`) and its part `0..len` (`part(REFERENCE, 0..len, out)`, into
 /// outputs of `full_len` values) fail alike or give the same bytes, and every path's part on
 /// `range` gives the reference part's result ([`same_as_reference`], outputs of `out_len`).

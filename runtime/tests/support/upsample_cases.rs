@@ -1,4 +1,4 @@
-//! The cases of `tests/paths_upsample.rs` (the `convex_upsample_s16` part kernel): the case
+//! The cases of `tests/paths/upsample.rs` (the `convex_upsample_s16` part kernel): the case
 //! struct and its strategy, and the checks of every path's parts against the reference's full
 //! call, byte for byte, and of the errors of bad calls.
 

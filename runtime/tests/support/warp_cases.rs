@@ -1,4 +1,4 @@
-//! The cases of `tests/paths_warp.rs` (the `warp_s8` and `squared_diff_mean_s8` part kernels):
+//! The cases of `tests/paths/warp.rs` (the `warp_s8` and `squared_diff_mean_s8` part kernels):
 //! the case structs, their generators and strategies, and the checks of every path's parts
 //! against the reference's full call, byte for byte, and of the errors of bad calls.
 

@@ -156,11 +156,11 @@ unsafe fn transform_tile(
 unsafe fn output_transform(m: *const __m256i) -> [__m256i; 4] {
     // SAFETY: positions 0..16 at stride MR.
     let at = |p: usize| unsafe { _mm256_load_si256(m.add(p * MR)) };
-    let mut q = [[_mm256_setzero_si256(); 4]; 2];
-    for j in 0..4 {
+    let (mut q0, mut q1) = ([_mm256_setzero_si256(); 4], [_mm256_setzero_si256(); 4]);
+    for (j, (a, b)) in q0.iter_mut().zip(q1.iter_mut()).enumerate() {
         let (m0, m1, m2, m3) = (at(j), at(4 + j), at(8 + j), at(12 + j));
-        q[0][j] = _mm256_add_epi32(_mm256_add_epi32(m0, m1), m2);
-        q[1][j] = _mm256_sub_epi32(_mm256_sub_epi32(m1, m2), m3);
+        *a = _mm256_add_epi32(_mm256_add_epi32(m0, m1), m2);
+        *b = _mm256_sub_epi32(_mm256_sub_epi32(m1, m2), m3);
     }
     let row = |v: [__m256i; 4]| {
         [
@@ -168,7 +168,7 @@ unsafe fn output_transform(m: *const __m256i) -> [__m256i; 4] {
             _mm256_srai_epi32::<{ WINOGRAD_SHIFT as i32 }>(_mm256_sub_epi32(_mm256_sub_epi32(v[1], v[2]), v[3])),
         ]
     };
-    let (a, b) = (row(q[0]), row(q[1]));
+    let (a, b) = (row(q0), row(q1));
     [a[0], a[1], b[0], b[1]]
 }
 

@@ -12,14 +12,21 @@ use crate::program::DType::I8;
 use crate::program::Op;
 use crate::quant::Multiplier;
 
-/// The Winograd convolutions whose `O(weights)` checks already passed in this parse, by their
-/// items and parameters: the refiner runs each of its convolutions once per iteration on the same
-/// items, so each distinct one is checked once (the first 64; any beyond are checked every time).
-pub(super) struct Seen(heapless::Vec<[u32; 8], 64>);
+/// The convolutions whose `O(weights)` checks already passed in this parse, by the items and
+/// parameters those checks read: the refiner runs each of its convolutions once per iteration
+/// on the same items, so each distinct one is checked once (the first 128 direct and 64 Winograd
+/// ones; any beyond are checked every time). About 4 KiB of stack during the parse.
+pub(super) struct Seen {
+    direct: heapless::Vec<[u32; 5], 128>,
+    winograd: heapless::Vec<[u32; 3], 64>,
+}
 
 impl Seen {
     pub(super) fn new() -> Self {
-        Self(heapless::Vec::new())
+        Self {
+            direct: heapless::Vec::new(),
+            winograd: heapless::Vec::new(),
+        }
     }
 }
 
@@ -44,6 +51,7 @@ pub(super) fn check(c: &OpCheck<'_, '_>, o: &Op, seen: &mut Seen) -> Result<(), 
                 *stride,
                 *pad,
                 (*weights, *bias, *multipliers),
+                seen,
             )?;
         }
         Op::ConvWinograd {
@@ -68,6 +76,7 @@ pub(super) fn check(c: &OpCheck<'_, '_>, o: &Op, seen: &mut Seen) -> Result<(), 
                 (1, 1),
                 *pad,
                 (*weights, *bias, *multipliers),
+                seen,
             )?;
             let wl = WinogradLayout::of(&s).len().map_err(|_| c.param())?;
             c.item(*transformed_weights, 2 * wl)?;
@@ -81,19 +90,12 @@ pub(super) fn check(c: &OpCheck<'_, '_>, o: &Op, seen: &mut Seen) -> Result<(), 
             // transforms of the direct weights: every path then computes the same bytes. The
             // check reads only the four items (whole: their lengths were checked against the
             // shape) and the input zero point.
-            let key = [
-                weights.offset,
-                bias.offset,
-                transformed_weights.offset,
-                transformed_bias.offset,
-                params.direct.input_zero_point as u32,
-                s.in_c as u32,
-                s.out_c as u32,
-                weights.len,
-            ];
-            if !seen.0.contains(&key) {
+            // The direct checks of this op passed with the same weights, bias and zero point;
+            // what Winograd adds reads only its two items.
+            let key = [weights.offset, transformed_weights.offset, transformed_bias.offset];
+            if !seen.winograd.contains(&key) {
                 check_winograd_weights(&s, &params).map_err(|error| Error::Kernel { op: c.op, error })?;
-                let _ = seen.0.push(key);
+                let _ = seen.winograd.push(key);
             }
         }
         _ => return Err(c.param()),
@@ -109,6 +111,7 @@ fn direct<'a>(
     stride: (u32, u32),
     pad: (u32, u32),
     (weights, bias, multipliers): (ItemRef, ItemRef, ItemRef),
+    seen: &mut Seen,
 ) -> Result<(Conv2dShape, PackedConv2dParams<'a>), Error> {
     let (i, y) = (c.tensor(input, I8)?, c.tensor(output, I8)?);
     let s = conv_shape(&i, &y, kernel, stride, pad);
@@ -128,7 +131,19 @@ fn direct<'a>(
         output_zero_point: y.zero_point,
         range: OutputRange::FULL,
     };
-    check_packed_weights(&s, &params).map_err(|error| Error::Kernel { op: c.op, error })?;
+    // The check reads the weights and bias items (whole: their lengths were checked against the
+    // shape), the shape's kernel and channels and the input zero point.
+    let key = [
+        weights.offset,
+        weights.len,
+        bias.offset,
+        (i.zero_point as u8 as u32) | (kernel.0 << 8) | (kernel.1 << 20),
+        s.in_c as u32,
+    ];
+    if !seen.direct.contains(&key) {
+        check_packed_weights(&s, &params).map_err(|error| Error::Kernel { op: c.op, error })?;
+        let _ = seen.direct.push(key);
+    }
     c.item(multipliers, 8 * y.c as usize)?;
     let m = c.item_i32(multipliers)?;
     for p in m.chunks_exact(2) {

@@ -7,13 +7,11 @@
 //! writes nothing. Each random property also runs on the reference's part variants alone, with
 //! fewer cases under emulation.
 //!
-//! Run: `cargo test -p ctadepth-runtime --features std --test paths_warp -- --nocapture` (prints
+//! Run: `cargo test -p ctadepth-runtime --features std --test paths warp:: -- --nocapture` (prints
 //! the paths tested).
 
-mod support;
-
-use support::paths::{all_paths, property};
-use support::warp_cases::*;
+use crate::support::paths::{all_paths, property};
+use crate::support::warp_cases::*;
 
 #[test]
 fn warp_matches_reference() {

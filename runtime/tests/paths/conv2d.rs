@@ -12,11 +12,15 @@
 //! The Winograd part kernels (`conv2d_winograd`) are held to the same direct reference, with the
 //! scalar Winograd algorithm beside them, at the exactness bound and on bad calls.
 //!
-//! Run: `cargo test -p ctadepth-runtime --features std --test paths_conv2d -- --nocapture`
+//! Run: `cargo test -p ctadepth-runtime --features std --test paths conv2d:: -- --nocapture`
 //! (prints the paths tested).
 
-mod support;
-
+use crate::support::conv2d_cases::{
+    case, check_case, check_winograd_case, plain_case, reference_ohwi, run_path, scratch_need, wide_case,
+    wide_reduction_cases, winograd_case, winograd_items, Case,
+};
+use crate::support::paths::{all_paths, property};
+use crate::support::rng::Rng;
 use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::path::{KernelChoice, Kernels};
 use ctadepth_runtime::kernels::reference::winograd::{
@@ -26,12 +30,6 @@ use ctadepth_runtime::kernels::reference::{check_packed_weights, PackedConv2dPar
 use ctadepth_runtime::kernels::scratch::conv2d_winograd_bytes;
 use ctadepth_runtime::kernels::{Buffer, Conv2dShape, KernelError, OutputRange, Padding};
 use ctadepth_runtime::quant::Multiplier;
-use support::conv2d_cases::{
-    case, check_case, check_winograd_case, plain_case, reference_ohwi, run_path, scratch_need, wide_case,
-    wide_reduction_cases, winograd_case, winograd_items, Case,
-};
-use support::paths::{all_paths, property};
-use support::rng::Rng;
 
 /// The plain cases: full-range data, `in_c` up to 37, multipliers `from_real` near `2^exp`.
 #[test]
@@ -184,7 +182,7 @@ fn conv2d_refuses_bad_calls() {
     calls.push((&good, &input[..], 0..9, 9 * 18, Conv2dShape { stride_w: 0, ..shape }));
     calls.push((&good, &input[..], 0..9, 9 * 18, Conv2dShape { kernel_h: 9, ..shape }));
     for (p, x, r, out_len, sh) in calls {
-        let want = support::paths::same_as_reference("conv2d bad call", &paths, (out_len, 0x11i8), |k, o| {
+        let want = crate::support::paths::same_as_reference("conv2d bad call", &paths, (out_len, 0x11i8), |k, o| {
             let mut scratch = vec![0u8; scratch_need(k, &sh)];
             (k.table().conv2d)(&sh, p, x, r.clone(), o, &mut scratch)
         });
@@ -370,10 +368,10 @@ fn conv2d_winograd_refuses_bad_calls() {
         fill: 0,
     };
     assert!(check_winograd_case(&c, &paths));
-    let packed = support::conv2d_cases::packed(&c);
+    let packed = crate::support::conv2d_cases::packed(&c);
     let (tw, tb) = winograd_items(&c, &packed);
     let good = WinogradConv2dParams {
-        direct: support::conv2d_cases::params(&c, &packed),
+        direct: crate::support::conv2d_cases::params(&c, &packed),
         weights: &tw,
         bias: &tb,
     };

@@ -6,13 +6,11 @@
 //! the same error, and writes nothing. The random property also runs on the reference's part
 //! variant alone, with fewer cases under emulation.
 //!
-//! Run: `cargo test -p ctadepth-runtime --features std --test paths_upsample -- --nocapture`
+//! Run: `cargo test -p ctadepth-runtime --features std --test paths upsample:: -- --nocapture`
 //! (prints the paths tested).
 
-mod support;
-
-use support::paths::{all_paths, property};
-use support::upsample_cases::*;
+use crate::support::paths::{all_paths, property};
+use crate::support::upsample_cases::*;
 
 #[test]
 fn convex_upsample_matches_reference() {

@@ -8,14 +8,12 @@
 //! same error, and writes nothing. Each property also runs on the reference's part variants
 //! alone, with fewer cases under emulation.
 //!
-//! Run: `cargo test -p ctadepth-runtime --features std --test paths_movement -- --nocapture`
+//! Run: `cargo test -p ctadepth-runtime --features std --test paths movement:: -- --nocapture`
 //! (prints the paths tested).
 
-mod support;
-
-use support::elementwise_cases::faults;
-use support::movement_cases::*;
-use support::paths::{all_paths, property};
+use crate::support::elementwise_cases::faults;
+use crate::support::movement_cases::*;
+use crate::support::paths::{all_paths, property};
 
 #[test]
 fn concat_matches_reference() {

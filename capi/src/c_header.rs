@@ -1,20 +1,22 @@
-//! `ctadepth inspect BLOB --c-header FILE`: a blob's sizes as C `#define`s, so that a C firmware
+//! `ctadepth inspect BLOB --c-header FILE` (host builds, feature `std`): a blob's sizes as C `#define`s, so that a C firmware
 //! sizes its static arena, frame and output buffers at compile time (what `firmware/build.rs`
 //! does for the Rust image by parsing the blob).
 
-use anyhow::{bail, Result};
 use ctadepth_runtime::model::Model;
 use std::fmt::Write as _;
 
 /// The prefix of every name when `--c-prefix` is not given.
 pub const DEFAULT_PREFIX: &str = "MODEL";
 
-/// Fails unless `prefix` is a C identifier (letters, digits, `_`, not starting with a digit).
-pub fn check_prefix(prefix: &str) -> Result<()> {
+/// Fails, saying why, unless `prefix` is a C identifier (letters, digits, `_`, not starting with
+/// a digit).
+pub fn check_prefix(prefix: &str) -> Result<(), String> {
     let mut chars = prefix.chars();
     let first_ok = chars.next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_');
     if !first_ok || !chars.all(|c| c.is_ascii_alphanumeric() || c == '_') {
-        bail!("--c-prefix {prefix:?} is not a C identifier (letters, digits and _, not starting with a digit)");
+        return Err(format!(
+            "--c-prefix {prefix:?} is not a C identifier (letters, digits and _, not starting with a digit)"
+        ));
     }
     Ok(())
 }

@@ -10,13 +10,11 @@
 //! `0..len` fail alike. Each property also runs on the reference's part variants alone, with
 //! fewer cases under emulation.
 //!
-//! Run: `cargo test -p ctadepth-runtime --features std --test paths_elementwise -- --nocapture`
+//! Run: `cargo test -p ctadepth-runtime --features std --test paths elementwise:: -- --nocapture`
 //! (prints the paths tested).
 
-mod support;
-
-use support::elementwise_cases::*;
-use support::paths::{all_paths, property};
+use crate::support::elementwise_cases::*;
+use crate::support::paths::{all_paths, property};
 
 #[test]
 fn add_s8_matches_reference() {

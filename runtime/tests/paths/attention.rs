@@ -6,11 +6,12 @@
 //! network's sizes, and bad input giving the reference's error with nothing written. Each
 //! property also runs on the reference's row variants alone, with fewer cases under emulation.
 //!
-//! Run: `cargo test -p ctadepth-runtime --features std --test paths_attention -- --nocapture`
+//! Run: `cargo test -p ctadepth-runtime --features std --test paths attention:: -- --nocapture`
 //! (prints the paths tested).
 
-mod support;
-
+use crate::support::attention_cases::*;
+use crate::support::paths::{all_paths, part_range, property, refuses, same_as_reference};
+use crate::support::rng::{Codes, Rng};
 use ctadepth_runtime::kernels::path::Kernels;
 use ctadepth_runtime::kernels::reference::attention::{
     attention_apply_s8, attention_matrix_s8, AttentionApplyParams, AttentionMatrixParams, AttentionShape,
@@ -21,9 +22,6 @@ use ctadepth_runtime::kernels::table::PartResult;
 use ctadepth_runtime::kernels::{Buffer, KernelError, OutputRange};
 use ctadepth_runtime::quant::Multiplier;
 use proptest::prelude::*;
-use support::attention_cases::*;
-use support::paths::{all_paths, part_range, property, refuses, same_as_reference};
-use support::rng::{Codes, Rng};
 
 // ---------------------------------------------------------------------------------------------
 // Attention application

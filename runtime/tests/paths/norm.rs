@@ -6,13 +6,11 @@
 //! part refuses, with the same error, and writes nothing. The random property also runs on the
 //! reference's part variant alone, with fewer cases under emulation.
 //!
-//! Run: `cargo test -p ctadepth-runtime --features std --test paths_norm -- --nocapture` (prints
+//! Run: `cargo test -p ctadepth-runtime --features std --test paths norm:: -- --nocapture` (prints
 //! the paths tested).
 
-mod support;
-
-use support::norm_cases::*;
-use support::paths::{all_paths, property};
+use crate::support::norm_cases::*;
+use crate::support::paths::{all_paths, property};
 
 #[test]
 fn layer_norm_matches_reference() {
