@@ -20,6 +20,8 @@ mod attention;
 #[cfg(target_arch = "x86_64")]
 mod conv2d;
 #[cfg(target_arch = "x86_64")]
+mod conv_tile;
+#[cfg(target_arch = "x86_64")]
 mod elementwise;
 #[cfg(target_arch = "x86_64")]
 mod lanes;

@@ -23,7 +23,7 @@
 use core::arch::x86_64::*;
 use core::ops::Range;
 
-use super::conv2d::{narrow8, tile_6x8, Epilogue};
+use super::conv_tile::{narrow8, tile_6x8, Epilogue};
 use crate::kernels::reference::winograd::{
     WinogradConv2dParams, WinogradLayout, WINOGRAD_KR, WINOGRAD_NR, WINOGRAD_POINTS, WINOGRAD_SHIFT,
 };
