@@ -35,6 +35,9 @@
 // Most workers a `CtadepthWorkers` may have.
 #define CTADEPTH_MAX_WORKERS 64
 
+// Bytes of a `CtadepthScrubber`.
+#define CTADEPTH_SCRUB_STORAGE_BYTES 1152
+
 // Bytes of a `CtadepthStream`.
 #define CTADEPTH_STREAM_STORAGE_BYTES 1024
 
@@ -108,6 +111,13 @@ typedef struct CtadepthWorkers {
   // returns when every call has returned. May be NULL only when `count` is 1.
   void (*run)(void *ctx, size_t parts, CtadepthTask task, void *task_ctx);
 } CtadepthWorkers;
+
+// Caller storage for the scrubber of one model's blob. Declare one (static, stack or inside a
+// struct: it is 16-aligned by its type) and fill it with `ctadepth_scrub_init`. It holds no
+// resources and needs no release.
+typedef struct CTADEPTH_ALIGNED(16) CtadepthScrubber {
+  uint8_t _storage[CTADEPTH_SCRUB_STORAGE_BYTES];
+} CtadepthScrubber;
 
 // Caller storage for a camera stream of one model over one arena. Declare one (static, stack or
 // inside a struct: it is 16-aligned by its type) and fill it with `ctadepth_stream_init`. It holds
@@ -215,6 +225,14 @@ typedef struct CTADEPTH_ALIGNED(16) CtadepthStream {
 // (the one of its first encoded frame).
 #define CTADEPTH_ERR_STREAM_MISMATCH 23
 
+// The blob changed since it was parsed: a scrub found a slice whose CRC differs from the one
+// taken at `ctadepth_scrub_init` (or the whole blob no longer has its header's CRC there), or
+// the scrubber was handed another blob's model. Treat the model as unusable (reload the blob).
+#define CTADEPTH_ERR_CORRUPTED 24
+
+// A scrubber's slice count outside `1..=256`.
+#define CTADEPTH_ERR_SCRUB_SLICES 25
+
 #ifdef __cplusplus
 extern "C" {
 #endif // __cplusplus
@@ -320,6 +338,44 @@ CtadepthStatus ctadepth_run(const struct CtadepthModel *model,
                             const struct CtadepthWorkers *workers,
                             char *message,
                             size_t message_len);
+
+// Makes the scrubber of `model`'s blob in `scrubber`: `slices` slices (1 to 256), the CRC of each
+// taken now, in the pass that re-checks the whole blob against its header's CRC. On failure
+// `scrubber` holds no scrubber. `CTADEPTH_ERR_SCRUB_SLICES` for a slice count outside 1..=256,
+// `CTADEPTH_ERR_CORRUPTED` if the blob no longer has its CRC.
+//
+// # Safety
+// `model` as for `ctadepth_run`; `scrubber` writable for a `CtadepthScrubber` or NULL;
+// `message` writable for `message_len` bytes or NULL.
+CtadepthStatus ctadepth_scrub_init(const struct CtadepthModel *model,
+                                   size_t slices,
+                                   struct CtadepthScrubber *scrubber,
+                                   char *message,
+                                   size_t message_len);
+
+// Checks the next slice of the blob against its CRC and writes its index to `*slice`; the next
+// call checks the one after (round robin). `CTADEPTH_ERR_CORRUPTED` when the slice changed since
+// `ctadepth_scrub_init` (the message names its bytes; the scrubber stays on it), or when `model`
+// is not the one the scrubber was made from.
+//
+// # Safety
+// `model` as for `ctadepth_run`; `scrubber` an initialised `CtadepthScrubber` (any other
+// contents: reported) or NULL; `slice` writable or NULL; `message` writable for `message_len`
+// bytes or NULL.
+CtadepthStatus ctadepth_scrub_step(const struct CtadepthModel *model,
+                                   struct CtadepthScrubber *scrubber,
+                                   size_t *slice,
+                                   char *message,
+                                   size_t message_len);
+
+// Writes the scrubber's slice count (the frames of a full scrub at one step per frame) and the
+// bytes of one slice (the work of a step).
+//
+// # Safety
+// `scrubber` as for `ctadepth_scrub_step`; `slices` and `slice_bytes` writable or NULL.
+CtadepthStatus ctadepth_scrub_size(const struct CtadepthScrubber *scrubber,
+                                   size_t *slices,
+                                   size_t *slice_bytes);
 
 // The static name of `code` (`"CTADEPTH_ERR_ARENA_TOO_SMALL"`), or `"CTADEPTH_ERR_UNKNOWN"` for a
 // value that is not a status. Never NULL; the string lives as long as the program.

@@ -22,6 +22,7 @@
 
 #[cfg(feature = "std")]
 pub mod c_header;
+mod scrub;
 mod status;
 mod stream;
 mod workers;
@@ -62,6 +63,7 @@ use ctadepth_runtime::program::MAX_FRAMES;
 use ctadepth_runtime::workers::{SingleCore, Workers, MAX_WORKERS};
 use ctadepth_runtime::MAX_OFFSETS;
 
+pub use scrub::*;
 pub use status::*;
 pub use stream::*;
 pub use workers::{CtadepthTask, CtadepthWorkers};

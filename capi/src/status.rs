@@ -8,6 +8,7 @@ use ctadepth_runtime::format::FormatError;
 use ctadepth_runtime::kernels::path::PathError;
 use ctadepth_runtime::model::Error;
 use ctadepth_runtime::program::MAX_FRAMES;
+use ctadepth_runtime::scrub::ScrubError;
 
 /// The result of every fallible call: `CTADEPTH_OK` or one of the `CTADEPTH_ERR_*` codes.
 pub type CtadepthStatus = i32;
@@ -71,8 +72,15 @@ pub const CTADEPTH_ERR_NOT_CACHED: CtadepthStatus = 22;
 /// (the one of its first encoded frame).
 pub const CTADEPTH_ERR_STREAM_MISMATCH: CtadepthStatus = 23;
 
+/// The blob changed since it was parsed: a scrub found a slice whose CRC differs from the one
+/// taken at `ctadepth_scrub_init` (or the whole blob no longer has its header's CRC there), or
+/// the scrubber was handed another blob's model. Treat the model as unusable (reload the blob).
+pub const CTADEPTH_ERR_CORRUPTED: CtadepthStatus = 24;
+/// A scrubber's slice count outside `1..=256`.
+pub const CTADEPTH_ERR_SCRUB_SLICES: CtadepthStatus = 25;
+
 /// The highest status code.
-const LAST: CtadepthStatus = CTADEPTH_ERR_STREAM_MISMATCH;
+const LAST: CtadepthStatus = CTADEPTH_ERR_SCRUB_SLICES;
 
 /// Every status's name, in code order (`NAMES[code]` is the name of `code`): byte strings with
 /// their NUL, as cbindgen 0.24 cannot parse `c"..."` literals.
@@ -101,6 +109,8 @@ const NAMES: [&[u8]; LAST as usize + 1] = [
     b"CTADEPTH_ERR_NO_STREAM_PLAN\0",
     b"CTADEPTH_ERR_NOT_CACHED\0",
     b"CTADEPTH_ERR_STREAM_MISMATCH\0",
+    b"CTADEPTH_ERR_CORRUPTED\0",
+    b"CTADEPTH_ERR_SCRUB_SLICES\0",
 ];
 
 /// The name of a value that is no status (a byte string, as `NAMES`).
@@ -307,6 +317,12 @@ pub(crate) enum Failure {
     Workers(WorkersFault),
     /// The runtime refused the blob or the run.
     Model(Error),
+    /// The scrubber storage holds no scrubber.
+    NoScrubber,
+    /// The scrubber was made from another blob's model.
+    ScrubMismatch,
+    /// A scrub found the blob changed, or the slice count is out of range.
+    Scrub(ScrubError),
 }
 
 impl From<Error> for Failure {
@@ -335,6 +351,10 @@ impl Failure {
             Failure::Path(_) => CTADEPTH_ERR_KERNEL_UNAVAILABLE,
             Failure::Workers(_) => CTADEPTH_ERR_WORKERS,
             Failure::Model(e) => model_code(e),
+            Failure::NoScrubber => CTADEPTH_ERR_NOT_PARSED,
+            Failure::ScrubMismatch => CTADEPTH_ERR_CORRUPTED,
+            Failure::Scrub(ScrubError::SliceCount { .. }) => CTADEPTH_ERR_SCRUB_SLICES,
+            Failure::Scrub(_) => CTADEPTH_ERR_CORRUPTED,
         }
     }
 }
@@ -376,6 +396,14 @@ impl fmt::Display for Failure {
             Failure::NotParsed => f.write_str(
                 "the CtadepthModel storage holds no model: call ctadepth_model_parse first and check its status",
             ),
+            Failure::NoScrubber => f.write_str(
+                "the CtadepthScrubber storage holds no scrubber: call ctadepth_scrub_init first and check its status",
+            ),
+            Failure::ScrubMismatch => f.write_str(
+                "the scrubber was made from another blob's model: pass that model, or call ctadepth_scrub_init for \
+                 this one",
+            ),
+            Failure::Scrub(e) => write!(f, "{e}"),
             Failure::NoStream => f.write_str(
                 "the CtadepthStream storage holds no stream: call ctadepth_stream_init first and check its status",
             ),
@@ -511,6 +539,8 @@ mod tests {
             (CTADEPTH_ERR_NO_STREAM_PLAN, "CTADEPTH_ERR_NO_STREAM_PLAN"),
             (CTADEPTH_ERR_NOT_CACHED, "CTADEPTH_ERR_NOT_CACHED"),
             (CTADEPTH_ERR_STREAM_MISMATCH, "CTADEPTH_ERR_STREAM_MISMATCH"),
+            (CTADEPTH_ERR_CORRUPTED, "CTADEPTH_ERR_CORRUPTED"),
+            (CTADEPTH_ERR_SCRUB_SLICES, "CTADEPTH_ERR_SCRUB_SLICES"),
         ];
         for (c, n) in codes {
             assert_eq!(name(c), n);

@@ -300,3 +300,55 @@ fn an_arena_larger_than_needed_runs_the_same_bytes_and_its_tail_is_untouched() {
         "the run wrote past ctadepth_model_arena's bytes"
     );
 }
+
+/// The scrubber from C: a full scrub of the fixture blob passes slice by slice, round robin, with
+/// the sizes `ctadepth_scrub_size` gives; slice counts outside 1..=256, an uninitialised scrubber
+/// and another blob's model are refused with their codes and words. (A changed slice is found by
+/// the runtime's `Scrubber`, `runtime/tests/scrub.rs`, on which these calls sit.)
+#[test]
+fn the_scrubber_checks_the_blob_slice_by_slice() {
+    let f = Fixture::load();
+    let m = parse(&f);
+    // SAFETY: CtadepthScrubber is plain bytes; zero is a valid (uninitialised) value.
+    let mut s: Box<CtadepthScrubber> = Box::new(unsafe { MaybeUninit::zeroed().assume_init() });
+    let mut msg = [0u8; 256];
+    let text = |m: &[u8]| CStr::from_bytes_until_nul(m).unwrap().to_str().unwrap().to_owned();
+    let (mut slices, mut bytes, mut slice) = (0usize, 0usize, usize::MAX);
+    // SAFETY (every call below): live storage, a parsed model, writable out-values and buffer.
+    unsafe {
+        assert_eq!(
+            ctadepth_scrub_step(&*m, &mut *s, &mut slice, msg.as_mut_ptr().cast(), msg.len()),
+            CTADEPTH_ERR_NOT_PARSED
+        );
+        assert!(text(&msg).contains("ctadepth_scrub_init"));
+        for bad in [0, 257] {
+            assert_eq!(
+                ctadepth_scrub_init(&*m, bad, &mut *s, msg.as_mut_ptr().cast(), msg.len()),
+                CTADEPTH_ERR_SCRUB_SLICES
+            );
+            assert!(text(&msg).contains("1 to 256"), "{}", text(&msg));
+        }
+        assert_eq!(
+            ctadepth_scrub_init(&*m, 64, &mut *s, msg.as_mut_ptr().cast(), msg.len()),
+            CTADEPTH_OK
+        );
+        assert_eq!(ctadepth_scrub_size(&*s, &mut slices, &mut bytes), CTADEPTH_OK);
+        assert_eq!(slices, 64);
+        assert!(slices * bytes >= f.blob().len());
+        for i in 0..2 * slices {
+            assert_eq!(
+                ctadepth_scrub_step(&*m, &mut *s, &mut slice, msg.as_mut_ptr().cast(), msg.len()),
+                CTADEPTH_OK
+            );
+            assert_eq!(slice, i % slices);
+        }
+        // Another copy of the blob is another model: refused.
+        let g = Fixture::load();
+        let other = parse(&g);
+        assert_eq!(
+            ctadepth_scrub_step(&*other, &mut *s, &mut slice, msg.as_mut_ptr().cast(), msg.len()),
+            CTADEPTH_ERR_CORRUPTED
+        );
+        assert!(text(&msg).contains("another blob"));
+    }
+}

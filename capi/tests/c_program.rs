@@ -11,9 +11,10 @@
 //! The static library: cargo builds this package's `staticlib` beside the rlib this test links
 //! (both are crate types of the one lib target), but only `cargo build` puts it at the stable path
 //! `target/<profile>/libctadepth_capi.a`. So the test runs `cargo build -p ctadepth-capi --lib`
-//! itself, with the `cargo` that runs it (`CARGO`), the same profile (`test` where the directory
-//! is `debug`) and target directory: the lib and its dependencies are up to date by then, so this
-//! only copies the archive, and it is the one of this very source tree.
+//! itself, with the `cargo` that runs it (`CARGO`), the same profile and target directory (where
+//! the directory is `debug`, as `cargo test --workspace` builds: see `cargo_build`): the lib is
+//! up to date by then, so this only copies the archive, and it is the one of this very source
+//! tree.
 #![cfg(unix)]
 
 mod support;
@@ -39,26 +40,26 @@ fn static_library() -> PathBuf {
     lib
 }
 
-/// `cargo build ARGS` with the cargo, profile and target directory of this test.
+/// `cargo build ARGS` with the cargo, profile and target directory of this test. Where the
+/// directory is `debug` (`cargo test`'s test profile) it builds as `cargo test --workspace` does
+/// (every test and binary of the workspace, so the same features, and the library's archive
+/// among them): under that command everything is up to date and nothing is rebuilt.
 fn cargo_build(args: &[&str]) {
     let dir = profile_dir();
     let profile = dir.file_name().unwrap().to_str().unwrap().to_string();
     let target_dir = dir.parent().unwrap();
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
-    cmd.arg("build").args(args).arg("--target-dir").arg(target_dir);
+    cmd.arg("build").arg("--target-dir").arg(target_dir);
     match profile.as_str() {
-        // `cargo test` builds with the test profile into `debug`: building the library with that
-        // profile too reuses the dependencies `cargo test` built (the dev profile would build
-        // them all again).
         "debug" => {
-            cmd.args(["--profile", "test"]);
+            cmd.args(["--workspace", "--lib", "--tests", "--bins", "--profile", "test"]);
         }
         "release" => {
-            cmd.arg("--release");
+            cmd.args(args).arg("--release");
         }
         other => {
-            cmd.args(["--profile", other]);
+            cmd.args(args).args(["--profile", other]);
         }
     }
     let status = cmd.current_dir(env!("CARGO_MANIFEST_DIR")).status().unwrap();

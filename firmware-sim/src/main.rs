@@ -75,6 +75,11 @@ struct EcuArgs {
     /// Works with blobs that have no stream plan.
     #[arg(long)]
     full: bool,
+    /// Weight scrubbing: the blob is cut into this many slices and one slice's CRC is re-checked
+    /// after every camera frame (a bit flipped in the blob after boot stops the run within this
+    /// many frames); 0 turns it off. 1 to 256.
+    #[arg(long, value_name = "N", default_value_t = ctadepth_sim::ecu::DEFAULT_SCRUB_SLICES as u16, value_parser = clap::value_parser!(u16).range(0..=256))]
+    scrub_slices: u16,
     /// Write the report (everything the table shows, the profile and every frame's timing) as
     /// JSON to this file.
     #[arg(long, value_name = "R.json")]
@@ -275,6 +280,7 @@ fn ecu(args: EcuArgs) -> Result<()> {
         kernels,
         full: args.full,
         keep_depth: args.png_dir.is_some() || args.out_dir.is_some(),
+        scrub_slices: args.scrub_slices as usize,
     };
     // Outputs are made before the run, so that a bad path stops it before boot.
     for dir in args.png_dir.iter().chain(&args.out_dir) {

@@ -163,28 +163,22 @@ fn guard_counts_only_its_armed_ecu_threads() {
 }
 
 /// The `ctadepth` binary of this target directory and profile, built if needed (the CLI's own
-/// `run` path, not a copy of it).
+/// `run` path, not a copy of it). Where the directory is `debug` (`cargo test`'s test profile),
+/// it is built as `cargo test --workspace` builds it (every test and binary of the workspace, so
+/// the same features): under that command it is already up to date and nothing is rebuilt.
 fn ctadepth_binary() -> PathBuf {
     let exe = std::env::current_exe().unwrap();
     let profile_dir = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
     let target_dir = profile_dir.parent().unwrap();
     let profile = profile_dir.file_name().unwrap().to_string_lossy().into_owned();
-    let profile = if profile == "debug" { "dev".to_string() } else { profile };
-    let status = Command::new(env!("CARGO"))
-        .current_dir(repo())
-        .args([
-            "build",
-            "-q",
-            "-p",
-            "ctadepth",
-            "--bin",
-            "ctadepth",
-            "--profile",
-            &profile,
-        ])
-        .env("CARGO_TARGET_DIR", target_dir)
-        .status()
-        .expect("cargo runs");
+    let mut cmd = Command::new(env!("CARGO"));
+    cmd.current_dir(repo()).args(["build", "-q"]);
+    if profile == "debug" {
+        cmd.args(["--workspace", "--lib", "--tests", "--bins", "--profile", "test"]);
+    } else {
+        cmd.args(["-p", "ctadepth", "--bin", "ctadepth", "--profile", &profile]);
+    }
+    let status = cmd.env("CARGO_TARGET_DIR", target_dir).status().expect("cargo runs");
     assert!(status.success(), "building the ctadepth binary failed");
     profile_dir.join(format!("ctadepth{}", std::env::consts::EXE_SUFFIX))
 }
@@ -396,4 +390,32 @@ fn report_and_images_cover_every_frame() {
     );
     let strip = image::open(tmp.path().join("strip.png")).unwrap();
     assert_eq!(strip.width(), 5 * (144 + 2));
+}
+
+/// The weight scrub runs one slice per frame inside the no-allocation loop and reports its slices
+/// and step times; `scrub_slices: 0` turns it off; a slice count above 256 stops the run at boot.
+#[test]
+fn the_weight_scrub_checks_one_slice_per_frame() {
+    let run = ecu::run(&short(5)).unwrap();
+    let s = run.report.scrub.as_ref().expect("scrubbing is on by default");
+    assert_eq!(
+        (s.slices, s.full_scrub_frames),
+        (ecu::DEFAULT_SCRUB_SLICES, ecu::DEFAULT_SCRUB_SLICES)
+    );
+    assert!(s.slices * s.slice_bytes >= BUNDLED_MODEL.len());
+    assert_eq!(s.step_ms.as_ref().map(|t| t.count), Some(5));
+    assert!(run.report.table().contains("a full scrub every 64 frames"));
+    let off = ecu::run(&EcuConfig {
+        scrub_slices: 0,
+        ..short(4)
+    })
+    .unwrap();
+    assert!(off.report.scrub.is_none());
+    let err = ecu::run(&EcuConfig {
+        scrub_slices: 300,
+        ..short(4)
+    })
+    .err()
+    .expect("300 slices are refused");
+    assert!(matches!(err, EcuError::Scrub { frame: None, .. }), "{err}");
 }

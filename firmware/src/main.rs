@@ -25,6 +25,7 @@ use core::panic::PanicInfo;
 use ctadepth_runtime::engine::{Output, RunOptions};
 use ctadepth_runtime::kernels::path::{KernelChoice, Kernels};
 use ctadepth_runtime::model::Model;
+use ctadepth_runtime::scrub::Scrubber;
 use ctadepth_runtime::stream::Stream;
 use ctadepth_runtime::workers::Workers;
 
@@ -252,6 +253,12 @@ extern "C" fn firmware_main() -> ! {
         references,
         model.stream_plan().map_or(0, |p| p.cache_bytes())
     );
+    // Weight scrubbing: one slice of the blob's CRC re-checked after every camera frame.
+    let mut scrubber = match Scrubber::new(&model, SCRUB_SLICES) {
+        Ok(s) => s,
+        Err(e) => fail!("scrub: {e}"),
+    };
+    let mut scrub_ticks = (0u64, 0u64, 0u64); // total, largest, steps
     let one = BareCores::one();
     let sets: [&dyn Workers; 2] = [&one, &two];
     let mut all_ok = true;
@@ -280,6 +287,7 @@ extern "C" fn firmware_main() -> ! {
                     "{n} worker(s) frame {i}: encoder {t_enc} ticks (busy core 0 {} core 1 {}); no reference yet",
                     busy[0], busy[1]
                 );
+                scrub_step(&mut scrubber, &mut scrub_ticks);
                 continue;
             };
             let mut out = Output::new(&mut inv[..], &mut depth[..]);
@@ -315,6 +323,7 @@ extern "C" fn firmware_main() -> ! {
                 got.poses,
                 field_ok(|h| h.poses),
             );
+            scrub_step(&mut scrubber, &mut scrub_ticks);
         }
         let (enc, refs, checked) = totals[set];
         if checked != references {
@@ -344,12 +353,35 @@ extern "C" fn firmware_main() -> ! {
             used(sym!(__stack1_bottom), sym!(__stack1_top)),
         )
     };
+    println!(
+        "scrub: the blob's CRC in {} slices of {} bytes, one per camera frame (a full scrub every {} frames): {} steps, {} ticks per step on average, {} at most",
+        scrubber.slices(),
+        scrubber.slice_bytes(),
+        scrubber.slices(),
+        scrub_ticks.2,
+        scrub_ticks.0 / scrub_ticks.2.max(1),
+        scrub_ticks.1
+    );
     println!("stack high water: core 0 {s0} bytes (below main's frame), core 1 {s1} bytes");
     println!(
         "every reference frame's hashes equal tests/fixtures/stream/hashes.txt: {}",
         if all_ok { "PASS" } else { "FAIL" }
     );
     semihosting::exit(if all_ok { 0 } else { 1 })
+}
+
+/// Slices of the weight scrub (one re-checked per camera frame).
+const SCRUB_SLICES: usize = 64;
+
+/// One weight-scrub step on the blob as it lies in memory, timed into `ticks` (total, largest,
+/// steps); a changed slice stops the image.
+fn scrub_step(scrubber: &mut Scrubber, ticks: &mut (u64, u64, u64)) {
+    let t0 = cores::ticks();
+    if let Err(e) = scrubber.step(MODEL_BLOB) {
+        fail!("scrub: {e}");
+    }
+    let t = cores::ticks() - t0;
+    *ticks = (ticks.0 + t, ticks.1.max(t), ticks.2 + 1);
 }
 
 /// Names of the 16 exception vector entries.

@@ -12,6 +12,7 @@
 //!   every output bit (conv2d, add, lookup tables, max pool);
 //! - [`program`], [`model`], [`engine`]: the static integer program of a blob, its validation
 //!   and the arena interpreter that runs it without allocating;
+//! - [`scrub`]: weight scrubbing, the blob's CRC re-checked in bounded slices while the ECU runs;
 //! - [`stream`]: camera streams, each frame's encoder run once into a ring of cached features;
 //! - [`workers`]: intra-op parallelism, the `Workers` trait with `SingleCore` and (feature
 //!   `std`) the persistent, allocation-free `ThreadPool`.
@@ -32,6 +33,7 @@ pub mod kernels;
 pub mod model;
 pub mod program;
 pub mod quant;
+pub mod scrub;
 pub mod stream;
 pub mod workers;
 

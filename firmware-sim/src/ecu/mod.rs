@@ -54,7 +54,14 @@ pub struct EcuConfig {
     /// Keep every reference frame's depth (for PNGs and `.npy` files), in buffers allocated at
     /// boot.
     pub keep_depth: bool,
+    /// Slices of the blob's weight scrubber (`runtime::scrub`): one slice's CRC is re-checked
+    /// after every camera frame, so a full scrub takes this many frames; 0 turns scrubbing off.
+    pub scrub_slices: usize,
 }
+
+/// The default [`EcuConfig::scrub_slices`]: 64 (a full scrub every 6.4 s at 10 Hz; 126 KiB of
+/// CRC per frame for the bundled 8.1 MB blob).
+pub const DEFAULT_SCRUB_SLICES: usize = 64;
 
 impl Default for EcuConfig {
     fn default() -> Self {
@@ -67,6 +74,7 @@ impl Default for EcuConfig {
             kernels: KernelChoice::Auto,
             full: false,
             keep_depth: false,
+            scrub_slices: DEFAULT_SCRUB_SLICES,
         }
     }
 }
@@ -120,6 +128,15 @@ pub enum EcuError {
         found: usize,
         /// Frames asked for.
         wanted: usize,
+    },
+    /// The weight scrubber's slice count is out of range, or a scrub step found the blob changed
+    /// (at boot, or after camera frame `frame`).
+    #[error("weight scrub{}: {source}", frame.map_or(String::new(), |f| format!(" after frame {f}")))]
+    Scrub {
+        /// The camera frame after which the step failed (`None`: at boot).
+        frame: Option<usize>,
+        /// What the scrubber found.
+        source: ctadepth_runtime::scrub::ScrubError,
     },
     /// The blob does not parse or validate.
     #[error("model {name}: {source}")]

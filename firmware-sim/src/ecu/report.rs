@@ -176,8 +176,24 @@ pub struct Report {
     pub alloc_guard: GuardReport,
     /// Per-op-kind profile.
     pub profile: Profile,
+    /// The weight scrub (`None`: off).
+    pub scrub: Option<ScrubReport>,
     /// Every camera frame.
     pub per_frame: Vec<FrameRow>,
+}
+
+/// The weight scrub of the run: one slice's CRC re-checked after every camera frame.
+#[derive(Clone, Debug, Serialize)]
+pub struct ScrubReport {
+    /// Slices of the blob.
+    pub slices: usize,
+    /// Bytes of one slice (the last may be shorter).
+    pub slice_bytes: usize,
+    /// Camera frames a full scrub takes (one slice per frame): a bit flipped in the blob is found
+    /// within this many frames.
+    pub full_scrub_frames: usize,
+    /// Time of one step (ms).
+    pub step_ms: Option<Stats>,
 }
 
 /// `stats` as `min / p50 / p99 / max` (ms), or a dash.
@@ -219,6 +235,18 @@ impl Report {
             self.cache_bytes,
             self.cache_slots
         );
+        match &self.scrub {
+            Some(s) => {
+                let _ = writeln!(
+                    t,
+                    "  scrub     the blob's CRC in {} slices of {} bytes, one per frame: a full scrub every {} frames",
+                    s.slices, s.slice_bytes, s.full_scrub_frames
+                );
+            }
+            None => {
+                let _ = writeln!(t, "  scrub     off (--scrub-slices 0)");
+            }
+        }
         let _ = writeln!(
             t,
             "  frames    {} camera frames, {} reference frames possible: {} run, {} dropped, {} deadline misses, {} camera stalls",
@@ -228,6 +256,9 @@ impl Report {
         let _ = writeln!(t, "  {:<22} {}", "latency (per ref.)", stats_line(&self.latency_ms));
         let _ = writeln!(t, "  {:<22} {}", "encoder (per frame)", stats_line(&self.encoder_ms));
         let _ = writeln!(t, "  {:<22} {}", "reference part", stats_line(&self.reference_ms));
+        if let Some(s) = &self.scrub {
+            let _ = writeln!(t, "  {:<22} {}", "weight scrub step", stats_line(&s.step_ms));
+        }
         let busy: Vec<String> = self
             .busy
             .iter()

@@ -14,13 +14,14 @@ use super::alloc_guard::Guard;
 use super::boot::{self, Blob, KindTable};
 use super::camera::{self, Handoff};
 use super::frames::FrameSet;
-use super::report::{self, FrameRow, GuardReport, Profile, Report, Stats, WorkerBusy};
+use super::report::{self, FrameRow, GuardReport, Profile, Report, ScrubReport, Stats, WorkerBusy};
 use super::workers::{EcuWorkers, Pinning};
 use super::{EcuConfig, EcuError};
 use ctadepth_runtime::engine::{Engine, Output, RunOptions};
 use ctadepth_runtime::kernels::path::Kernels;
 use ctadepth_runtime::model::{Error as ModelError, Model};
 use ctadepth_runtime::program::{TensorDesc, MAX_FRAMES};
+use ctadepth_runtime::scrub::Scrubber;
 use ctadepth_runtime::stream::Stream;
 use std::ops::Range;
 use std::sync::Arc;
@@ -63,6 +64,8 @@ pub struct FrameTiming {
     pub reference_ns: u64,
     /// Capture of `ready_at` to its depth.
     pub latency_ns: u64,
+    /// The weight-scrub step after this frame (0 with scrubbing off).
+    pub scrub_ns: u64,
 }
 
 /// A finished run.
@@ -183,6 +186,8 @@ struct Loop<'m, 'b> {
     keep: bool,
     /// Ops of the per-frame and of the per-reference part.
     parts: [Range<usize>; 2],
+    /// The blob's bytes, for the weight scrubber.
+    blob: &'m [u8],
 }
 
 /// Buffers of the loop, allocated at boot.
@@ -193,6 +198,8 @@ struct Buffers {
     inverse_depth: Vec<f32>,
     encoder_ns: Vec<u64>,
     reference_ns: Vec<u64>,
+    /// The weight scrubber (`None`: off).
+    scrubber: Option<Scrubber>,
 }
 
 impl Loop<'_, '_> {
@@ -294,6 +301,13 @@ impl Loop<'_, '_> {
                     }
                 }
             }
+            // One slice of the weight scrub per frame, after the frame's work.
+            if let Some(s) = buf.scrubber.as_mut() {
+                let t = Instant::now();
+                s.step(self.blob)
+                    .map_err(|source| EcuError::Scrub { frame: Some(i), source })?;
+                buf.timings[i].scrub_ns = ns(t.elapsed());
+            }
             handoff.finished();
         }
         Ok(())
@@ -372,6 +386,7 @@ fn run_inner(cfg: &EcuConfig, sink: Option<&mut dyn DepthSink>) -> Result<EcuRun
         inverse_depth: vec![0.0; h * w],
         encoder_ns: vec![0; kinds.names.len() + 1],
         reference_ns: vec![0; kinds.names.len() + 1],
+        scrubber: None,
     };
     let workers = EcuWorkers::new(cfg.workers, guard).map_err(EcuError::Workers)?;
     let options = RunOptions {
@@ -396,6 +411,11 @@ fn run_inner(cfg: &EcuConfig, sink: Option<&mut dyn DepthSink>) -> Result<EcuRun
         pixels: h * w,
         keep: cfg.keep_depth,
         parts: parts.clone(),
+        blob: blob.bytes(),
+    };
+    buf.scrubber = match cfg.scrub_slices {
+        0 => None,
+        n => Some(Scrubber::new(&model, n).map_err(|source| EcuError::Scrub { frame: None, source })?),
     };
     let t0 = Instant::now();
     let camera = camera::start(Arc::clone(&drive), Arc::clone(&handoff), cfg.hz, t0)
@@ -437,6 +457,7 @@ fn run_inner(cfg: &EcuConfig, sink: Option<&mut dyn DepthSink>) -> Result<EcuRun
         guard_installed,
         stream_lag: max.max(0) as u64,
         span,
+        scrub: buf.scrubber.as_ref().map(|s| (s.slices(), s.slice_bytes())),
     };
     let report = summary.report(&drive, &buf);
     Ok(EcuRun {
@@ -463,6 +484,8 @@ struct Summary<'a, 'b> {
     guard_installed: bool,
     stream_lag: u64,
     span: usize,
+    /// The weight scrubber's slices and slice bytes (`None`: off).
+    scrub: Option<(usize, usize)>,
 }
 
 impl Summary<'_, '_> {
@@ -566,6 +589,12 @@ impl Summary<'_, '_> {
                 reference_runs: ran.len(),
                 reference: report::kind_rows(&names, &counts(&self.parts[1]), &buf.reference_ns, ran.len()),
             },
+            scrub: self.scrub.map(|(slices, slice_bytes)| ScrubReport {
+                slices,
+                slice_bytes,
+                full_scrub_frames: slices,
+                step_ms: Stats::of(&t.iter().map(|t| ms(t.scrub_ns)).collect::<Vec<_>>()),
+            }),
             per_frame,
         }
     }
