@@ -419,3 +419,28 @@ fn the_weight_scrub_checks_one_slice_per_frame() {
     .expect("300 slices are refused");
     assert!(matches!(err, EcuError::Scrub { frame: None, .. }), "{err}");
 }
+
+/// Capture-to-depth counts the stream's lag: for every reference that ran it is the compute
+/// latency plus the time from the reference's own capture to the capture of the frame that made
+/// it ready (at `--hz 0` the frames come as fast as the ECU takes them, so only the ordering
+/// holds; at a camera rate the lag is whole periods).
+#[test]
+fn capture_to_depth_includes_the_lag() {
+    let run = ecu::run(&short(6)).unwrap();
+    let mut checked = 0;
+    for (r, t) in run.timings.iter().enumerate() {
+        if !matches!(t.outcome, Outcome::Ran { .. }) {
+            continue;
+        }
+        let ready = t.ready_at.expect("a reference that ran was made ready");
+        assert!(ready > r, "the bundled model reads a later frame");
+        let gap = run.timings[ready].captured_ns - t.captured_ns;
+        // Capture-to-depth and latency are measured to the same instant from two captures.
+        assert!(t.capture_to_depth_ns >= t.latency_ns + gap - 1_000, "reference {r}");
+        assert!(t.capture_to_depth_ns <= t.latency_ns + gap + 1_000, "reference {r}");
+        checked += 1;
+    }
+    assert!(checked > 0);
+    assert!(run.report.capture_to_depth_ms.is_some());
+    assert!(run.report.table().contains("capture to depth"));
+}

@@ -210,6 +210,19 @@ fn cut(workers: &dyn Workers, rows: usize, row_len: usize, work: usize) -> Cut {
     }
 }
 
+/// The cut of a convolution's `pixels` output pixels (rows of `out_c` codes) into parts of whole
+/// `unit`s of pixels, by its direct MACs.
+fn conv_cut(workers: &dyn Workers, shape: &Conv2dShape, pixels: usize, unit: usize) -> Cut {
+    let k = shape.kernel_h * shape.kernel_w * shape.in_c;
+    let macs = pixels.saturating_mul(shape.out_c).saturating_mul(k);
+    Cut {
+        rows: pixels,
+        row_len: shape.out_c,
+        parts: parts_for(workers, macs, pixels.div_ceil(unit)),
+        unit,
+    }
+}
+
 /// A convolution with packed weights on the selected path.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn conv(
@@ -226,18 +239,9 @@ pub(crate) fn conv(
     // Everything but the scratch is checked once here, so the parts below cannot fail on their
     // own and `split` may hand out sub-slices of `output`.
     check_packed(shape, params, input, &(0..pixels), output, (0, 0))?;
-    let k = shape.kernel_h * shape.kernel_w * shape.in_c;
-    let macs = pixels.saturating_mul(shape.out_c).saturating_mul(k);
     // Parts are whole micro-tiles (6 pixels), so the split is even also on small maps (a part
     // fills its own panels).
-    let unit = PANEL_MR;
-    let parts = parts_for(workers, macs, pixels.div_ceil(unit));
-    let cut = Cut {
-        rows: pixels,
-        row_len: shape.out_c,
-        parts,
-        unit,
-    };
+    let cut = conv_cut(workers, shape, pixels, PANEL_MR);
     let part = kernels.table().conv2d;
     split(workers, scratch, cut, output, &|r, o, s| {
         part(shape, params, input, r, o, s)
@@ -259,15 +263,7 @@ pub(crate) fn conv_winograd(
     let (oh, ow) = shape.output_dims()?;
     let pixels = oh * ow;
     check_winograd(shape, params, input, &(0..pixels), output, (0, 0))?;
-    let macs = pixels.saturating_mul(shape.out_c).saturating_mul(9 * shape.in_c);
-    let unit = WINOGRAD_TILE * ow;
-    let parts = parts_for(workers, macs, pixels.div_ceil(unit));
-    let cut = Cut {
-        rows: pixels,
-        row_len: shape.out_c,
-        parts,
-        unit,
-    };
+    let cut = conv_cut(workers, shape, pixels, WINOGRAD_TILE * ow);
     let part = kernels.table().conv2d_winograd;
     split(workers, scratch, cut, output, &|r, o, s| {
         part(shape, params, input, r, o, s)

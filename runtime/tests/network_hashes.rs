@@ -66,9 +66,17 @@ fn every_path_and_worker_count_matches_the_committed_hashes() {
     let expected = std::fs::read_to_string(&hashes_path).unwrap();
     let ops = model.header().op_count;
 
+    // `CTADEPTH_SKIP_REFERENCE=1` leaves the reference path out, for a second emulated CPU that runs
+    // the same binary as a first one which ran it (.ci/arm64: the reference kernels use no
+    // CPU-dependent instruction, and they are the slowest under emulation).
+    let skip_reference = std::env::var_os("CTADEPTH_SKIP_REFERENCE").is_some();
     let pool = ThreadPool::new(2).unwrap();
     let mut ran = Vec::new();
     for choice in KernelChoice::ALL {
+        if skip_reference && choice == KernelChoice::Reference {
+            println!("skipped reference: CTADEPTH_SKIP_REFERENCE (it ran on the other emulated CPU)");
+            continue;
+        }
         let kernels = match Kernels::select(choice) {
             Ok(k) => k,
             Err(e @ (PathError::CpuLacks(_) | PathError::NotBuilt(_))) => {

@@ -90,19 +90,20 @@ fn streaming_equals_full_runs_on_every_reference() {
     // Every path gives the same bytes op by op (tests/network_hashes.rs); the stream logic is the
     // same on all of them, so the fastest path (one and two workers) keeps this test short.
     let paths: [(&str, Kernels, &dyn Workers); 2] = [("auto x1", fast, &SingleCore), ("auto x2", fast, &pool)];
+    // The full runs of the references a stream makes ready, 2..=n-2 (the bundled model's offsets
+    // are -2..=1), once for both streams.
+    let single = RunOptions {
+        kernels: fast,
+        workers: &SingleCore,
+    };
+    let full: Vec<Vec<u8>> = (2..n - 1).map(|r| full_run(&model, &cam, r, k, &single)).collect();
     for (name, kernels, workers) in paths {
         let options = RunOptions { kernels, workers };
         let streamed = stream_run(&model, &cam, k, &options);
-        // The bundled model's offsets are -2..=1: references 2..n-1.
         assert_eq!(streamed.len(), n - 3, "{name}");
         for (r, bytes) in &streamed {
-            let single = RunOptions {
-                kernels: fast,
-                workers: &SingleCore,
-            };
-            let full = full_run(&model, &cam, *r as usize, k, &single);
             assert!(
-                full == *bytes,
+                full[*r as usize - 2] == *bytes,
                 "{name}: reference {r}: streaming differs from the full run"
             );
         }

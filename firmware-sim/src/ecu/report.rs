@@ -115,6 +115,8 @@ pub struct FrameRow {
     pub reference_ms: Option<f64>,
     /// From the capture of `ready_at_frame` to its depth.
     pub latency_ms: Option<f64>,
+    /// From its own capture to its depth (the stream's lag included).
+    pub capture_to_depth_ms: Option<f64>,
 }
 
 /// Everything `--report` writes.
@@ -154,8 +156,12 @@ pub struct Report {
     pub deadline_misses: usize,
     /// Times the camera found every hand-off buffer taken.
     pub camera_stalls: u64,
-    /// Depth latency per reference frame: capture of the frame that made it ready to its depth.
+    /// Depth latency per reference frame: capture of the frame that made it ready to its depth
+    /// (the compute latency).
     pub latency_ms: Option<Stats>,
+    /// Capture-to-depth latency per reference frame: its own capture to its depth, the stream's
+    /// lag (`stream_lag_frames` camera periods for the future frames it reads) included.
+    pub capture_to_depth_ms: Option<Stats>,
     /// Per-frame part per camera frame.
     pub encoder_ms: Option<Stats>,
     /// Per-reference part per computed reference frame.
@@ -254,6 +260,12 @@ impl Report {
         );
         let _ = writeln!(t, "  {:<22} {:>8} {:>8} {:>8} {:>8}", "ms", "min", "p50", "p99", "max");
         let _ = writeln!(t, "  {:<22} {}", "latency (per ref.)", stats_line(&self.latency_ms));
+        let _ = writeln!(
+            t,
+            "  {:<22} {}",
+            "capture to depth",
+            stats_line(&self.capture_to_depth_ms)
+        );
         let _ = writeln!(t, "  {:<22} {}", "encoder (per frame)", stats_line(&self.encoder_ms));
         let _ = writeln!(t, "  {:<22} {}", "reference part", stats_line(&self.reference_ms));
         if let Some(s) = &self.scrub {

@@ -62,8 +62,11 @@ pub struct FrameTiming {
     pub ready_at: Option<usize>,
     /// Its per-reference part.
     pub reference_ns: u64,
-    /// Capture of `ready_at` to its depth.
+    /// Capture of `ready_at` to its depth (the compute latency).
     pub latency_ns: u64,
+    /// Capture of this frame itself to its depth: the latency with the stream's lag (the frames
+    /// after it that the model reads) included.
+    pub capture_to_depth_ns: u64,
     /// The weight-scrub step after this frame (0 with scrubbing off).
     pub scrub_ns: u64,
 }
@@ -293,6 +296,7 @@ impl Loop<'_, '_> {
                     let t = &mut buf.timings[r];
                     t.reference_ns = ns(end - encoded_at);
                     t.latency_ns = ns(end.saturating_duration_since(d.captured));
+                    t.capture_to_depth_ns = ns(end.saturating_duration_since(t0)).saturating_sub(t.captured_ns);
                     t.outcome = Outcome::Ran {
                         deadline_missed: deadline.is_some_and(|dl| end > dl),
                     };
@@ -539,6 +543,7 @@ impl Summary<'_, '_> {
                     ready_at_frame: t.ready_at,
                     reference_ms: ran.then(|| ms(t.reference_ns)),
                     latency_ms: ran.then(|| ms(t.latency_ns)),
+                    capture_to_depth_ms: ran.then(|| ms(t.capture_to_depth_ns)),
                 }
             })
             .collect();
@@ -571,6 +576,7 @@ impl Summary<'_, '_> {
                 .count(),
             camera_stalls: self.stalls,
             latency_ms: Stats::of(&ran.iter().map(|t| ms(t.latency_ns)).collect::<Vec<_>>()),
+            capture_to_depth_ms: Stats::of(&ran.iter().map(|t| ms(t.capture_to_depth_ns)).collect::<Vec<_>>()),
             encoder_ms: Stats::of(&t.iter().map(|t| ms(t.encoder_ns)).collect::<Vec<_>>()),
             reference_ms: Stats::of(&ran.iter().map(|t| ms(t.reference_ns)).collect::<Vec<_>>()),
             wall_ms: ms(wall_ns),
