@@ -93,6 +93,13 @@ def parse_args(argv=None):
     ap.add_argument("--stage-gamma", type=float, default=GAMMA,
                     help="loss weight decay over the outputs: w_k = gamma^(m-k), normalised "
                          "(default the spec's 0.85; 1.0 weighs the initial prediction and every stage alike)")
+    ap.add_argument("--iter-loss", action="store_true",
+                    help="RAFT-style sequence loss: the depth loss on every refinement iteration's "
+                         "convex-upsampled output (and the initial one), weighted w_k = "
+                         "--iter-gamma^(n-1-k) normalised, instead of on the stage outputs only "
+                         "(the pose loss stays per stage)")
+    ap.add_argument("--iter-gamma", type=float, default=0.8,
+                    help="weight decay over the iterations for --iter-loss (RAFT's 0.8)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=None,
                     help="torch threads per process (default: cores / local processes)")
@@ -154,6 +161,10 @@ def compute_losses(out, batch, cfg, args, dyn_weight=1.0):
     offs = frame_offsets(cfg)[1:]
     ld, ld_per = depth_loss(out["invd_full"], batch["depth"], args.min_depth, args.max_depth,
                             gamma=args.stage_gamma, dyn_mask=batch["mask"], dyn_weight=dyn_weight)
+    if "invd_iter_full" in out:
+        # The per-stage terms stay in the log (ld_per); the optimised depth loss is the sequence's.
+        ld, _ = depth_loss(out["invd_iter_full"], batch["depth"], args.min_depth, args.max_depth,
+                           gamma=args.iter_gamma, dyn_mask=batch["mask"], dyn_weight=dyn_weight)
     pmax = args.pose_max_depth if args.pose_max_depth is not None else args.max_depth / 4.0
     lp, lp_per = pose_loss(out["poses"], batch["poses"], offs, batch["has_pose"], batch["depth"],
                            batch["intrinsics"], args.min_depth, pmax, gamma=args.stage_gamma)
@@ -258,7 +269,7 @@ def main(argv=None):
         if args.lr_override is not None:
             for g in opt.param_groups:
                 g["lr"] = args.lr_override
-    ddp = TrainWrapper(model)
+    ddp = TrainWrapper(model, every_iter=args.iter_loss)
     if D.on:
         ddp = DDP(ddp, device_ids=[D.local_rank] if D.cuda else None)
 

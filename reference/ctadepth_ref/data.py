@@ -254,6 +254,10 @@ class SimDataset(_Base):
         self.root = root
         path = split_file or os.path.join(root, "splits", f"{split}.txt")
         samples = read_split(path)
+        # The splits list the references that have the writer's neighbours; a configuration with
+        # offsets beyond them (a causal one reading -3, say) keeps the references that have its own.
+        samples = [(q, r) for q, r in samples if all(
+            os.path.exists(os.path.join(root, q, "image", f"{r + o:06d}.png")) for o in self.offsets)]
         if max_samples is not None and len(samples) > max_samples:
             # evenly spread deterministic subset
             sel = np.linspace(0, len(samples) - 1, max_samples).round().astype(int)

@@ -9,6 +9,10 @@
   The up-mask of stage s comes from the depth hidden state at the end of stage s (DRO computes the
   mask every iteration; inference computes it only once at the end, from the same weights, so the
   last entry equals the inference output ``final/invdepth``).
+* with ``every_iter=True`` also ``invd_iter_full`` = [bilinear-upsampled invD0, convex-upsampled
+  invD after each of the m x iters depth iterations] for a RAFT-style sequence loss; the mask of
+  each iteration comes from that iteration's depth hidden state (the stage-end entries equal
+  ``invd_full``'s).
 
 In training mode invD and the poses are detached at each stage start (as ``CTADepth.forward``
 does); the hidden states are not. The inference forward in model.py is untouched.
@@ -60,8 +64,8 @@ def cost_map_batched(feat_r, feat_i, invd, pose, k8):
     return (feat_r - warped) ** 2
 
 
-def forward_train(model: CTADepth, frames: Dict[int, torch.Tensor], intrinsics: torch.Tensor
-                  ) -> Dict[str, List]:
+def forward_train(model: CTADepth, frames: Dict[int, torch.Tensor], intrinsics: torch.Tensor,
+                  every_iter: bool = False) -> Dict[str, List]:
     """frames {offset: (B, 3, H, W)}, intrinsics (B, 4) at network size.
 
     Returns {"invd_full": [B,1,H,W] x (m+1), "invd": [B,1,H/8,W/8] x (m+1),
@@ -110,6 +114,7 @@ def forward_train(model: CTADepth, frames: Dict[int, torch.Tensor], intrinsics: 
            for i in cfg.refine_offsets}
 
     invd_full = [F.interpolate(invd0, size=(H, W), mode="bilinear", align_corners=False)]
+    invd_iter_full = [invd_full[0]]
     invd_list = [invd0]
     pose_list = [dict(poses0)]
     invd = invd0
@@ -127,16 +132,25 @@ def forward_train(model: CTADepth, frames: Dict[int, torch.Tensor], intrinsics: 
                 cost = c if cost is None else cost + c
             cost = cost / n_ref
             invd, h_d = model.update_block_depth.step(h_d, c_d, a_d, cost, invd)
+            if every_iter:
+                mask = model.update_block_depth.up_mask(h_d)
+                invd_iter_full.append(convex_upsample(invd, mask, FEATURE_STRIDE))
         for i in cfg.refine_offsets:
             for _ in range(cfg.iters):
                 c = cost_map_batched(f_r, feats[i], d_s, poses[i], k8)
                 poses[i], h_p[i] = model.update_block_pose.step(h_p[i], c_p[i], a_p[i], c,
                                                                 poses[i])
-        mask = model.update_block_depth.up_mask(h_d)
-        invd_full.append(convex_upsample(invd, mask, FEATURE_STRIDE))
+        if every_iter:
+            invd_full.append(invd_iter_full[-1])
+        else:
+            mask = model.update_block_depth.up_mask(h_d)
+            invd_full.append(convex_upsample(invd, mask, FEATURE_STRIDE))
         invd_list.append(invd)
         pose_list.append(dict(poses))
-    return {"invd_full": invd_full, "invd": invd_list, "poses": pose_list}
+    out = {"invd_full": invd_full, "invd": invd_list, "poses": pose_list}
+    if every_iter:
+        out["invd_iter_full"] = invd_iter_full
+    return out
 
 
 __all__ = ["forward_train", "warp_grid_batched", "feature_intrinsics_batched", "pose_to_rt"]

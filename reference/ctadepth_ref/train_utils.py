@@ -56,12 +56,13 @@ def train_init(cfg: ModelConfig, seed: int) -> CTADepth:
 class TrainWrapper(nn.Module):
     """So that DistributedDataParallel sees a forward() (forward_train uses the submodules)."""
 
-    def __init__(self, model: CTADepth):
+    def __init__(self, model: CTADepth, every_iter: bool = False):
         super().__init__()
         self.model = model
+        self.every_iter = every_iter
 
     def forward(self, frames: Dict[int, torch.Tensor], intrinsics: torch.Tensor):
-        return forward_train(self.model, frames, intrinsics)
+        return forward_train(self.model, frames, intrinsics, every_iter=self.every_iter)
 
 
 class SkipSampler(Sampler):

@@ -76,3 +76,21 @@ def test_stage_start_detach():
     loss.backward()
     no_grad = [n for n, p in model.named_parameters() if p.grad is None]
     assert no_grad == []
+
+
+def test_every_iteration_outputs():
+    """every_iter=True adds one upsampled output per depth iteration (the sequence loss's inputs):
+    the initial entry and every stage-end entry equal the per-stage outputs, the entries inside
+    a stage differ from them, and nothing else changes."""
+    model = init_random(CFG, 0)
+    frames, k = _inputs()
+    with torch.no_grad():
+        stages = forward_train(model, frames, k.view(1, 4))
+        iters = forward_train(model, frames, k.view(1, 4), every_iter=True)
+    assert "invd_iter_full" not in stages
+    seq = iters["invd_iter_full"]
+    assert len(seq) == 1 + CFG.stages * CFG.iters
+    for s in range(CFG.stages + 1):
+        assert torch.equal(seq[s * CFG.iters], iters["invd_full"][s])
+        assert torch.allclose(iters["invd_full"][s], stages["invd_full"][s], atol=1e-6)
+    assert not torch.allclose(seq[1], seq[CFG.iters], atol=1e-6)
