@@ -226,8 +226,9 @@ typedef struct CTADEPTH_ALIGNED(16) CtadepthStream {
 #define CTADEPTH_ERR_STREAM_MISMATCH 23
 
 // The blob changed since it was parsed: a scrub found a slice whose CRC differs from the one
-// taken at `ctadepth_scrub_init` (or the whole blob no longer has its header's CRC there), or
-// the scrubber was handed another blob's model. Treat the model as unusable (reload the blob).
+// taken at `ctadepth_scrub_init` (or the whole blob no longer has its header's CRC there), the
+// scrubber was handed another blob's model, or a run found the program bytes changed (checked
+// before the first op of every run; nothing ran). Treat the model as unusable (reload the blob).
 #define CTADEPTH_ERR_CORRUPTED 24
 
 // A scrubber's slice count outside `1..=256`.

@@ -73,8 +73,9 @@ pub const CTADEPTH_ERR_NOT_CACHED: CtadepthStatus = 22;
 pub const CTADEPTH_ERR_STREAM_MISMATCH: CtadepthStatus = 23;
 
 /// The blob changed since it was parsed: a scrub found a slice whose CRC differs from the one
-/// taken at `ctadepth_scrub_init` (or the whole blob no longer has its header's CRC there), or
-/// the scrubber was handed another blob's model. Treat the model as unusable (reload the blob).
+/// taken at `ctadepth_scrub_init` (or the whole blob no longer has its header's CRC there), the
+/// scrubber was handed another blob's model, or a run found the program bytes changed (checked
+/// before the first op of every run; nothing ran). Treat the model as unusable (reload the blob).
 pub const CTADEPTH_ERR_CORRUPTED: CtadepthStatus = 24;
 /// A scrubber's slice count outside `1..=256`.
 pub const CTADEPTH_ERR_SCRUB_SLICES: CtadepthStatus = 25;
@@ -378,6 +379,7 @@ fn model_code(e: &Error) -> CtadepthStatus {
         Error::Kernel { .. } => CTADEPTH_ERR_KERNEL,
         Error::NoStreamPlan => CTADEPTH_ERR_NO_STREAM_PLAN,
         Error::NotCached { .. } => CTADEPTH_ERR_NOT_CACHED,
+        Error::ProgramChanged { .. } => CTADEPTH_ERR_CORRUPTED,
         // Every other variant is the runtime refusing the blob itself (container or program
         // validation, or an item the program names), which the caller fixes by converting again.
         // A catch-all rather than a list, so that validation errors the runtime gains later map
@@ -647,6 +649,7 @@ mod tests {
             (Error::BadIntrinsics, CTADEPTH_ERR_BAD_INTRINSICS),
             (Error::NoStreamPlan, CTADEPTH_ERR_NO_STREAM_PLAN),
             (Error::NotCached { frame: -1 }, CTADEPTH_ERR_NOT_CACHED),
+            (Error::ProgramChanged { parsed: 1, now: 2 }, CTADEPTH_ERR_CORRUPTED),
         ];
         for (e, code) in cases {
             assert_eq!(Failure::from(e).code(), code, "{e:?}");

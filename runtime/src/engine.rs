@@ -164,6 +164,20 @@ impl Arena {
         out: &mut Output<'_>,
         observe: &mut impl FnMut(u32, &TensorDesc, &[u8]),
     ) -> Result<(), Error> {
+        self.run_ops_between(model, ops, options, out, observe, &mut |_, _| {})
+    }
+
+    /// As [`Arena::run_ops`], also handing `between(op index, whole arena)` the arena after each
+    /// op (no slice of it is alive then): the fault-injection hook.
+    pub(crate) fn run_ops_between(
+        &self,
+        model: &Model<'_>,
+        ops: core::ops::Range<u32>,
+        options: &RunOptions<'_>,
+        out: &mut Output<'_>,
+        observe: &mut impl FnMut(u32, &TensorDesc, &[u8]),
+        between: &mut impl FnMut(u32, &mut [u8]),
+    ) -> Result<(), Error> {
         let header = model.header();
         // SAFETY: the scratch and staging regions are inside the arena and disjoint from every
         // tensor and from each other (parse), so these are the only slices of their bytes.
@@ -186,6 +200,9 @@ impl Arena {
                 let bytes: &[u8] = unsafe { self.slice(d.offset as usize, d.bytes as usize) };
                 observe(index, &d, bytes);
             }
+            // SAFETY: the whole arena (`len` bytes from `ptr`, the caller's `&mut [u8]`); every
+            // slice the op and `observe` had is dead.
+            between(index, unsafe { self.slice_mut::<u8>(0, self.len) });
         }
         Ok(())
     }
@@ -340,6 +357,19 @@ impl Engine {
         mut observe: impl FnMut(u32, &TensorDesc, &[u8]),
     ) -> Result<(), Error> {
         let arena = Self::begin(model, arena, options)?;
+        Self::write_inputs(model, &arena, frames, intrinsics, out)?;
+        arena.run_ops(model, 0..model.header().op_count, options, out, &mut observe)?;
+        arena.read_poses(model, out)
+    }
+
+    /// Checks a full run's frames, intrinsics and outputs and writes the inputs into the arena.
+    fn write_inputs(
+        model: &Model<'_>,
+        arena: &Arena,
+        frames: &[(i32, &[u8])],
+        intrinsics: [f32; 4],
+        out: &Output<'_>,
+    ) -> Result<(), Error> {
         let (h, w) = model.input_size();
         check_outputs(h * w, out)?;
         check_intrinsics(intrinsics)?;
@@ -357,13 +387,34 @@ impl Engine {
             let src = frames.iter().find(|f| f.0 == o).map(|f| f.1).ok_or(Error::Frames)?;
             arena.write_frame(model, t, src)?;
         }
-        arena.write_intrinsics(model, intrinsics)?;
-        arena.run_ops(model, 0..header.op_count, options, out, &mut observe)?;
+        arena.write_intrinsics(model, intrinsics)
+    }
+
+    /// As [`Engine::run_with`], calling `between(op index, arena)` after every op with the
+    /// whole arena, mutable: a fault-injection campaign flips bits there to see what a RAM fault
+    /// during a run does. The run must still return (an error or outputs), never panic, never
+    /// touch memory outside the arena and `out`.
+    #[cfg(feature = "fault-injection")]
+    pub fn run_with_faults(
+        model: &Model<'_>,
+        arena: &mut [u8],
+        frames: &[(i32, &[u8])],
+        intrinsics: [f32; 4],
+        out: &mut Output<'_>,
+        options: &RunOptions<'_>,
+        mut between: impl FnMut(u32, &mut [u8]),
+    ) -> Result<(), Error> {
+        let arena = Self::begin(model, arena, options)?;
+        Self::write_inputs(model, &arena, frames, intrinsics, out)?;
+        let ops = 0..model.header().op_count;
+        arena.run_ops_between(model, ops, options, out, &mut |_, _, _| {}, &mut between)?;
         arena.read_poses(model, out)
     }
 
-    /// The checks every run shares (arena length and alignment, worker count), then the arena.
+    /// The checks every run shares (program bytes unchanged since parse, arena length and
+    /// alignment, worker count), then the arena.
     pub(crate) fn begin(model: &Model<'_>, arena: &mut [u8], options: &RunOptions<'_>) -> Result<Arena, Error> {
+        model.check_program()?;
         let needed = model.arena_bytes();
         if arena.len() < needed {
             return Err(Error::ArenaTooSmall {

@@ -825,6 +825,25 @@ impl<'a> BlobView<'a> {
         self.data
     }
 
+    /// This view over `bytes` instead (same length, 64-aligned): the decoded header and meta
+    /// are kept, the sections are re-sliced at the same offsets, nothing is validated. For
+    /// fault-injection campaigns (`Model::with_blob_changed_after_parse`).
+    #[cfg(feature = "fault-injection")]
+    pub fn rebind<'b>(&self, bytes: &'b [u8]) -> Option<BlobView<'b>> {
+        if bytes.len() != self.bytes.len() || !(bytes.as_ptr() as usize).is_multiple_of(BLOB_ALIGN) {
+            return None;
+        }
+        let base = self.bytes.as_ptr() as usize;
+        let at = |s: &[u8]| s.as_ptr() as usize - base;
+        Some(BlobView {
+            bytes,
+            header: self.header,
+            meta: self.meta.clone(),
+            program: bytes.get(at(self.program)..at(self.program) + self.program.len())?,
+            data: bytes.get(at(self.data)..at(self.data) + self.data.len())?,
+        })
+    }
+
     /// The bytes of one item, after checking its alignment rule, its offset's alignment (in the
     /// data section and in memory) and its bounds.
     pub fn item(&self, r: ItemRef) -> Result<&'a [u8], FormatError> {

@@ -127,6 +127,32 @@ impl Stream {
         options: &RunOptions<'_>,
         mut observe: impl FnMut(u32, &TensorDesc, &[u8]),
     ) -> Result<u64, Error> {
+        self.encode(model, arena, frame, options, &mut observe, &mut |_, _| {})
+    }
+
+    /// As [`Stream::encode_frame`], calling `between(op index, arena)` after every op with the
+    /// whole arena, mutable (the fault-injection hook of [`Engine::run_with_faults`]).
+    #[cfg(feature = "fault-injection")]
+    pub fn encode_frame_with_faults(
+        &mut self,
+        model: &Model<'_>,
+        arena: &mut [u8],
+        frame: &[u8],
+        options: &RunOptions<'_>,
+        mut between: impl FnMut(u32, &mut [u8]),
+    ) -> Result<u64, Error> {
+        self.encode(model, arena, frame, options, &mut |_, _, _| {}, &mut between)
+    }
+
+    fn encode(
+        &mut self,
+        model: &Model<'_>,
+        arena: &mut [u8],
+        frame: &[u8],
+        options: &RunOptions<'_>,
+        observe: &mut impl FnMut(u32, &TensorDesc, &[u8]),
+        between: &mut impl FnMut(u32, &mut [u8]),
+    ) -> Result<u64, Error> {
         let plan = model.stream_plan().ok_or(Error::NoStreamPlan)?;
         let arena = Engine::begin(model, arena, options)?;
         check_frame_size(model, plan.encoder_frame, frame)?;
@@ -141,12 +167,13 @@ impl Stream {
         self.slot_frame[slot] = EMPTY;
         arena.write_frame(model, enc.input, frame)?;
         let mut none = Output::new(&mut [], &mut []);
-        arena.run_ops(
+        arena.run_ops_between(
             model,
             plan.encoder_ops.0..plan.encoder_ops.1,
             options,
             &mut none,
-            &mut observe,
+            observe,
+            between,
         )?;
         copy_slot(model, &arena, plan, slot, enc, Direction::IntoSlot)?;
         self.slot_frame[slot] = seq;

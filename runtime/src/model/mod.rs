@@ -159,6 +159,15 @@ pub enum Error {
         /// Sequence number of the missing frame (negative: before the stream's first frame).
         frame: i64,
     },
+    /// The program bytes (tensor table, ops, stream plan) differ from those [`Model::parse`]
+    /// validated: the blob changed in memory after parse (a flash or RAM fault). Checked at the
+    /// start of every run, before any op; nothing was written.
+    ProgramChanged {
+        /// CRC-32 of the program bytes at parse.
+        parsed: u32,
+        /// CRC-32 of the program bytes now.
+        now: u32,
+    },
     /// A kernel refused its arguments.
     Kernel {
         /// Op.
@@ -184,6 +193,11 @@ impl fmt::Display for Error {
                  threads (or convert for more)"
             ),
             Error::Kernel { op, error } => write!(f, "op {op}: kernel refused: {error}"),
+            Error::ProgramChanged { parsed, now } => write!(
+                f,
+                "blob: the program bytes changed since they were validated (CRC-32 {parsed:#010x} at parse, \
+                 {now:#010x} now): the blob is corrupted in memory; nothing ran"
+            ),
             Error::StreamPlan(e) => write!(f, "blob: stream plan: {e}"),
             Error::NoStreamPlan => write!(
                 f,
@@ -276,6 +290,8 @@ pub struct Model<'a> {
     stream: Option<StreamPlan>,
     tensors: &'a [u8],
     ops: &'a [u8],
+    /// CRC-32 of the program bytes as validated ([`Model::check_program`]).
+    program_crc: u32,
 }
 
 /// Iterator over the program's ops, decoding one at a time.
@@ -328,6 +344,7 @@ impl<'a> Model<'a> {
         }
         let (tensors, ops) = rest.split_at(table);
         let model = Self {
+            program_crc: crc32fast::hash(program),
             view,
             header,
             stream,
@@ -339,6 +356,45 @@ impl<'a> Model<'a> {
             validate::validate_plan(&model, plan).map_err(Error::StreamPlan)?;
         }
         Ok(model)
+    }
+
+    /// Checks that the program bytes (tensor table, ops, stream plan: everything the engine
+    /// decodes again at run time and would otherwise trust as validated) are still those
+    /// [`Model::parse`] validated, by their CRC-32 (127 KB for the bundled tiny blob).
+    /// [`Error::ProgramChanged`] otherwise. Every run calls it before its first op; the data
+    /// items (weights, multipliers, tables) are values the kernels take at any bit pattern and
+    /// are left to [`crate::scrub::Scrubber`].
+    pub fn check_program(&self) -> Result<(), Error> {
+        let now = crc32fast::hash(self.view.program());
+        if now == self.program_crc {
+            Ok(())
+        } else {
+            Err(Error::ProgramChanged {
+                parsed: self.program_crc,
+                now,
+            })
+        }
+    }
+
+    /// This model as if its blob had changed after [`Model::parse`] into `bytes` (a copy of the
+    /// blob, same length, 64-aligned, with faults injected): the validated header, stream plan
+    /// and program CRC are this model's, every byte read at run time comes from `bytes`. For
+    /// fault-injection campaigns; `None` when `bytes` is not a same-length 64-aligned buffer.
+    #[cfg(feature = "fault-injection")]
+    pub fn with_blob_changed_after_parse<'b>(&self, bytes: &'b [u8]) -> Option<Model<'b>> {
+        let view = self.view.rebind(bytes)?;
+        let base = self.view.bytes().as_ptr() as usize;
+        let at = |s: &[u8]| s.as_ptr() as usize - base;
+        let tensors = bytes.get(at(self.tensors)..at(self.tensors) + self.tensors.len())?;
+        let ops = bytes.get(at(self.ops)..at(self.ops) + self.ops.len())?;
+        Some(Model {
+            view,
+            header: self.header.clone(),
+            stream: self.stream.clone(),
+            tensors,
+            ops,
+            program_crc: self.program_crc,
+        })
     }
 
     /// The blob.
@@ -464,6 +520,7 @@ mod tests {
             (Error::TensorIndex { op: 7, tensor: 99 }, "op 7 names tensor 99"),
             (Error::OpDecode(5), "op 5"),
             (Error::Param(3), "op 3"),
+            (Error::ProgramChanged { parsed: 0x1234, now: 0x5678 }, "changed since they were validated"),
         ];
         for (e, words) in cases {
             let shown = format!("{e}");
