@@ -10,6 +10,8 @@
 #                                                # target dir), dot-product path
 #   FIRMWARE_ICOUNT=0 scripts/firmware.sh        # real parallel TCG: ticks follow host time
 #   FIRMWARE_BUILD=0 scripts/firmware.sh         # boot the last build
+#   FIRMWARE_FEATURES=fault-injection scripts/firmware.sh   # + the arena fault-injection campaign
+#                                                # (own target dir; FIRMWARE_FAULT_RUNS=N runs)
 #
 # Needs Debian's rustc/cargo 1.96 + rust-web-src (.ci/baremetal installs them), lld and
 # qemu-system-arm. The guest always runs under `timeout` (a hung guest never exits).
@@ -24,10 +26,15 @@ if [ "${FIRMWARE_DOTPROD:-0}" = 1 ]; then
 else
     export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-target}
 fi
+features=()
+if [ -n "${FIRMWARE_FEATURES:-}" ]; then
+    features=(--features "$FIRMWARE_FEATURES")
+    export CARGO_TARGET_DIR=$CARGO_TARGET_DIR/features
+fi
 image=$CARGO_TARGET_DIR/aarch64-unknown-none/release/ctadepth-firmware
 
 if [ "${FIRMWARE_BUILD:-1}" = 1 ]; then
-    RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1 /usr/bin/cargo build --release -q
+    RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1 /usr/bin/cargo build --release -q "${features[@]}"
 fi
 
 icount=()

@@ -346,6 +346,8 @@ extern "C" fn firmware_main() -> ! {
         if stacks_ok { "PASS" } else { "FAIL" }
     );
     let guards_ok = check_guard_pages();
+    #[cfg(feature = "fault-injection")]
+    fault_campaign(&model, &mut arena[..], RunOptions { kernels, workers: &two });
     println!(
         "every reference frame's hashes equal tests/fixtures/stream/hashes.txt: {}",
         if all_ok { "PASS" } else { "FAIL" }
@@ -594,6 +596,70 @@ fn check_guard_pages() -> bool {
         );
     }
     all
+}
+
+/// Encoder runs of the fault-injection campaign (`FIRMWARE_FAULT_RUNS` at build time).
+#[cfg(feature = "fault-injection")]
+const FAULT_RUNS: u32 = match option_env!("FIRMWARE_FAULT_RUNS") {
+    Some(v) => match u32::from_str_radix(v, 10) {
+        Ok(n) => n,
+        Err(_) => panic!("FIRMWARE_FAULT_RUNS is not a number"),
+    },
+    None => 1000,
+};
+
+/// The arena fault-injection campaign: `FAULT_RUNS` encoder runs of camera frame 0, each with
+/// one bit of the arena flipped after a random encoder op; counts the runs whose cached
+/// features equal the clean run's, differ, or were refused. An access outside the arena hits
+/// its guard pages (an exception: exit 102), a panic exits 101: the image only gets to the
+/// summary line if every run returned.
+#[cfg(feature = "fault-injection")]
+fn fault_campaign(model: &Model<'_>, arena: &mut [u8], options: RunOptions<'_>) {
+    let Some(plan) = model.stream_plan() else { fail!("fault injection: no stream plan") };
+    let frame = &CAMERA[..PIXELS * 3];
+    let slot = plan.cache_offset as usize..plan.cache_offset as usize + plan.slot_bytes as usize;
+    let hash = |a: &[u8]| fnv1a(0xcbf2_9ce4_8422_2325, &a[slot.clone()]);
+    let mut stream = match Stream::new(model) {
+        Ok(s) => s,
+        Err(e) => fail!("stream: {e}"),
+    };
+    if let Err(e) = stream.encode_frame(model, arena, frame, &options) {
+        fail!("fault injection: clean encoder run: {e}");
+    }
+    let clean = hash(arena);
+    let (ops, bits) = (plan.encoder_ops, model.arena_bytes() as u64 * 8);
+    let mut rng = 0x5eed_f11b_u64;
+    let mut next = move || {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        rng
+    };
+    let (mut identical, mut changed, mut refused) = (0u32, 0u32, 0u32);
+    let t0 = cores::ticks();
+    for _ in 0..FAULT_RUNS {
+        let at = ops.0 + (next() % u64::from(ops.1 - ops.0)) as u32;
+        let bit = next() % bits;
+        let mut stream = match Stream::new(model) {
+            Ok(s) => s,
+            Err(e) => fail!("stream: {e}"),
+        };
+        let result = stream.encode_frame_with_faults(model, arena, frame, &options, |op, a| {
+            if op == at {
+                a[(bit / 8) as usize] ^= 1 << (bit % 8);
+            }
+        });
+        match result {
+            Err(_) => refused += 1,
+            Ok(_) if hash(arena) == clean => identical += 1,
+            Ok(_) => changed += 1,
+        }
+    }
+    println!(
+        "fault injection: {FAULT_RUNS} encoder runs on {} worker(s), one arena bit flipped after a random encoder op each: every run returned, no access outside the arena; cached features identical {identical}, changed {changed}, refused {refused}; {} ticks per run",
+        options.workers.count(),
+        (cores::ticks() - t0) / u64::from(FAULT_RUNS.max(1))
+    );
 }
 
 /// Exit code the exception handler uses when core 1 overruns its stack on purpose (0: no
