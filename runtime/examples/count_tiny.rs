@@ -4,7 +4,12 @@
 //! loading). Prints the address of a marker function so the counter can map the
 //! position-independent binary's addresses to its symbols.
 //!
-//! `cargo run --release --features std --example count_tiny -- PATH RUNS`
+//! An optional third argument picks the input frames (for `scripts/arm64_timing_spread.sh`, the
+//! spread of the count over inputs): `fixture` (the default), `zeros`, `full` (every byte 255),
+//! `noise:SEED` (uniform bytes from a xorshift seeded with SEED), `dark` (the fixture frames / 16)
+//! or `reordered` (the fixture frames' contents in reverse order of their offsets).
+//!
+//! `cargo run --release --features std --example count_tiny -- PATH RUNS [KIND]`
 
 #[path = "../tests/support/fixture.rs"]
 mod fixture;
@@ -25,8 +30,11 @@ pub extern "C" fn ctadepth_count_anchor() -> usize {
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    if args.len() != 3 {
-        eprintln!("usage: count_tiny PATH RUNS   (PATH: reference, neon, dotprod, avx2, auto)");
+    if args.len() != 3 && args.len() != 4 {
+        eprintln!(
+            "usage: count_tiny PATH RUNS [KIND]   (PATH: reference, neon, dotprod, avx2, auto; \
+             KIND: fixture, zeros, full, noise:SEED, dark, reordered)"
+        );
         std::process::exit(2);
     }
     let choice = KernelChoice::parse(&args[1]).unwrap_or_else(|| {
@@ -38,11 +46,22 @@ fn main() {
         eprintln!("{e}");
         std::process::exit(3)
     });
-    let exact = Exact::load();
+    let mut exact = Exact::load();
+    // Trimmed: the spread script pads every kind to one length, so that the process's stack (argv
+    // sits above it) starts at the same address for every kind.
+    let kind = args.get(3).map_or("fixture", |k| k.trim());
+    replace_frames(&mut exact.frames, kind).unwrap_or_else(|| {
+        eprintln!("unknown input kind {kind}");
+        std::process::exit(2)
+    });
     let model = Model::parse(exact.blob()).unwrap();
     let frames = exact.frame_refs();
     let (h, w) = model.input_size();
-    let mut arena = vec![0u128; model.arena_bytes().div_ceil(16).max(1)];
+    // The arena at a 4096-byte boundary, wherever the allocator puts the vector: copies into it
+    // take the same alignment paths whatever was allocated before (the input kinds differ).
+    let mut storage = vec![0u128; model.arena_bytes().div_ceil(16).max(1) + 256];
+    let skip = (4096 - storage.as_ptr() as usize % 4096) % 4096 / 16;
+    let arena = &mut storage[skip..];
     let (mut inv, mut depth) = (vec![0f32; h * w], vec![0f32; h * w]);
     let options = RunOptions {
         kernels,
@@ -52,7 +71,7 @@ fn main() {
         let mut out = Output::new(&mut inv, &mut depth);
         Engine::run_with(
             &model,
-            as_bytes_mut(&mut arena),
+            as_bytes_mut(arena),
             &frames,
             exact.intrinsics,
             &mut out,
@@ -75,9 +94,46 @@ fn main() {
     }
     println!("anchor {:x}", ctadepth_count_anchor());
     println!("conv_macs {conv_macs}");
-    println!(
-        "path {} runs {runs} inverse_depth {:016x}",
-        kernels.name(),
-        fnv1a(&inv_bytes)
-    );
+    // The hash's 16 hex digits by table, not `{:016x}`: formatting skips leading zero digits, so
+    // its instruction count would depend on the hash (the spread script counts the whole process).
+    let hash = fnv1a(&inv_bytes);
+    let hex: String = (0..16)
+        .rev()
+        .map(|i| b"0123456789abcdef"[(hash >> (4 * i)) as usize & 15] as char)
+        .collect();
+    println!("path {} runs {runs} input {kind} inverse_depth {hex}", kernels.name());
+}
+
+/// Replaces the fixture frames' bytes by input kind `kind` (offsets and sizes kept); `None` for an
+/// unknown kind.
+fn replace_frames(frames: &mut [(i32, Vec<u8>)], kind: &str) -> Option<()> {
+    match kind {
+        "fixture" => {}
+        "zeros" => frames.iter_mut().for_each(|(_, f)| f.fill(0)),
+        "full" => frames.iter_mut().for_each(|(_, f)| f.fill(255)),
+        "dark" => frames
+            .iter_mut()
+            .for_each(|(_, f)| f.iter_mut().for_each(|v| *v /= 16)),
+        "reordered" => {
+            let mut contents: Vec<Vec<u8>> = frames.iter().map(|(_, f)| f.clone()).collect();
+            contents.reverse();
+            for ((_, f), c) in frames.iter_mut().zip(contents) {
+                *f = c;
+            }
+        }
+        _ => {
+            let seed: u64 = kind.strip_prefix("noise:")?.parse().ok()?;
+            // xorshift64*, never seeded with 0.
+            let mut state = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+            for (_, f) in frames.iter_mut() {
+                for v in f.iter_mut() {
+                    state ^= state >> 12;
+                    state ^= state << 25;
+                    state ^= state >> 27;
+                    *v = (state.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 56) as u8;
+                }
+            }
+        }
+    }
+    Some(())
 }

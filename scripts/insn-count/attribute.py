@@ -1,12 +1,14 @@
 #!/usr/bin/env python3
 """Instructions of one inference, by kernel family, from two insn_count.so runs.
 
-usage: attribute.py BINARY ANCHOR_HEX COUNTS_1RUN COUNTS_2RUNS CONV_MACS PATH
+usage: attribute.py BINARY ANCHOR_HEX COUNTS_1RUN COUNTS_2RUNS CONV_MACS PATH [FUNCTIONS_JSON]
 
 The two count files are from `count_tiny PATH 1` and `count_tiny PATH 2`; their difference is one
 inference (blob checks, frame loading and process start cancel). Each translation block is
 attributed to the function symbol containing its start address (`nm -C` of BINARY, shifted by the
-anchor's run-time address), then functions are grouped by what they compute. Prints one JSON line.
+anchor's run-time address), then functions are grouped by what they compute. Prints one JSON line;
+with FUNCTIONS_JSON, also writes every function's instructions of one inference there (to diff
+two inputs' counts function by function, scripts/arm64_timing_spread.sh).
 """
 import bisect
 import json
@@ -69,6 +71,9 @@ def main():
         fams[family(name)] += d
         top.append((d, name))
     total = sum(fams.values())
+    if len(sys.argv) > 7:
+        with open(sys.argv[7], "w") as f:
+            json.dump({n: d for d, n in sorted(top, reverse=True) if d}, f, indent=0)
     top.sort(reverse=True)
     result = {
         "path": path,
