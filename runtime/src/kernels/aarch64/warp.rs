@@ -6,7 +6,7 @@
 //! # Warp
 //!
 //! The per-pixel geometry is the reference's scalar f32 code (`warp_to_grid`, `grid_to_pixel`,
-//! `pixel_to_q8`, in the same order), so every pixel samples at the same `(X, Y)`. The channel
+//! `pixel_to_q8`, the latter as `sample_point_q8`, in the same order), so every pixel samples at the same `(X, Y)`. The channel
 //! loop is vectorised, 16 channels at a time, on codes made unsigned (`x ⊕ 0x80 = x + 128`). A tap
 //! outside the map reads a row of `z` codes: its `x − z = 0` contributes nothing, as in the
 //! reference. With `wx = (256 − fx, fx)` and `wy = (256 − fy, fy)`, whose products sum to `2^16`:
@@ -20,6 +20,11 @@
 //! 256 does not fit a byte: the pair is `(x_0, x_0)` with weights `(255, 1)`, the same sum), the
 //! column sums `umull`/`umlal` of u16 by `wy ≤ 256` (u32, below `2^24`), and `rshrn #16` is the
 //! rounding shift. The result is a convex combination of codes: the narrowing is exact.
+//!
+//! Every output pixel runs the same instructions (timing independent of the data, docs/timing.md):
+//! a point outside the map is not skipped but moved to one whose four taps are all outside
+//! ([`sample_point_q8`]), so it reads the row of `z` codes four times and writes `z`, the
+//! reference's result; taps are chosen by selects, not branches.
 //!
 //!
 //! # Squared-difference mean
@@ -35,12 +40,13 @@
 //!
 
 use core::arch::aarch64::*;
+use core::hint::select_unpredictable;
 use core::ops::Range;
 
 use super::Neon;
 use crate::geometry::{grid_to_pixel, warp_to_grid, Intrinsics, RigidTransform};
 use crate::kernels::reference::warp::{
-    pixel_to_q8, SquaredDiffMeanParams, WarpParams, WarpShape, COORD_FRAC_BITS, COORD_ONE, MAX_WARPED,
+    sample_point_q8, tap_inside, SquaredDiffMeanParams, WarpParams, WarpShape, COORD_FRAC_BITS, COORD_ONE, MAX_WARPED,
 };
 use crate::kernels::warp::WarpLoops;
 use crate::kernels::OutputRange;
@@ -143,18 +149,15 @@ unsafe fn warp_neon(
         u += 1;
         let px = grid_to_pixel(g[0], w32);
         let py = grid_to_pixel(g[1], h32);
-        let (Some(x), Some(y)) = (pixel_to_q8(px, w), pixel_to_q8(py, h)) else {
-            o.fill(z as i8);
-            continue;
-        };
+        // No data-dependent branch from here on: a point outside the map is moved to one whose
+        // taps are all outside (`sample_point_q8`), which reads `zrow` four times and writes `z`,
+        // the reference's result, by the same instructions as any other point.
+        let (x, y) = sample_point_q8(px, py, w, h);
         let (x0, fx) = (x >> COORD_FRAC_BITS, x & (COORD_ONE - 1));
         let (y0, fy) = (y >> COORD_FRAC_BITS, y & (COORD_ONE - 1));
         // fx = 0: wx0 = 256 does not fit a byte; (x0, x0) with (255, 1) is the same 256·x0.
-        let (xa, xb, wx0, wx1) = if fx == 0 {
-            (x0, x0, COORD_ONE - 1, 1)
-        } else {
-            (x0, x0 + 1, COORD_ONE - fx, fx)
-        };
+        let f0 = (fx == 0) as i32;
+        let (xa, xb, wx0, wx1) = (x0, x0 + 1 - f0, COORD_ONE - fx - f0, fx + f0);
         let wt = WarpWeights {
             wx0: wx0 as u8,
             wx1: wx1 as u8,
@@ -162,21 +165,14 @@ unsafe fn warp_neon(
             wy1: fy as u16,
         };
         // Each tap: the start of its pixel's codes and step 1 inside the map; outside, the row of
-        // `z` codes and step 0 (x' − z = 0). x0 ≥ −2 and y0 ≥ −2 (`pixel_to_q8`).
-        let col = |tx: i32| (tx >= 0 && (tx as usize) < w).then_some(tx as usize);
-        let (ca, cb) = (col(xa), col(xb));
+        // `z` codes and step 0 (x' − z = 0). x0 ≥ −2 and y0 ≥ −2 (`sample_point_q8`).
         let mut src = [zrow.as_ptr(); 4];
         let mut step = [0usize; 4];
-        for (r, ty) in [y0, y0 + 1].into_iter().enumerate() {
-            if ty >= 0 && (ty as usize) < h {
-                let row = ty as usize * w;
-                for (j, cx) in [ca, cb].into_iter().enumerate() {
-                    if let Some(cx) = cx {
-                        src[2 * r + j] = feature[(row + cx) * c..][..c].as_ptr();
-                        step[2 * r + j] = 1;
-                    }
-                }
-            }
+        for (k, (tx, ty)) in [(xa, y0), (xb, y0), (xa, y0 + 1), (xb, y0 + 1)].into_iter().enumerate() {
+            let (index, inside) = tap_inside(tx, ty, w, h);
+            // An inside index is below h·w: its c codes lie inside `feature` (checked length).
+            src[k] = select_unpredictable(inside, feature.as_ptr().wrapping_add(index * c), zrow.as_ptr());
+            step[k] = inside as usize;
         }
         let offs = |ch: usize| step.map(|s| s * ch);
         if c >= 16 {

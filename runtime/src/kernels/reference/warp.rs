@@ -196,13 +196,59 @@ pub fn scratch_bytes(_shape: &WarpShape) -> usize {
 /// `size` must be at most [`MAX_WARP_DIM`] for the result to be exact (the kernel checks it).
 #[inline]
 pub fn pixel_to_q8(p: f32, size: usize) -> Option<i32> {
-    // size ≤ 2^16 is exact in f32, and so is size + 1. NaN fails `contains`.
-    if (-2.0..=size as f32 + 1.0).contains(&p) {
-        // Exact product (power of two); the floor is the only rounding; |value| < 2^25.
-        Some(libm::floorf(p * COORD_ONE as f32) as i32)
-    } else {
-        None
-    }
+    let inside = pixel_in_range(p, size);
+    // Exact product (power of two); the floor is the only rounding; |value| < 2^25.
+    inside.then(|| floor_to_i32(p * COORD_ONE as f32))
+}
+
+/// `p ∈ [-2, size + 1]` (false for NaN), both comparisons evaluated (no short-circuit branch).
+#[inline(always)]
+fn pixel_in_range(p: f32, size: usize) -> bool {
+    // size ≤ 2^16 is exact in f32, and so is size + 1. NaN fails both comparisons.
+    (p >= -2.0) & (p <= size as f32 + 1.0)
+}
+
+/// `⌊x⌋` as an i32 for `|x| < 2^25`, without a data-dependent branch: the truncation toward zero
+/// minus 1 where it lies above `x` (a negative non-integer). Exact: for `|t| < 2^24` the integer
+/// `t` converts back exactly, and `|x| ≥ 2^24` is already an integer (`t = x`). Equal to
+/// `libm::floorf(x) as i32` there, which branches on the exponent of `x`.
+#[inline(always)]
+pub fn floor_to_i32(x: f32) -> i32 {
+    let t = x as i32;
+    t - ((t as f32 > x) as i32)
+}
+
+/// Q8 coordinate of a point whose four bilinear taps lie outside every map (`x0 = -2`, `fx = 0`:
+/// taps at -2 and -1).
+pub const OUTSIDE_Q8: i32 = -2 * COORD_ONE;
+
+/// The Q8 sampling point of pixel coordinates `(px, py)` over a `width × height` map, with no
+/// data-dependent branch (the SIMD warps): `(pixel_to_q8(px, width), pixel_to_q8(py, height))`
+/// where both are `Some`, otherwise `(OUTSIDE_Q8, OUTSIDE_Q8)`, whose taps are all outside the
+/// map. A kernel that reads the code `z` for an outside tap (`x − z = 0`) then writes exactly `z`
+/// for that pixel, the reference's result for `None`, by the same arithmetic as every other
+/// pixel: the per-pixel instruction count does not depend on where the point lands.
+#[inline(always)]
+pub fn sample_point_q8(px: f32, py: f32, width: usize, height: usize) -> (i32, i32) {
+    let inside = pixel_in_range(px, width) & pixel_in_range(py, height);
+    let px = core::hint::select_unpredictable(inside, px, -2.0);
+    let py = core::hint::select_unpredictable(inside, py, -2.0);
+    (
+        floor_to_i32(px * COORD_ONE as f32),
+        floor_to_i32(py * COORD_ONE as f32),
+    )
+}
+
+/// The flat pixel index `ty · width + tx` of a tap and whether it is inside a `width × height`
+/// map, with no data-dependent branch; the index is 0 outside. `tx, ty ≥ -2` (a sampling point
+/// of [`sample_point_q8`] and its `+ 1` neighbours).
+#[inline(always)]
+pub fn tap_inside(tx: i32, ty: i32, width: usize, height: usize) -> (usize, bool) {
+    // A negative coordinate sign-extends to a huge usize: one unsigned comparison per axis.
+    let (tx, ty) = (tx as isize as usize, ty as isize as usize);
+    let inside = (tx < width) & (ty < height);
+    let index = ty.wrapping_mul(width).wrapping_add(tx);
+    (core::hint::select_unpredictable(inside, index, 0), inside)
 }
 
 /// The four bilinear taps of a Q8 point over a `width × height` map: for each, the flat pixel
@@ -484,4 +530,62 @@ pub fn squared_diff_mean_s8_part(
         *o = requantize(acc, params.multiplier, params.output_zero_point, range.lo, range.hi) as i8;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `floor_to_i32` is `libm::floorf(x) as i32` over the range the warp uses (|x| < 2^25):
+    /// every f32 at a stride of bit patterns, and every value within a few ulps of an integer.
+    #[test]
+    fn branchless_floor_matches_libm() {
+        let check = |x: f32| assert_eq!(floor_to_i32(x), libm::floorf(x) as i32, "{x:e}");
+        for sign in [0u32, 1 << 31] {
+            // Positive f32 below 2^25 have bit patterns below 0x4c00_0000.
+            for bits in (0..0x4c00_0000u32).step_by(251) {
+                check(f32::from_bits(bits | sign));
+            }
+        }
+        for i in (-600..600).chain((1 << 24) - 4..(1 << 24) + 4).chain((1 << 25) - 8..(1 << 25)) {
+            let x = i as f32;
+            let (mut lo, mut hi) = (x, x);
+            for _ in 0..4 {
+                check(lo);
+                check(hi);
+                hi = libm::nextafterf(hi, f32::INFINITY);
+                lo = libm::nextafterf(lo, f32::NEG_INFINITY);
+            }
+        }
+    }
+
+    /// `sample_point_q8` is `pixel_to_q8` of both coordinates where both are inside, and a point
+    /// with every tap outside the map otherwise.
+    #[test]
+    fn branchless_sample_point_matches_pixel_to_q8() {
+        let (w, h) = (12usize, 5usize);
+        let specials = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -2.0001, -2.0, -1.0, -0.0, 13.0, 13.001, 6.0];
+        let coords = || (-40..=70).map(|i| i as f32 * 0.2371).chain(specials);
+        for px in coords() {
+            for py in coords() {
+                let (x, y) = sample_point_q8(px, py, w, h);
+                match (pixel_to_q8(px, w), pixel_to_q8(py, h)) {
+                    (Some(ex), Some(ey)) => assert_eq!((x, y), (ex, ey), "{px} {py}"),
+                    _ => {
+                        assert_eq!((x, y), (OUTSIDE_Q8, OUTSIDE_Q8), "{px} {py}");
+                        let taps = bilinear_taps_q8(x, y, w, h);
+                        assert!(taps.iter().all(|t| t.0.is_none()), "{px} {py}");
+                    }
+                }
+                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    let (tx, ty) = ((x >> COORD_FRAC_BITS) + dx, (y >> COORD_FRAC_BITS) + dy);
+                    let (index, inside) = tap_inside(tx, ty, w, h);
+                    let expect = (tx >= 0 && ty >= 0 && (tx as usize) < w && (ty as usize) < h)
+                        .then(|| ty as usize * w + tx as usize);
+                    assert_eq!(inside.then_some(index), expect, "{tx} {ty}");
+                    assert!(inside || index == 0);
+                }
+            }
+        }
+    }
 }
