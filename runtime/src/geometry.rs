@@ -99,16 +99,13 @@ pub const MIN_INVERSE_DEPTH: f32 = 1e-6;
 
 /// Depth from inverse depth, the one rule used by every warp and the output:
 /// `1 / max(inv, 1e-6)`, and 0 where `inv <= 0` (or is NaN).
+///
+/// The division is done for every `inv` and the result selected, with no branch on `inv`
+/// (docs/timing.md): the same bits, the same instructions for every pixel.
+#[inline]
 pub fn depth_from_inverse(inv: f32) -> f32 {
-    if inv > 0.0 {
-        1.0 / if inv < MIN_INVERSE_DEPTH {
-            MIN_INVERSE_DEPTH
-        } else {
-            inv
-        }
-    } else {
-        0.0
-    }
+    let depth = 1.0 / if inv < MIN_INVERSE_DEPTH { MIN_INVERSE_DEPTH } else { inv };
+    core::hint::select_unpredictable(inv > 0.0, depth, 0.0)
 }
 
 /// `grid_sample(align_corners = True)`'s map from a normalised coordinate to a pixel coordinate
