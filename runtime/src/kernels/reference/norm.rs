@@ -298,21 +298,21 @@ impl<'a> NormParams<'a> {
 }
 
 /// Exact floor square root of a u64 (digit by digit, integer only).
+///
+/// Always 32 digit steps with selects, not branches: the time does not depend on `x`
+/// (docs/timing.md). Starting at `bit = 2^62` whatever `x` is gives the same root as starting at
+/// the highest power of 4 not above `x`: while `bit > x ≥ rem`, `root` is 0 and a step only shifts
+/// it (0 stays 0) and `bit`.
 pub fn isqrt_u64(x: u64) -> u64 {
     let mut rem = x;
     let mut root = 0u64;
-    let mut bit = 1u64 << 62;
-    while bit > x {
-        bit >>= 2;
-    }
-    while bit != 0 {
-        if rem >= root + bit {
-            rem -= root + bit;
-            root = (root >> 1) + bit;
-        } else {
-            root >>= 1;
-        }
-        bit >>= 2;
+    for step in 0..32 {
+        let bit = 1u64 << (62 - 2 * step);
+        // The textbook loop's sum: it does not overflow for any u64 x.
+        let trial = root + bit;
+        let take = rem >= trial;
+        rem = core::hint::select_unpredictable(take, rem - trial.min(rem), rem);
+        root = core::hint::select_unpredictable(take, (root >> 1) + bit, root >> 1);
     }
     root
 }
@@ -330,42 +330,46 @@ pub fn inverse_std(n: usize, s1: i64, s2: i64, eps: u64) -> Option<Multiplier> {
 /// is this one and the results are equal for every argument.
 #[inline(always)]
 pub(crate) fn inverse_std_with(n: usize, s1: i64, s2: i64, eps: u64, isqrt: impl Fn(u64) -> u64) -> Option<Multiplier> {
+    // No data-dependent branch (docs/timing.md): a constant group (`V ≤ 0`) runs the statements
+    // below on `V = 1` and the result is dropped at the end, and the normalising shift and the
+    // carry are selects, so every group costs the same instructions.
     let v = (n as i64).saturating_mul(s2).saturating_sub(s1.saturating_mul(s1));
-    if v <= 0 {
-        return None;
-    }
+    let varies = v > 0;
+    let v = v.max(1);
     let n = n as u128;
     let t = ((v as u128) << EPS_FRAC_BITS).saturating_add((eps as u128).saturating_mul(n.saturating_mul(n)));
     // v ≥ 1, so t ≥ 2^48: bit length in [49, 128], k in [−6, 33], shift in [−21, 19].
     let bits = 128 - t.leading_zeros() as i32;
     let k = (bits - 61).div_euclid(2);
-    let t_norm = if k >= 0 { t >> (2 * k) } else { t << (-2 * k) } as u64;
+    // t >> 2k for k ≥ 0, t << −2k for k < 0: one of the two shifts is by 0.
+    let t_norm = ((t >> (2 * k).max(0)) << (-2 * k).max(0)) as u64;
     let q = isqrt(t_norm).max(1);
-    let mut r = ((1u64 << 62) + q) / (2 * q);
-    let mut shift = INV_STD_BITS + EPS_FRAC_BITS as i32 / 2 - 30 - k;
-    if r >= 1 << 31 {
-        r = 1 << 30;
-        shift += 1;
-    }
-    Some(Multiplier {
-        mantissa: r as i32,
-        shift,
-    })
+    let r = ((1u64 << 62) + q) / (2 * q);
+    let shift = INV_STD_BITS + EPS_FRAC_BITS as i32 / 2 - 30 - k;
+    let carry = r >= 1 << 31;
+    let m = Multiplier {
+        mantissa: core::hint::select_unpredictable(carry, 1 << 30, r as i32),
+        shift: shift + carry as i32,
+    };
+    // A select, not `then_some`: the compiler would branch around the division for `V ≤ 0`.
+    core::hint::select_unpredictable(varies, Some(m), None)
 }
 
 /// `⌊√x⌋` from an estimate `root` within one of it (the f64 square root of `x`, saturated to an
 /// integer): the integer correction that makes the SIMD paths' fast square roots exact.
+///
+/// One conditional step down and one up, as selects (no data-dependent branch, docs/timing.md):
+/// enough because the estimate is within one. `x` rounds to f64 with relative error at most
+/// 2^−53 and `fsqrt` is correctly rounded, so `|√(f64 x) rounded − √x| ≤ 2^−52 · √x < 2^−20`
+/// (`√x < 2^32`), and its truncation lies in `⌊√x⌋ − 1 ..= ⌊√x⌋ + 1` (checked against
+/// [`isqrt_u64`] by the SIMD paths' tests, `check_isqrt`).
 #[inline(always)]
 #[cfg_attr(not(any(target_arch = "x86_64", target_arch = "aarch64")), allow(dead_code))]
 pub(crate) fn isqrt_correct(x: u64, root: u64) -> u64 {
-    let mut q = root; // q ≤ 2^32
-    while (q as u128) * (q as u128) > x as u128 {
-        q -= 1;
-    }
-    while ((q + 1) as u128) * ((q + 1) as u128) <= x as u128 {
-        q += 1;
-    }
-    q
+    let sq = |q: u64| q as u128 * q as u128;
+    let q = root; // q ≤ 2^32
+    let q = q - (sq(q) > x as u128) as u64;
+    q + (sq(q + 1) <= x as u128) as u64
 }
 
 /// The product of two multipliers with one rounding (module documentation): `M` with
