@@ -111,9 +111,7 @@ fn replace_frames(frames: &mut [(i32, Vec<u8>)], kind: &str) -> Option<()> {
         "fixture" => {}
         "zeros" => frames.iter_mut().for_each(|(_, f)| f.fill(0)),
         "full" => frames.iter_mut().for_each(|(_, f)| f.fill(255)),
-        "dark" => frames
-            .iter_mut()
-            .for_each(|(_, f)| f.iter_mut().for_each(|v| *v /= 16)),
+        "dark" => frames.iter_mut().for_each(|(_, f)| f.iter_mut().for_each(|v| *v /= 16)),
         "reordered" => {
             let mut contents: Vec<Vec<u8>> = frames.iter().map(|(_, f)| f.clone()).collect();
             contents.reverse();

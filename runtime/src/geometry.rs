@@ -104,7 +104,12 @@ pub const MIN_INVERSE_DEPTH: f32 = 1e-6;
 /// (docs/timing.md): the same bits, the same instructions for every pixel.
 #[inline]
 pub fn depth_from_inverse(inv: f32) -> f32 {
-    let depth = 1.0 / if inv < MIN_INVERSE_DEPTH { MIN_INVERSE_DEPTH } else { inv };
+    let clamped = if inv < MIN_INVERSE_DEPTH {
+        MIN_INVERSE_DEPTH
+    } else {
+        inv
+    };
+    let depth = 1.0 / clamped;
     core::hint::select_unpredictable(inv > 0.0, depth, 0.0)
 }
 

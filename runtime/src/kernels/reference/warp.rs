@@ -233,10 +233,7 @@ pub fn sample_point_q8(px: f32, py: f32, width: usize, height: usize) -> (i32, i
     let inside = pixel_in_range(px, width) & pixel_in_range(py, height);
     let px = core::hint::select_unpredictable(inside, px, -2.0);
     let py = core::hint::select_unpredictable(inside, py, -2.0);
-    (
-        floor_to_i32(px * COORD_ONE as f32),
-        floor_to_i32(py * COORD_ONE as f32),
-    )
+    (floor_to_i32(px * COORD_ONE as f32), floor_to_i32(py * COORD_ONE as f32))
 }
 
 /// The flat pixel index `ty · width + tx` of a tap and whether it is inside a `width × height`
@@ -547,7 +544,10 @@ mod tests {
                 check(f32::from_bits(bits | sign));
             }
         }
-        for i in (-600..600).chain((1 << 24) - 4..(1 << 24) + 4).chain((1 << 25) - 8..(1 << 25)) {
+        for i in (-600..600)
+            .chain((1 << 24) - 4..(1 << 24) + 4)
+            .chain((1 << 25) - 8..(1 << 25))
+        {
             let x = i as f32;
             let (mut lo, mut hi) = (x, x);
             for _ in 0..4 {
@@ -564,7 +564,18 @@ mod tests {
     #[test]
     fn branchless_sample_point_matches_pixel_to_q8() {
         let (w, h) = (12usize, 5usize);
-        let specials = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -2.0001, -2.0, -1.0, -0.0, 13.0, 13.001, 6.0];
+        let specials = [
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            -2.0001,
+            -2.0,
+            -1.0,
+            -0.0,
+            13.0,
+            13.001,
+            6.0,
+        ];
         let coords = || (-40..=70).map(|i| i as f32 * 0.2371).chain(specials);
         for px in coords() {
             for py in coords() {
