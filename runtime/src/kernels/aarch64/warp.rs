@@ -6,8 +6,9 @@
 //! # Warp
 //!
 //! The per-pixel geometry is the reference's scalar f32 code (`warp_to_grid`, `grid_to_pixel`,
-//! `pixel_to_q8`, the latter as `sample_point_q8`, in the same order), so every pixel samples at the same `(X, Y)`. The channel
-//! loop is vectorised, 16 channels at a time, on codes made unsigned (`x ⊕ 0x80 = x + 128`). A tap
+//! `pixel_to_q8`, the latter as `sample_point_q8`, in the same order), so every pixel samples at
+//! the same `(X, Y)`. The channel loop is vectorised, 16 channels at a time, on codes made
+//! unsigned (`x ⊕ 0x80 = x + 128`). A tap
 //! outside the map reads a row of `z` codes: its `x − z = 0` contributes nothing, as in the
 //! reference. With `wx = (256 − fx, fx)` and `wy = (256 − fy, fy)`, whose products sum to `2^16`:
 //!

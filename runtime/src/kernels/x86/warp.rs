@@ -6,8 +6,9 @@
 //! # Warp
 //!
 //! The per-pixel geometry is the reference's own scalar f32 code (the same functions, called in
-//! the same order for each pixel: `warp_to_grid`, `grid_to_pixel`, `pixel_to_q8` as `sample_point_q8`), so every pixel
-//! samples at the same `(X, Y)`. The channel loop is vectorised, 32 channels at a time. With
+//! the same order for each pixel: `warp_to_grid`, `grid_to_pixel`, `pixel_to_q8` as
+//! `sample_point_q8`), so every pixel samples at the same `(X, Y)`. The channel loop is
+//! vectorised, 32 channels at a time. With
 //! `wx = (256 − fx, fx)`, `wy = (256 − fy, fy)` the reference's weights are the products
 //! `wy_i · wx_j`, and a tap outside the map contributes `w · 0`; reading the code `z` for it
 //! instead (a row of `z` bytes) gives `x' − z = 0` as well. So
