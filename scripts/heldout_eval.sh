@@ -11,6 +11,8 @@
 # (every number of each report) and the blob `model.ctd`, converted with CALIB (default
 # `--calib-synthetic 8`, as the README converts; e.g. CALIB="--calib DATA --calib-count 32").
 # Use seeds no training run and no model choice has used (models/README.md lists them).
+# FIRST_REF=N evaluates only the test references from frame N on (splits/from<N>.txt), so that
+# models with different offsets (a causal one reading frame -3, say) see the same references.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ $# -lt 3 ]; then
@@ -40,7 +42,12 @@ for seed in "$@"; do
         "$SIM" dataset --out "$data" --sequences 6 --test-sequences 6 --val-sequences 0 \
             --frames 20 --size "$SIZE" --seed "$seed" >/dev/null
     fi
-    "$BIN" eval --weights "$WEIGHTS" --model "$OUT/model.ctd" --data "$data" --split test \
+    split=test
+    if [ -n "${FIRST_REF:-}" ]; then
+        split=$data/splits/from$FIRST_REF.txt
+        awk -v n="$FIRST_REF" '$2 >= n' "$data/splits/test.txt" > "$split"
+    fi
+    "$BIN" eval --weights "$WEIGHTS" --model "$OUT/model.ctd" --data "$data" --split "$split" \
         --ablations --json "$OUT/$seed.json" >/dev/null
 done
 python3 - "$OUT" "$@" <<'EOF'

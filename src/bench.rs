@@ -39,6 +39,11 @@ pub struct BenchArgs {
     /// peak`; give the figure of your CPU for others.
     #[arg(long, default_value_t = 82.0, value_parser = positive_f64, allow_negative_numbers = true)]
     peak_gmacs: f64,
+    /// Camera frame rate (Hz) for the streaming report's capture-to-depth latency: the time from
+    /// a frame's arrival to its own depth is the stream's lag (the blob's largest positive frame
+    /// offset) times the frame period plus the compute of the frame that completes it.
+    #[arg(long, default_value_t = 10.0, value_parser = positive_f64, allow_negative_numbers = true)]
+    camera_hz: f64,
 }
 
 /// A finite number above zero.
@@ -100,6 +105,14 @@ struct StreamReport {
     /// Median full run over median streaming frame, from the alternating runs.
     speedup: f64,
     cache_bytes: usize,
+    /// Frames the reference lags the newest camera frame (0 for a causal model).
+    lag_frames: u64,
+    /// The frame rate `--camera-hz` assumed for the capture-to-depth figures.
+    camera_hz: f64,
+    /// Per streamed frame: lag x frame period + the frame's compute.
+    capture_to_depth_ms: Vec<f64>,
+    median_capture_to_depth_ms: f64,
+    p99_capture_to_depth_ms: f64,
 }
 
 /// Multiply-accumulates of one op (0 for ops that are not products).
@@ -314,7 +327,16 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         let frame_ms: Vec<f64> = stream_times.iter().map(|t| t.0 + t.1).collect();
         let median = |v: &[f64]| percentile(&sorted(v.to_vec()), 0.5);
         let median_frame_ms = median(&frame_ms);
+        let lag_frames = plan.frames.iter().map(|f| f.offset).max().unwrap_or(0).max(0) as u64;
+        let period_ms = 1000.0 / args.camera_hz;
+        let capture_to_depth_ms: Vec<f64> = frame_ms.iter().map(|f| lag_frames as f64 * period_ms + f).collect();
+        let c2d = sorted(capture_to_depth_ms.clone());
         StreamReport {
+            lag_frames,
+            camera_hz: args.camera_hz,
+            median_capture_to_depth_ms: percentile(&c2d, 0.5),
+            p99_capture_to_depth_ms: percentile(&c2d, 0.99),
+            capture_to_depth_ms,
             median_encode_ms: median(&encode_ms),
             median_reference_ms: median(&reference_ms),
             median_frame_ms,
@@ -330,6 +352,14 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             "streaming ms per camera frame: median {:.2} (encoder {:.2} + per-reference part {:.2}); \
              full run / streaming {:.2}x; cache {} bytes",
             r.median_frame_ms, r.median_encode_ms, r.median_reference_ms, r.speedup, r.cache_bytes
+        );
+        println!(
+            "capture-to-depth ms at {} Hz (lag {} frame(s) x {:.1} ms + the frame's compute): p50 {:.2}  p99 {:.2}",
+            r.camera_hz,
+            r.lag_frames,
+            1000.0 / r.camera_hz,
+            r.median_capture_to_depth_ms,
+            r.p99_capture_to_depth_ms
         );
     }
     println!(

@@ -25,7 +25,8 @@ use std::time::Instant;
 #[command(
     name = "ctadepth",
     version,
-    about = "CTA-Depth multi-frame monocular depth: inspect and run models"
+    about = "CTA-Depth multi-frame monocular depth: convert a checkpoint into an integer blob, run \
+             checkpoints in float and blobs on the integer engine, evaluate, benchmark"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -51,7 +52,8 @@ enum Command {
         #[arg(long, value_name = "PREFIX", default_value = ctadepth_capi::c_header::DEFAULT_PREFIX, requires = "c_header")]
         c_prefix: String,
     },
-    /// Run the network in float on a reference frame and its neighbours.
+    /// Run the network on a reference frame and its neighbours: a checkpoint (`--weights`) in
+    /// float, or an integer blob (`--model`) on the integer engine, as the ECU runs it.
     Run(RunArgs),
     /// Convert a checkpoint into an integer blob (calibration, lowering, memory plan).
     Convert(convert::ConvertArgs),

@@ -264,6 +264,17 @@ fn inspect_prints_a_blobs_arena_and_largest_live_set() {
         .unwrap()
         .iter()
         .any(|r| r["kind"] == "conv" && r["macs"].as_u64().unwrap() > 0));
+    // The stream report: capture-to-depth = lag (this blob's +1 offset) x 100 ms + the frame.
+    let stream = &report["stream"];
+    assert_eq!(stream["lag_frames"], 1, "{stream}");
+    assert_eq!(stream["camera_hz"], 10.0);
+    let frames = stream["frame_ms"].as_array().unwrap();
+    let c2d = stream["capture_to_depth_ms"].as_array().unwrap();
+    assert_eq!(frames.len(), c2d.len());
+    for (f, c) in frames.iter().zip(c2d) {
+        assert!((c.as_f64().unwrap() - f.as_f64().unwrap() - 100.0).abs() < 1e-9, "{f} {c}");
+    }
+    assert!(text.contains("capture-to-depth ms at 10 Hz (lag 1 frame(s)"), "{text}");
 
     // Every path and thread count writes the same depth bytes; impossible requests are refused.
     let k = intrinsics();

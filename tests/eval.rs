@@ -258,9 +258,16 @@ fn eval_on_a_sim_dataset_writes_json_and_pngs() {
     let pic = image::open(&png).unwrap_or_else(|e| panic!("{}: {e}", png.display()));
     assert_eq!(
         (pic.width(), pic.height()),
-        (W, 2 * H + 4),
-        "prediction above ground truth"
+        (W, 3 * H + 8),
+        "the camera frame above the prediction above the ground truth"
     );
+    // The top panel is the reference camera frame.
+    let camera = image::open(data.join("seq_0000/image/000002.png")).unwrap().to_rgb8();
+    let top = image::imageops::resize(&camera, W, H, image::imageops::FilterType::Triangle);
+    let pic = pic.to_rgb8();
+    for (x, y, p) in top.enumerate_pixels() {
+        assert_eq!(pic.get_pixel(x, y), p, "camera pixel ({x}, {y})");
+    }
 }
 
 #[test]

@@ -78,8 +78,9 @@ pub struct EvalArgs {
     /// Write every number of the report as JSON.
     #[arg(long, value_name = "PATH")]
     json: Option<PathBuf>,
-    /// Write, per image, DIR/<sample>.png: the final depth as evaluated (scaled and clamped, top)
-    /// above the ground truth (bottom), colour-mapped together on one scale (black = no depth).
+    /// Write, per image, DIR/<sample>.png: the reference camera frame (top), the final depth as
+    /// evaluated (scaled and clamped, middle) and the ground truth (bottom), the two depths
+    /// colour-mapped together on one scale (black = no depth).
     #[arg(long, value_name = "DIR")]
     png_dir: Option<PathBuf>,
     /// Evaluate only the first N samples of the split (after any skipped KITTI lines).
@@ -424,7 +425,10 @@ fn evaluate_sample(
             }
             if let Some((dir, outputs)) = png_dir.as_mut() {
                 let path = outputs.file("--png-dir", &dir.join(format!("{}.png", sample.file_stem())), true)?;
-                crate::io::write_depth_png(&path, &side_by_side(&eval.prepared.depth, &gt).view())?;
+                // The reference camera frame on top (it was read for the run; a read error here
+                // only leaves it out of the picture).
+                let camera = sample.frames.get(&0).and_then(|p| image::open(p).ok()).map(|i| i.to_rgb8());
+                crate::io::write_depth_png_below(&path, camera.as_ref(), &side_by_side(&eval.prepared.depth, &gt).view())?;
             }
         }
     }
@@ -434,7 +438,8 @@ fn evaluate_sample(
 /// Rows between the two halves of a `--png-dir` picture.
 const PNG_GAP: usize = 4;
 
-/// The prediction above the ground truth with a black gap, one depth map, so that
+/// The prediction above the ground truth with a black gap (the camera frame goes on top of
+/// both: [`crate::io::write_depth_png_below`]), one depth map, so that
 /// [`crate::io::write_depth_png`] colours both on one scale.
 fn side_by_side(pred: &Array2<f32>, gt: &Array2<f32>) -> Array2<f32> {
     let (h, w) = gt.dim();

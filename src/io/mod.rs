@@ -700,6 +700,15 @@ fn quantile_sorted(v: &[f64], p: f64) -> f64 {
 /// directory cannot be created, and [`IoError::Encode`] when the PNG cannot be
 /// written.
 pub fn write_depth_png(path: &Path, depth: &ArrayView2<f32>) -> Result<(), IoError> {
+    write_depth_png_below(path, None, depth)
+}
+
+/// Rows of black between the camera image and the depth in [`write_depth_png_below`].
+const CAMERA_GAP: u32 = 4;
+
+/// As [`write_depth_png`], with `camera` (if given) on top, resized to the depth map's width
+/// (its aspect kept) with a black gap below it: what the frame looked like beside its depth.
+pub fn write_depth_png_below(path: &Path, camera: Option<&RgbImage>, depth: &ArrayView2<f32>) -> Result<(), IoError> {
     let (h, w) = depth.dim();
     let (w32, h32) = match (u32::try_from(w), u32::try_from(h)) {
         (Ok(w), Ok(h)) if w > 0 && h > 0 => (w, h),
@@ -738,6 +747,14 @@ pub fn write_depth_png(path: &Path, depth: &ArrayView2<f32>) -> Result<(), IoErr
         }
     }
 
+    if let Some(cam) = camera.filter(|c| c.width() > 0 && c.height() > 0) {
+        let ch = (u64::from(cam.height()) * u64::from(w32) / u64::from(cam.width())).max(1) as u32;
+        let top = image::imageops::resize(cam, w32, ch, FilterType::Triangle);
+        let mut both = RgbImage::new(w32, ch + CAMERA_GAP + h32);
+        image::imageops::replace(&mut both, &top, 0, 0);
+        image::imageops::replace(&mut both, &img, 0, i64::from(ch + CAMERA_GAP));
+        img = both;
+    }
     create_parent(path)?;
     img.save_with_format(path, image::ImageFormat::Png)
         .map_err(|source| IoError::Encode {
