@@ -226,7 +226,8 @@ mod tests {
             s ^= s << 17;
             s
         };
-        for _ in 0..200_000 {
+        // 1/100 of the values under Miri (scripts/miri.sh): pure arithmetic, hours interpreted.
+        for _ in 0..if cfg!(miri) { 2_000 } else { 200_000 } {
             let acc = next() as i32;
             let mantissa = ((next() as u32) >> 1 | (1 << 30)) as i32;
             let shift = (next() % 62) as i32 - 31;

@@ -158,6 +158,11 @@ fn valid_blob() -> Vec<u8> {
     )
 }
 
+/// The step of the exhaustive loops below: every value natively; under Miri
+/// (`scripts/miri.sh`) every 61st (prime, so every byte position and bit of a byte is still hit
+/// in turn), since each parse CRCs the whole blob and 20 000 of them take hours interpreted.
+const EXHAUSTIVE_STEP: usize = if cfg!(miri) { 61 } else { 1 };
+
 fn prop_config(cases: u32) -> PropConfig {
     PropConfig {
         cases,
@@ -243,7 +248,7 @@ fn checksum_is_ieee_crc32() {
 #[test]
 fn every_truncation_fails() {
     let blob = valid_blob();
-    for n in 0..blob.len() {
+    for n in (0..blob.len()).step_by(EXHAUSTIVE_STEP) {
         let mut t = blob[..n].to_vec();
         assert!(parse(&t).is_err(), "prefix {n}");
         if n >= HEADER_LEN {
@@ -261,7 +266,7 @@ fn every_truncation_fails() {
 fn every_single_bit_flip_fails() {
     let blob = valid_blob();
     let mut a = Aligned::new(&blob);
-    for bit in 0..blob.len() * 8 {
+    for bit in (0..blob.len() * 8).step_by(EXHAUSTIVE_STEP) {
         let (byte, mask) = (bit / 8, 1u8 << (bit % 8));
         a.buf[a.start + byte] ^= mask;
         assert!(BlobView::parse(a.bytes()).is_err(), "bit {bit} (byte {byte})");

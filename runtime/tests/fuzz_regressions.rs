@@ -151,6 +151,10 @@ fn patched(patches: &[u8]) -> Vec<u8> {
 }
 
 #[test]
+#[cfg_attr(
+    miri,
+    ignore = "two whole runs of the micro network: over 8 minutes under Miri (scripts/miri.sh)"
+)]
 fn the_seed_blob_parses_and_runs_on_both_paths() {
     let runs = run_blob(&seed()).expect("the seed blob parses");
     for r in runs {

@@ -78,6 +78,7 @@ fn stream_run(model: &Model<'_>, cam: &[Vec<u8>], k: [f32; 4], options: &RunOpti
 }
 
 #[test]
+#[cfg_attr(miri, ignore = "runs the 8 MB tiny blob: far too slow under Miri")]
 fn streaming_equals_full_runs_on_every_reference() {
     let exact = Exact::load();
     let model = Model::parse(exact.blob()).unwrap();
@@ -111,6 +112,7 @@ fn streaming_equals_full_runs_on_every_reference() {
 }
 
 #[test]
+#[cfg_attr(miri, ignore = "runs the 8 MB tiny blob: far too slow under Miri")]
 fn a_reference_whose_frames_are_not_cached_is_refused() {
     let exact = Exact::load();
     let model = Model::parse(exact.blob()).unwrap();

@@ -180,12 +180,16 @@ mod pool {
         check_exactly_once(&pool, 3);
     }
 
+    /// Runs of the long-reuse test: 10 000 natively, 100 under Miri (`scripts/miri.sh`), where
+    /// each run's thread hand-off is interpreted and checked for data races.
+    const LONG_RUNS: usize = if cfg!(miri) { 100 } else { 10_000 };
+
     #[test]
     fn ten_thousand_runs_on_one_pool() {
         for n in [2, 3] {
             let pool = ThreadPool::new(n).unwrap();
             let total = AtomicUsize::new(0);
-            for run in 0..10_000usize {
+            for run in 0..LONG_RUNS {
                 let parts = 1 + run % 4;
                 let hits = [const { AtomicUsize::new(0) }; 4];
                 pool.run(parts, &|part, worker| {
@@ -201,7 +205,7 @@ mod pool {
                     );
                 }
             }
-            assert_eq!(total.into_inner(), (0..10_000).map(|r| 1 + r % 4).sum::<usize>());
+            assert_eq!(total.into_inner(), (0..LONG_RUNS).map(|r| 1 + r % 4).sum::<usize>());
         }
     }
 
@@ -248,7 +252,7 @@ mod pool {
 
         ALLOCATIONS.store(0, Ordering::SeqCst);
         COUNTING.store(true, Ordering::SeqCst);
-        for i in 0..1000 {
+        for i in 0..LONG_RUNS.min(1000) {
             pool.run(2 + i % 16, &task);
         }
         COUNTING.store(false, Ordering::SeqCst);

@@ -18,8 +18,12 @@ pub mod warp_cases;
 /// The proptest case count of a reference-only property: `n`, or `max(n / 8, 4)` where the
 /// environment variable `CTADEPTH_EMULATED` is set (CI's qemu runs, where the native x86-64 run
 /// has already covered the reference; the comparisons of SIMD paths keep their counts).
+/// Under Miri (`scripts/miri.sh`) `clamp(n / 256, 2, 8)`: the interpreter checks the memory
+/// accesses of each case, not more values, and a native run has covered the count.
 pub fn cases(n: u32) -> u32 {
-    if std::env::var_os("CTADEPTH_EMULATED").is_some() {
+    if cfg!(miri) {
+        (n / 256).clamp(2, 8)
+    } else if std::env::var_os("CTADEPTH_EMULATED").is_some() {
         (n / 8).max(4)
     } else {
         n

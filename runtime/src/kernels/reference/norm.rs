@@ -605,6 +605,17 @@ pub fn group_norm_s8(
 #[cfg(test)]
 struct TestRng(u64);
 
+/// `n` test iterations natively, `n / 100` under Miri (pure integer arithmetic: what Miri checks
+/// here is the same on every iteration, and 200 000 of them take hours interpreted).
+#[cfg(test)]
+const fn iterations(n: u32) -> u32 {
+    if cfg!(miri) {
+        n / 100
+    } else {
+        n
+    }
+}
+
 #[cfg(test)]
 impl TestRng {
     fn next(&mut self) -> u64 {
@@ -621,7 +632,7 @@ impl TestRng {
 pub(crate) fn check_isqrt(isqrt_fast: impl Fn(u64) -> u64) {
     let mut rng = TestRng(0x1234_5678_9abc_def1);
     let check = |x: u64| assert_eq!(isqrt_fast(x), isqrt_u64(x), "{x}");
-    for x in 0..10_000 {
+    for x in 0..u64::from(iterations(10_000)) {
         check(x);
     }
     for q in [
@@ -639,7 +650,7 @@ pub(crate) fn check_isqrt(isqrt_fast: impl Fn(u64) -> u64) {
         }
     }
     check(u64::MAX);
-    for _ in 0..200_000 {
+    for _ in 0..iterations(200_000) {
         let x = rng.next();
         check(x >> (rng.next() % 64));
         // The kernel's range [2^60, 2^62), squares and neighbours of squares in it.
@@ -655,7 +666,7 @@ pub(crate) fn check_isqrt(isqrt_fast: impl Fn(u64) -> u64) {
 #[cfg(test)]
 pub(crate) fn check_inverse_std(inverse_std_fast: impl Fn(usize, i64, i64, u64) -> Option<Multiplier>) {
     let mut rng = TestRng(0x0bad_cafe_dead_beef);
-    for _ in 0..200_000 {
+    for _ in 0..iterations(200_000) {
         let n = match rng.next() % 4 {
             0 => 1 + (rng.next() % 8) as usize,
             1 => 1 + (rng.next() % 1024) as usize,

@@ -238,11 +238,13 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "parses the 8 MB tiny blob: minutes per test under Miri")]
     fn the_converted_plan_is_valid() {
         assert_eq!(check(|_, _| {}), Ok(()));
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "parses the 8 MB tiny blob: minutes per test under Miri")]
     fn too_few_slots_for_the_offsets_are_refused() {
         assert_eq!(
             check(|p, _| p.slots -= 1),
@@ -252,6 +254,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "parses the 8 MB tiny blob: minutes per test under Miri")]
     fn frames_that_are_not_the_programs_inputs_are_refused() {
         assert_eq!(
             check(|p, _| {
@@ -267,12 +270,14 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "parses the 8 MB tiny blob: minutes per test under Miri")]
     fn features_unlike_the_encoder_frames_are_refused() {
         let r = check(|p, m| p.frames[1].features = m.header().intrinsics);
         assert_eq!(r, Err(StreamPlanError::Features { offset: -1 }));
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "parses the 8 MB tiny blob: minutes per test under Miri")]
     fn a_ring_overlapping_other_memory_is_refused() {
         assert_eq!(check(|p, _| p.cache_offset = 0), Err(StreamPlanError::Region));
         assert_eq!(check(|p, _| p.features_at = 0), Err(StreamPlanError::Region));
@@ -284,6 +289,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "parses the 8 MB tiny blob: minutes per test under Miri")]
     fn op_ranges_out_of_order_are_refused() {
         assert_eq!(
             check(|p, _| p.encoder_ops = (p.encoder_ops.1, p.encoder_ops.0)),
@@ -296,6 +302,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "parses the 8 MB tiny blob: minutes per test under Miri")]
     fn parts_that_read_what_they_do_not_write_are_refused() {
         // Skipping the first per-reference op: a later op reads its output.
         let r = check(|p, _| p.reference_first_op += 1);
