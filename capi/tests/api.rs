@@ -153,6 +153,7 @@ fn two_threads(parts: usize, call: &(dyn Fn(usize, usize) + Sync)) {
 }
 
 #[test]
+#[cfg_attr(miri, ignore = "the 8 MB tiny blob: parsing it takes minutes under Miri")]
 fn runs_with_caller_threads_equal_the_rust_api() {
     let f = Fixture::load();
     let m = parse(&f);
@@ -173,6 +174,7 @@ fn runs_with_caller_threads_equal_the_rust_api() {
 }
 
 #[test]
+#[cfg_attr(miri, ignore = "the 8 MB tiny blob: parsing it takes minutes under Miri")]
 fn workers_that_break_the_contract_fail_the_run() {
     let f = Fixture::load();
     let m = parse(&f);
@@ -201,6 +203,7 @@ fn workers_that_break_the_contract_fail_the_run() {
 }
 
 #[test]
+#[cfg_attr(miri, ignore = "the 8 MB tiny blob: parsing it takes minutes under Miri")]
 fn a_failed_parse_leaves_no_model_and_misaligned_storage_is_refused() {
     let f = Fixture::load();
     let mut m = parse(&f);
@@ -233,6 +236,7 @@ fn a_failed_parse_leaves_no_model_and_misaligned_storage_is_refused() {
 }
 
 #[test]
+#[cfg_attr(miri, ignore = "the 8 MB tiny blob: parsing it takes minutes under Miri")]
 fn an_arena_over_the_blob_or_the_model_is_refused() {
     let f = Fixture::load();
     let m = parse(&f);
@@ -274,6 +278,7 @@ fn an_arena_over_the_blob_or_the_model_is_refused() {
 }
 
 #[test]
+#[cfg_attr(miri, ignore = "the 8 MB tiny blob: parsing it takes minutes under Miri")]
 fn an_arena_larger_than_needed_runs_the_same_bytes_and_its_tail_is_untouched() {
     let f = Fixture::load();
     let m = parse(&f);
@@ -306,6 +311,7 @@ fn an_arena_larger_than_needed_runs_the_same_bytes_and_its_tail_is_untouched() {
 /// and another blob's model are refused with their codes and words. (A changed slice is found by
 /// the runtime's `Scrubber`, `runtime/tests/scrub.rs`, on which these calls sit.)
 #[test]
+#[cfg_attr(miri, ignore = "the 8 MB tiny blob: parsing it takes minutes under Miri")]
 fn the_scrubber_checks_the_blob_slice_by_slice() {
     let f = Fixture::load();
     let m = parse(&f);
@@ -350,5 +356,230 @@ fn the_scrubber_checks_the_blob_slice_by_slice() {
             CTADEPTH_ERR_CORRUPTED
         );
         assert!(text(&msg).contains("another blob"));
+    }
+}
+
+/// The fuzz seed blob (`fuzz/corpus/run/micro.ctd`: 163 KB, 32×32 input, format 2) at a
+/// 64-aligned address: small enough for the argument checks below to run under Miri
+/// (`scripts/miri.sh`), where the tiny fixture's 8 MB blob cannot.
+struct Micro {
+    storage: Vec<u128>,
+    start: usize,
+    len: usize,
+}
+
+impl Micro {
+    fn load() -> Self {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../fuzz/corpus/run/micro.ctd");
+        let raw = std::fs::read(path).unwrap();
+        let mut storage = vec![0u128; raw.len().div_ceil(16) + 4];
+        let start = (64 - (storage.as_ptr() as usize % 64)) % 64;
+        // SAFETY: u128 storage viewed as bytes: initialised, exclusively borrowed, same length.
+        let bytes = unsafe { std::slice::from_raw_parts_mut(storage.as_mut_ptr().cast::<u8>(), storage.len() * 16) };
+        bytes[start..start + raw.len()].copy_from_slice(&raw);
+        Self {
+            storage,
+            start,
+            len: raw.len(),
+        }
+    }
+
+    fn blob(&self) -> &[u8] {
+        // SAFETY: the storage holds `len` initialised bytes from byte `start` on.
+        unsafe { std::slice::from_raw_parts(self.storage.as_ptr().cast::<u8>().add(self.start), self.len) }
+    }
+}
+
+/// Every argument `ctadepth_run` checks, each broken alone on an otherwise valid call: the call
+/// returns that argument's code, leaves `pose_count` at 0 and writes nothing to the arena (a
+/// pattern survives) or to the outputs. NULL and misaligned pointers at parse and at the model
+/// queries are refused as well. Nothing here runs the network, so it runs under Miri.
+#[test]
+fn each_bad_argument_is_refused_with_its_code_before_anything_is_written() {
+    let micro = Micro::load();
+    let blob = micro.blob();
+    let null = std::ptr::null_mut();
+    // SAFETY: CtadepthModel is plain bytes; zero is a valid (unparsed) value.
+    let mut m: Box<CtadepthModel> = Box::new(unsafe { MaybeUninit::zeroed().assume_init() });
+    // SAFETY (every call below): live buffers of the lengths passed, or NULL.
+    unsafe {
+        assert_eq!(
+            ctadepth_model_parse(std::ptr::null(), blob.len(), &mut *m, null, 0),
+            CTADEPTH_ERR_NULL_POINTER
+        );
+        assert_eq!(
+            ctadepth_model_parse(blob.as_ptr(), blob.len(), null.cast(), null, 0),
+            CTADEPTH_ERR_NULL_POINTER
+        );
+        assert_eq!(
+            ctadepth_model_parse(blob.as_ptr().add(1), blob.len() - 1, &mut *m, null, 0),
+            CTADEPTH_ERR_BLOB_MISALIGNED
+        );
+        assert_eq!(
+            ctadepth_model_parse(blob.as_ptr(), blob.len(), &mut *m, null, 0),
+            CTADEPTH_OK
+        );
+    }
+    let (mut bytes, mut align, mut h, mut w, mut count) = (0usize, 0usize, 0usize, 0usize, 0usize);
+    let mut offsets = [0i32; CTADEPTH_MAX_FRAMES];
+    // SAFETY: a parsed model; writable out-values or NULL.
+    unsafe {
+        assert_eq!(
+            ctadepth_model_arena(&*m, null.cast(), &mut align),
+            CTADEPTH_ERR_NULL_POINTER
+        );
+        assert_eq!(
+            ctadepth_model_arena(std::ptr::null(), &mut bytes, &mut align),
+            CTADEPTH_ERR_NULL_POINTER
+        );
+        assert_eq!(ctadepth_model_arena(&*m, &mut bytes, &mut align), CTADEPTH_OK);
+        assert_eq!(ctadepth_model_input_size(&*m, &mut h, &mut w), CTADEPTH_OK);
+        assert_eq!(
+            ctadepth_model_frame_offsets(&*m, offsets.as_mut_ptr(), 1, &mut count),
+            CTADEPTH_ERR_BUFFER_TOO_SMALL
+        );
+        assert_eq!(
+            ctadepth_model_frame_offsets(&*m, offsets.as_mut_ptr(), offsets.len(), &mut count),
+            CTADEPTH_OK
+        );
+    }
+    assert_eq!((h, w), (32, 32));
+    assert!(align <= 16 && count >= 2);
+    let rgb: Vec<Vec<u8>> = (0..count).map(|i| vec![(40 * i) as u8; h * w * 3]).collect();
+    let good_frames: Vec<CtadepthFrame> = (0..count)
+        .map(|i| CtadepthFrame {
+            offset: offsets[i],
+            rgb: rgb[i].as_ptr(),
+            len: rgb[i].len(),
+        })
+        .collect();
+    let good_k = [0.58 * w as f32, 1.92 * h as f32, 0.5 * w as f32, 0.5 * h as f32];
+    let pattern = u128::from_le_bytes([0xa5; 16]);
+    // One spare u128 in front, so that a misaligned arena still has `bytes` bytes.
+    let mut arena = vec![pattern; bytes.div_ceil(16) + 1];
+    let mut inv = vec![-3.0f32; h * w + 1];
+    let mut depth = vec![-3.0f32; h * w];
+
+    #[derive(Clone, Copy)]
+    enum Bad {
+        Output,
+        Model,
+        Kernels,
+        WorkerCount,
+        Frames,
+        FrameCount,
+        FrameRgb,
+        FrameSize,
+        FrameOffset,
+        Intrinsics,
+        IntrinsicsValue,
+        Arena,
+        ArenaShort,
+        ArenaMisaligned,
+        ArenaOverBlob,
+        OutputMisaligned,
+        OutputSize,
+        OutputOverArena,
+    }
+    let cases = [
+        (Bad::Output, CTADEPTH_ERR_NULL_POINTER),
+        (Bad::Model, CTADEPTH_ERR_NULL_POINTER),
+        (Bad::Kernels, CTADEPTH_ERR_KERNEL_CHOICE),
+        (Bad::WorkerCount, CTADEPTH_ERR_WORKERS),
+        (Bad::Frames, CTADEPTH_ERR_NULL_POINTER),
+        (Bad::FrameCount, CTADEPTH_ERR_FRAMES),
+        (Bad::FrameRgb, CTADEPTH_ERR_NULL_POINTER),
+        (Bad::FrameSize, CTADEPTH_ERR_FRAME_SIZE),
+        (Bad::FrameOffset, CTADEPTH_ERR_FRAMES),
+        (Bad::Intrinsics, CTADEPTH_ERR_NULL_POINTER),
+        (Bad::IntrinsicsValue, CTADEPTH_ERR_BAD_INTRINSICS),
+        (Bad::Arena, CTADEPTH_ERR_NULL_POINTER),
+        (Bad::ArenaShort, CTADEPTH_ERR_ARENA_TOO_SMALL),
+        (Bad::ArenaMisaligned, CTADEPTH_ERR_ARENA_MISALIGNED),
+        (Bad::ArenaOverBlob, CTADEPTH_ERR_OVERLAP),
+        (Bad::OutputMisaligned, CTADEPTH_ERR_OUTPUT_MISALIGNED),
+        (Bad::OutputSize, CTADEPTH_ERR_OUTPUT_SIZE),
+        (Bad::OutputOverArena, CTADEPTH_ERR_OVERLAP),
+    ];
+    let no_policy: Policy = |_, _| {};
+    for (i, (bad, want)) in cases.into_iter().enumerate() {
+        let mut frames = good_frames.clone();
+        let mut frame_count = frames.len();
+        let mut k = good_k;
+        let mut model: *const CtadepthModel = &*m;
+        let mut kernels = CTADEPTH_KERNELS_REFERENCE;
+        let mut descriptor = None;
+        let arena_base = arena.as_mut_ptr().cast::<u8>();
+        // SAFETY: the spare u128 in front keeps `bytes` bytes after the +16 and +17 bases.
+        let (mut arena_ptr, mut arena_len) = (unsafe { arena_base.add(16) }, bytes);
+        let mut out = CtadepthOutput {
+            inverse_depth: inv.as_mut_ptr(),
+            inverse_depth_len: h * w,
+            depth: depth.as_mut_ptr(),
+            depth_len: h * w,
+            poses: [[0.0; 6]; CTADEPTH_MAX_POSES],
+            pose_offsets: [0; CTADEPTH_MAX_POSES],
+            pose_count: 7,
+        };
+        let mut out_ptr: *mut CtadepthOutput = &mut out;
+        let mut frames_ptr = frames.as_ptr();
+        let mut k_ptr = k.as_ptr();
+        match bad {
+            Bad::Output => out_ptr = null.cast(),
+            Bad::Model => model = std::ptr::null(),
+            Bad::Kernels => kernels = 99,
+            Bad::WorkerCount => descriptor = Some(workers(0, &no_policy)),
+            Bad::Frames => frames_ptr = std::ptr::null(),
+            Bad::FrameCount => frame_count -= 1,
+            Bad::FrameRgb => frames[0].rgb = std::ptr::null(),
+            Bad::FrameSize => frames[0].len -= 3,
+            Bad::FrameOffset => frames[0].offset = 1000,
+            Bad::Intrinsics => k_ptr = std::ptr::null(),
+            Bad::IntrinsicsValue => k[0] = f32::NAN,
+            Bad::Arena => arena_ptr = null.cast(),
+            Bad::ArenaShort => arena_len -= 1,
+            // SAFETY: as above.
+            Bad::ArenaMisaligned => arena_ptr = unsafe { arena_base.add(17) },
+            Bad::ArenaOverBlob => (arena_ptr, arena_len) = (blob.as_ptr().cast_mut(), blob.len()),
+            // SAFETY: `inv` has one float more than the output takes.
+            Bad::OutputMisaligned => out.inverse_depth = unsafe { inv.as_mut_ptr().cast::<u8>().add(2).cast() },
+            Bad::OutputSize => out.depth_len -= 1,
+            Bad::OutputOverArena => out.depth = arena_ptr.cast(),
+        }
+        if matches!(bad, Bad::FrameRgb | Bad::FrameSize | Bad::FrameOffset) {
+            frames_ptr = frames.as_ptr();
+        }
+        if matches!(bad, Bad::IntrinsicsValue) {
+            k_ptr = k.as_ptr();
+        }
+        let mut message = [0u8; 256];
+        // SAFETY: every pointer is live for the length passed, or NULL, or the bad one under
+        // test, which the library refuses before reading or writing through it.
+        let s = unsafe {
+            ctadepth_run(
+                model,
+                frames_ptr,
+                frame_count,
+                k_ptr,
+                arena_ptr,
+                arena_len,
+                out_ptr,
+                kernels,
+                descriptor.as_ref().map_or(std::ptr::null(), |d| d as *const _),
+                message.as_mut_ptr().cast(),
+                message.len(),
+            )
+        };
+        let text = CStr::from_bytes_until_nul(&message).unwrap().to_str().unwrap().to_owned();
+        assert_eq!(s, want, "case {i}: {text}");
+        assert!(!text.is_empty(), "case {i}: a refused run says why");
+        if !matches!(bad, Bad::Output) {
+            assert_eq!(out.pose_count, 0, "case {i}: a failed run returns no poses");
+        }
+        assert!(arena.iter().all(|&v| v == pattern), "case {i}: the arena was written");
+        assert!(
+            inv.iter().chain(&depth).all(|&v| v == -3.0),
+            "case {i}: the outputs were written"
+        );
     }
 }
