@@ -242,7 +242,8 @@ uint32_t ctadepth_abi_version(void);
 
 // Validates `blob` (`blob_len` bytes, first byte 64-aligned) and its whole program, and stores
 // the parsed model in `model`. On failure `model` holds no model afterwards (even if it held one
-// before). `message` (may be NULL) receives the reason as NUL-terminated text, cut to
+// before), except for storage that overlaps the blob (`CTADEPTH_ERR_OVERLAP`): nothing is written
+// to it. `message` (may be NULL) receives the reason as NUL-terminated text, cut to
 // `message_len` bytes.
 //
 // # Safety
@@ -341,7 +342,8 @@ CtadepthStatus ctadepth_run(const struct CtadepthModel *model,
 
 // Makes the scrubber of `model`'s blob in `scrubber`: `slices` slices (1 to 256), the CRC of each
 // taken now, in the pass that re-checks the whole blob against its header's CRC. On failure
-// `scrubber` holds no scrubber. `CTADEPTH_ERR_SCRUB_SLICES` for a slice count outside 1..=256,
+// `scrubber` holds no scrubber, except for storage that overlaps the blob or the model
+// (`CTADEPTH_ERR_OVERLAP`): nothing is written to it. `CTADEPTH_ERR_SCRUB_SLICES` for a slice count outside 1..=256,
 // `CTADEPTH_ERR_CORRUPTED` if the blob no longer has its CRC.
 //
 // # Safety
@@ -391,7 +393,8 @@ CtadepthStatus ctadepth_model_cache_bytes(const struct CtadepthModel *model,
 
 // Starts a camera stream of `model` in `stream` (no frame encoded; the next frame gets sequence
 // number 0). Calling it again on the same storage starts over. On failure `stream` holds no
-// stream afterwards. `CTADEPTH_ERR_NO_STREAM_PLAN` for a blob without a stream plan.
+// stream afterwards, except for storage that overlaps the blob or the model
+// (`CTADEPTH_ERR_OVERLAP`): nothing is written to it. `CTADEPTH_ERR_NO_STREAM_PLAN` for a blob without a stream plan.
 //
 // # Safety
 // `model` as for `ctadepth_run`; `stream` writable for a `CtadepthStream` or NULL.

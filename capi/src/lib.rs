@@ -263,7 +263,8 @@ pub extern "C" fn ctadepth_abi_version() -> u32 {
 
 /// Validates `blob` (`blob_len` bytes, first byte 64-aligned) and its whole program, and stores
 /// the parsed model in `model`. On failure `model` holds no model afterwards (even if it held one
-/// before). `message` (may be NULL) receives the reason as NUL-terminated text, cut to
+/// before), except for storage that overlaps the blob (`CTADEPTH_ERR_OVERLAP`): nothing is written
+/// to it. `message` (may be NULL) receives the reason as NUL-terminated text, cut to
 /// `message_len` bytes.
 ///
 /// # Safety
@@ -283,14 +284,22 @@ pub unsafe extern "C" fn ctadepth_model_parse(
         if !(model as usize).is_multiple_of(align_of::<CtadepthModel>()) {
             return Err(Failure::StorageMisaligned("CtadepthModel"));
         }
-        // SAFETY: writable, aligned storage (contract); cleared first so that a failed parse
-        // leaves no model behind.
+        // Storage that shares bytes with the blob is refused before anything is written: clearing
+        // it would change the blob (under any model already parsed from it).
+        let disjoint = (|| {
+            non_null(blob, "blob")?;
+            let mut ranges = Ranges::new();
+            ranges.push("blob", blob, blob_len, false)?;
+            ranges.push("model", model.cast::<u8>(), size_of::<CtadepthModel>(), true)?;
+            ranges.check()
+        })();
+        if let Err(e @ (Failure::Overlap(..) | Failure::Wraps(_))) = disjoint {
+            return Err(e);
+        }
+        // SAFETY: writable, aligned storage (contract), disjoint from the blob; cleared first so
+        // that a failed parse leaves no model behind.
         unsafe { model.cast::<u64>().write(0) };
-        non_null(blob, "blob")?;
-        let mut ranges = Ranges::new();
-        ranges.push("blob", blob, blob_len, false)?;
-        ranges.push("model", model.cast::<u8>(), size_of::<CtadepthModel>(), true)?;
-        ranges.check()?;
+        disjoint?;
         // SAFETY: readable for `blob_len` bytes and valid while the model is used (contract);
         // `blob_len` fits the address space (checked by `push`).
         let bytes: &'static [u8] = unsafe { core::slice::from_raw_parts(blob, blob_len) };

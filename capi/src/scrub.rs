@@ -53,7 +53,8 @@ fn storage(scrubber: *const CtadepthScrubber) -> Result<*const CtadepthScrubber,
 
 /// Makes the scrubber of `model`'s blob in `scrubber`: `slices` slices (1 to 256), the CRC of each
 /// taken now, in the pass that re-checks the whole blob against its header's CRC. On failure
-/// `scrubber` holds no scrubber. `CTADEPTH_ERR_SCRUB_SLICES` for a slice count outside 1..=256,
+/// `scrubber` holds no scrubber, except for storage that overlaps the blob or the model
+/// (`CTADEPTH_ERR_OVERLAP`): nothing is written to it. `CTADEPTH_ERR_SCRUB_SLICES` for a slice count outside 1..=256,
 /// `CTADEPTH_ERR_CORRUPTED` if the blob no longer has its CRC.
 ///
 /// # Safety
@@ -69,16 +70,25 @@ pub unsafe extern "C" fn ctadepth_scrub_init(
 ) -> CtadepthStatus {
     let body = || {
         let scrubber = storage(scrubber)?.cast_mut();
-        // SAFETY: writable, aligned storage (contract); cleared first so that a failed init
-        // leaves no scrubber behind.
-        unsafe { scrubber.cast::<u64>().write(0) };
+        // SAFETY: writable, aligned storage (contract); cleared so that a failed init leaves no
+        // scrubber behind, but only after the storage is known to be disjoint from the blob and
+        // the model (a write there would change the blob under the parsed model, or its tag).
+        let clear = || unsafe { scrubber.cast::<u64>().write(0) };
         // SAFETY: the model per the contract.
-        let m = unsafe { model_ref(model)? };
+        let m = match unsafe { model_ref(model) } {
+            Ok(m) => m,
+            Err(e) => {
+                clear();
+                return Err(e);
+            }
+        };
         let blob = m.view().bytes();
         let mut ranges = Ranges::new();
         ranges.push("blob", blob.as_ptr(), blob.len(), false)?;
+        ranges.push("model", model.cast::<u8>(), size_of::<CtadepthModel>(), false)?;
         ranges.push("scrubber", scrubber.cast::<u8>(), size_of::<CtadepthScrubber>(), true)?;
         ranges.check()?;
+        clear();
         let state = State {
             blob: blob.as_ptr() as usize,
             blob_len: blob.len(),

@@ -129,7 +129,8 @@ pub unsafe extern "C" fn ctadepth_model_cache_bytes(model: *const CtadepthModel,
 
 /// Starts a camera stream of `model` in `stream` (no frame encoded; the next frame gets sequence
 /// number 0). Calling it again on the same storage starts over. On failure `stream` holds no
-/// stream afterwards. `CTADEPTH_ERR_NO_STREAM_PLAN` for a blob without a stream plan.
+/// stream afterwards, except for storage that overlaps the blob or the model
+/// (`CTADEPTH_ERR_OVERLAP`): nothing is written to it. `CTADEPTH_ERR_NO_STREAM_PLAN` for a blob without a stream plan.
 ///
 /// # Safety
 /// `model` as for `ctadepth_run`; `stream` writable for a `CtadepthStream` or NULL.
@@ -140,17 +141,25 @@ pub unsafe extern "C" fn ctadepth_stream_init(
 ) -> CtadepthStatus {
     let body = || {
         let stream = storage(stream)?.cast_mut();
-        // SAFETY: writable, aligned storage (contract); cleared first so that a failed init leaves
-        // no stream behind.
-        unsafe { stream.cast::<u64>().write(0) };
+        // SAFETY: writable, aligned storage (contract); cleared so that a failed init leaves no
+        // stream behind, but only after the storage is known to be disjoint from the blob and the
+        // model (a write there would change the blob under the parsed model, or its tag).
+        let clear = || unsafe { stream.cast::<u64>().write(0) };
         // SAFETY: the model per the contract.
-        let m = unsafe { model_ref(model)? };
+        let m = match unsafe { model_ref(model) } {
+            Ok(m) => m,
+            Err(e) => {
+                clear();
+                return Err(e);
+            }
+        };
         let mut ranges = Ranges::new();
         let blob = m.view().bytes();
         ranges.push("blob", blob.as_ptr(), blob.len(), false)?;
         ranges.push("model", model.cast::<u8>(), size_of::<CtadepthModel>(), false)?;
         ranges.push("stream", stream.cast::<u8>(), size_of::<CtadepthStream>(), true)?;
         ranges.check()?;
+        clear();
         let state = State {
             blob: blob.as_ptr() as usize,
             blob_len: blob.len(),

@@ -364,6 +364,9 @@ fn the_scrubber_checks_the_blob_slice_by_slice() {
 /// (`scripts/miri.sh`), where the tiny fixture's 8 MB blob cannot.
 struct Micro {
     storage: Vec<u128>,
+    /// The storage's first byte: the blob is viewed, and storage inside it is made, from this
+    /// one pointer (writable provenance, as a C caller's buffer has).
+    base: *mut u8,
     start: usize,
     len: usize,
 }
@@ -377,8 +380,10 @@ impl Micro {
         // SAFETY: u128 storage viewed as bytes: initialised, exclusively borrowed, same length.
         let bytes = unsafe { std::slice::from_raw_parts_mut(storage.as_mut_ptr().cast::<u8>(), storage.len() * 16) };
         bytes[start..start + raw.len()].copy_from_slice(&raw);
+        let base = storage.as_mut_ptr().cast::<u8>();
         Self {
             storage,
+            base,
             start,
             len: raw.len(),
         }
@@ -386,7 +391,84 @@ impl Micro {
 
     fn blob(&self) -> &[u8] {
         // SAFETY: the storage holds `len` initialised bytes from byte `start` on.
-        unsafe { std::slice::from_raw_parts(self.storage.as_ptr().cast::<u8>().add(self.start), self.len) }
+        unsafe { std::slice::from_raw_parts(self.base.add(self.start), self.len) }
+    }
+
+    /// A writable pointer to blob byte `at` (for storage that overlaps the blob).
+    fn blob_mut_ptr(&self, at: usize) -> *mut u8 {
+        assert!(at < self.len && self.storage.len() * 16 >= self.start + self.len);
+        // SAFETY: inside the storage (asserted).
+        unsafe { self.base.add(self.start + at) }
+    }
+}
+
+/// Storage for a model, scrubber or stream that overlaps the blob or the model is refused with
+/// `CTADEPTH_ERR_OVERLAP` before anything is written: the blob keeps every byte (a refused call
+/// that cleared its storage first would zero blob bytes under the parsed model, undefined
+/// behaviour for the Rust side's view of the blob and a CRC failure on the next scrub) and the
+/// model stays parsed.
+#[test]
+fn storage_over_the_blob_or_the_model_is_refused_without_writing_to_it() {
+    let micro = Micro::load();
+    let blob = micro.blob();
+    let before = blob.to_vec();
+    let null = std::ptr::null_mut();
+    // SAFETY: CtadepthModel is plain bytes; zero is a valid (unparsed) value.
+    let mut m: Box<CtadepthModel> = Box::new(unsafe { MaybeUninit::zeroed().assume_init() });
+    // Blob offset 128: 64-aligned, so aligned for every storage type (16).
+    let inside = micro.blob_mut_ptr(128);
+    let model_ptr: *mut CtadepthModel = &mut *m;
+    // SAFETY (every call): live buffers of the sizes passed; the storage that overlaps is
+    // writable memory, which the library must refuse before writing.
+    unsafe {
+        assert_eq!(
+            ctadepth_model_parse(blob.as_ptr(), blob.len(), model_ptr, null, 0),
+            CTADEPTH_OK
+        );
+        assert_eq!(
+            ctadepth_model_parse(blob.as_ptr(), blob.len(), inside.cast(), null, 0),
+            CTADEPTH_ERR_OVERLAP,
+            "model storage inside the blob"
+        );
+        assert_eq!(
+            ctadepth_scrub_init(model_ptr, 4, inside.cast(), null, 0),
+            CTADEPTH_ERR_OVERLAP,
+            "scrubber storage inside the blob"
+        );
+        assert_eq!(
+            ctadepth_stream_init(model_ptr, inside.cast()),
+            CTADEPTH_ERR_OVERLAP,
+            "stream storage inside the blob"
+        );
+        assert_eq!(
+            ctadepth_scrub_init(model_ptr, 4, model_ptr.cast(), null, 0),
+            CTADEPTH_ERR_OVERLAP,
+            "scrubber storage over the model"
+        );
+        assert_eq!(
+            ctadepth_stream_init(model_ptr, model_ptr.cast()),
+            CTADEPTH_ERR_OVERLAP,
+            "stream storage over the model"
+        );
+    }
+    assert!(micro.blob() == &before[..], "a refused call wrote into the blob");
+    let (mut bytes, mut align) = (0, 0);
+    // SAFETY: the model storage; writable out-values.
+    assert_eq!(
+        unsafe { ctadepth_model_arena(model_ptr, &mut bytes, &mut align) },
+        CTADEPTH_OK,
+        "the model is still parsed"
+    );
+    // And a scrubber of its own still finds the blob intact.
+    // SAFETY: CtadepthScrubber is plain bytes; zero is a valid (uninitialised) value.
+    let mut s: Box<CtadepthScrubber> = Box::new(unsafe { MaybeUninit::zeroed().assume_init() });
+    let mut slice = 0;
+    // SAFETY: live storage, the parsed model, a writable out-value.
+    unsafe {
+        assert_eq!(ctadepth_scrub_init(model_ptr, 4, &mut *s, null, 0), CTADEPTH_OK);
+        for _ in 0..4 {
+            assert_eq!(ctadepth_scrub_step(model_ptr, &mut *s, &mut slice, null, 0), CTADEPTH_OK);
+        }
     }
 }
 
