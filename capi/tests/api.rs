@@ -467,7 +467,10 @@ fn storage_over_the_blob_or_the_model_is_refused_without_writing_to_it() {
     unsafe {
         assert_eq!(ctadepth_scrub_init(model_ptr, 4, &mut *s, null, 0), CTADEPTH_OK);
         for _ in 0..4 {
-            assert_eq!(ctadepth_scrub_step(model_ptr, &mut *s, &mut slice, null, 0), CTADEPTH_OK);
+            assert_eq!(
+                ctadepth_scrub_step(model_ptr, &mut *s, &mut slice, null, 0),
+                CTADEPTH_OK
+            );
         }
     }
 }
@@ -652,7 +655,11 @@ fn each_bad_argument_is_refused_with_its_code_before_anything_is_written() {
                 message.len(),
             )
         };
-        let text = CStr::from_bytes_until_nul(&message).unwrap().to_str().unwrap().to_owned();
+        let text = CStr::from_bytes_until_nul(&message)
+            .unwrap()
+            .to_str()
+            .unwrap()
+            .to_owned();
         assert_eq!(s, want, "case {i}: {text}");
         assert!(!text.is_empty(), "case {i}: a refused run says why");
         if !matches!(bad, Bad::Output) {
