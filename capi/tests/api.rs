@@ -540,8 +540,9 @@ fn each_bad_argument_is_refused_with_its_code_before_anything_is_written() {
         .collect();
     let good_k = [0.58 * w as f32, 1.92 * h as f32, 0.5 * w as f32, 0.5 * h as f32];
     let pattern = u128::from_le_bytes([0xa5; 16]);
-    // One spare u128 in front, so that a misaligned arena still has `bytes` bytes.
-    let mut arena = vec![pattern; bytes.div_ceil(16) + 1];
+    // Two spare u128s, so that the arena at byte 16 and the misaligned one at byte 17 both have
+    // `bytes` bytes inside the allocation (the C contract: writable for `arena_len` bytes).
+    let mut arena = vec![pattern; bytes.div_ceil(16) + 2];
     let mut inv = vec![-3.0f32; h * w + 1];
     let mut depth = vec![-3.0f32; h * w];
 
@@ -595,7 +596,7 @@ fn each_bad_argument_is_refused_with_its_code_before_anything_is_written() {
         let mut kernels = CTADEPTH_KERNELS_REFERENCE;
         let mut descriptor = None;
         let arena_base = arena.as_mut_ptr().cast::<u8>();
-        // SAFETY: the spare u128 in front keeps `bytes` bytes after the +16 and +17 bases.
+        // SAFETY: the two spare u128s keep `bytes` bytes after the +16 and +17 bases.
         let (mut arena_ptr, mut arena_len) = (unsafe { arena_base.add(16) }, bytes);
         let mut out = CtadepthOutput {
             inverse_depth: inv.as_mut_ptr(),
