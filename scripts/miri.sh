@@ -17,7 +17,10 @@
 # Flags: MIRIFLAGS defaults to -Zmiri-disable-isolation, because the test fixtures are files
 # (tests/fixtures/, fuzz/corpus/) read with std::fs and the thread-pool tests read the clock;
 # everything else is Miri's default (Stacked Borrows, alignment and data-race checks on).
-# Set MIRIFLAGS to override. MIRI_GROUP_TIMEOUT (seconds, default 1200) bounds each group.
+# Set MIRIFLAGS to override. MIRI_GROUP_TIMEOUT (seconds, default 2400) bounds each group.
+# Measured on 2 shared cores (2026-12-24): runtime-lib 196 s, format_fuzz 1027 s,
+# fuzz_regressions 221 s, stream 599 s, workers 1121 s, capi-lib 289 s (builds included); the
+# whole set takes over an hour there.
 #
 # What does not run under Miri, and why (each such test carries #[cfg_attr(miri, ignore = ...)]
 # or takes fewer cases under cfg!(miri)):
@@ -44,7 +47,7 @@ fi
 
 export MIRIFLAGS="${MIRIFLAGS:--Zmiri-disable-isolation}"
 export CARGO_BUILD_JOBS="${CARGO_BUILD_JOBS:-1}"
-limit="${MIRI_GROUP_TIMEOUT:-1200}"
+limit="${MIRI_GROUP_TIMEOUT:-2400}"
 
 # name | cargo test arguments
 groups=(
