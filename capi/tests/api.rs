@@ -607,11 +607,10 @@ fn each_bad_argument_is_refused_with_its_code_before_anything_is_written() {
             pose_offsets: [0; CTADEPTH_MAX_POSES],
             pose_count: 7,
         };
-        let mut out_ptr: *mut CtadepthOutput = &mut out;
         let mut frames_ptr = frames.as_ptr();
         let mut k_ptr = k.as_ptr();
         match bad {
-            Bad::Output => out_ptr = null.cast(),
+            Bad::Output => {}
             Bad::Model => model = std::ptr::null(),
             Bad::Kernels => kernels = 99,
             Bad::WorkerCount => descriptor = Some(workers(0, &no_policy)),
@@ -632,6 +631,12 @@ fn each_bad_argument_is_refused_with_its_code_before_anything_is_written() {
             Bad::OutputSize => out.depth_len -= 1,
             Bad::OutputOverArena => out.depth = arena_ptr.cast(),
         }
+        // Taken after every change to `out`, so that no direct write to it invalidates this pointer.
+        let out_ptr: *mut CtadepthOutput = if matches!(bad, Bad::Output) {
+            null.cast()
+        } else {
+            &mut out
+        };
         if matches!(bad, Bad::FrameRgb | Bad::FrameSize | Bad::FrameOffset) {
             frames_ptr = frames.as_ptr();
         }
