@@ -272,7 +272,10 @@ fn inspect_prints_a_blobs_arena_and_largest_live_set() {
     let c2d = stream["capture_to_depth_ms"].as_array().unwrap();
     assert_eq!(frames.len(), c2d.len());
     for (f, c) in frames.iter().zip(c2d) {
-        assert!((c.as_f64().unwrap() - f.as_f64().unwrap() - 100.0).abs() < 1e-9, "{f} {c}");
+        assert!(
+            (c.as_f64().unwrap() - f.as_f64().unwrap() - 100.0).abs() < 1e-9,
+            "{f} {c}"
+        );
     }
     assert!(text.contains("capture-to-depth ms at 10 Hz (lag 1 frame(s)"), "{text}");
 

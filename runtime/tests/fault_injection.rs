@@ -77,7 +77,12 @@ impl Guarded {
             assert_eq!(libc::mprotect(map.add(map_len - PAGE).cast(), PAGE, libc::PROT_NONE), 0);
         }
         let start = (PAGE + pages * PAGE - len) & !63;
-        let g = Self { map, map_len, start, len };
+        let g = Self {
+            map,
+            map_len,
+            start,
+            len,
+        };
         // SAFETY: the accessible pages.
         unsafe { std::slice::from_raw_parts_mut(map.add(PAGE), pages * PAGE) }.fill(PATTERN);
         g
@@ -105,9 +110,16 @@ impl Guarded {
 
     /// Makes the buffer's pages read-only (`true`) or writable again.
     fn read_only(&self, yes: bool) {
-        let prot = if yes { libc::PROT_READ } else { libc::PROT_READ | libc::PROT_WRITE };
+        let prot = if yes {
+            libc::PROT_READ
+        } else {
+            libc::PROT_READ | libc::PROT_WRITE
+        };
         // SAFETY: the accessible pages of the mapping.
-        assert_eq!(unsafe { libc::mprotect(self.map.add(PAGE).cast(), self.map_len - 2 * PAGE, prot) }, 0);
+        assert_eq!(
+            unsafe { libc::mprotect(self.map.add(PAGE).cast(), self.map_len - 2 * PAGE, prot) },
+            0
+        );
     }
 }
 
@@ -150,7 +162,11 @@ struct Tally {
 
 impl Tally {
     fn line(&self, name: &str) -> String {
-        let mean_share = if self.changed > 0 { 100.0 * self.share_sum / self.changed as f64 } else { 0.0 };
+        let mean_share = if self.changed > 0 {
+            100.0 * self.share_sum / self.changed as f64
+        } else {
+            0.0
+        };
         format!(
             "{name}: {} runs, panics {}, guard breaches {}, refused {} (ProgramChanged {}), outputs identical {}, \
              changed {} (more than 1 % of pixels by more than 1 %: {}; mean share of pixels moved > 1 %: {mean_share:.3} %; \
@@ -232,13 +248,21 @@ impl<'e> Bench<'e> {
         let arena = arena.bytes();
         catch_unwind(AssertUnwindSafe(|| {
             let mut out = Output::new(inv, depth);
-            Engine::run_with_faults(model, arena, &frames, self.exact.intrinsics, &mut out, &options, |op, a| {
-                if let Some((at, bit)) = flip {
-                    if op == at {
-                        a[..arena_bytes][bit / 8] ^= 1 << (bit % 8);
+            Engine::run_with_faults(
+                model,
+                arena,
+                &frames,
+                self.exact.intrinsics,
+                &mut out,
+                &options,
+                |op, a| {
+                    if let Some((at, bit)) = flip {
+                        if op == at {
+                            a[..arena_bytes][bit / 8] ^= 1 << (bit % 8);
+                        }
                     }
-                }
-            })
+                },
+            )
         }))
     }
 
@@ -253,7 +277,11 @@ impl<'e> Bench<'e> {
         t.changed += 1;
         let mut moved = 0usize;
         for (d, c) in depth.iter().zip(&self.clean_depth) {
-            let rel = if d.is_finite() { ((d - c).abs() / c.abs().max(1e-6)) as f64 } else { f64::INFINITY };
+            let rel = if d.is_finite() {
+                ((d - c).abs() / c.abs().max(1e-6)) as f64
+            } else {
+                f64::INFINITY
+            };
             t.max_rel = t.max_rel.max(rel);
             moved += usize::from(rel > 0.01);
         }
@@ -263,7 +291,10 @@ impl<'e> Bench<'e> {
     }
 
     fn guards_intact(&self) -> bool {
-        self.arena.margins_intact() && self.inv.margins_intact() && self.depth.margins_intact() && self.blob.margins_intact()
+        self.arena.margins_intact()
+            && self.inv.margins_intact()
+            && self.depth.margins_intact()
+            && self.blob.margins_intact()
     }
 
     /// `runs` single-bit flips of the blob after parse, region by region in turn.
@@ -292,7 +323,9 @@ impl<'e> Bench<'e> {
                 // read-only until `read_only(false)` below, after the last use).
                 unsafe { std::slice::from_raw_parts(b.as_ptr(), b.len()) }
             };
-            let model = clean.with_blob_changed_after_parse(flipped).expect("a same-length aligned copy");
+            let model = clean
+                .with_blob_changed_after_parse(flipped)
+                .expect("a same-length aligned copy");
             let result = self.run(&model, None);
             let found = (0..scrubber.slices()).any(|s| scrubber.check(flipped, s).is_err());
             self.blob.read_only(false);
@@ -369,7 +402,11 @@ fn kernels_from_env() -> Kernels {
 #[test]
 fn small_campaign() {
     let kernels = Kernels::select(KernelChoice::Auto).unwrap();
-    let runs = if std::env::var_os("CTADEPTH_EMULATED").is_some() { 6 } else { 12 };
+    let runs = if std::env::var_os("CTADEPTH_EMULATED").is_some() {
+        6
+    } else {
+        12
+    };
     for line in campaign(kernels, runs, 0x5eed_f11b) {
         println!("{line}");
     }

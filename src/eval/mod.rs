@@ -427,8 +427,16 @@ fn evaluate_sample(
                 let path = outputs.file("--png-dir", &dir.join(format!("{}.png", sample.file_stem())), true)?;
                 // The reference camera frame on top (it was read for the run; a read error here
                 // only leaves it out of the picture).
-                let camera = sample.frames.get(&0).and_then(|p| image::open(p).ok()).map(|i| i.to_rgb8());
-                crate::io::write_depth_png_below(&path, camera.as_ref(), &side_by_side(&eval.prepared.depth, &gt).view())?;
+                let camera = sample
+                    .frames
+                    .get(&0)
+                    .and_then(|p| image::open(p).ok())
+                    .map(|i| i.to_rgb8());
+                crate::io::write_depth_png_below(
+                    &path,
+                    camera.as_ref(),
+                    &side_by_side(&eval.prepared.depth, &gt).view(),
+                )?;
             }
         }
     }

@@ -520,7 +520,13 @@ mod tests {
             (Error::TensorIndex { op: 7, tensor: 99 }, "op 7 names tensor 99"),
             (Error::OpDecode(5), "op 5"),
             (Error::Param(3), "op 3"),
-            (Error::ProgramChanged { parsed: 0x1234, now: 0x5678 }, "changed since they were validated"),
+            (
+                Error::ProgramChanged {
+                    parsed: 0x1234,
+                    now: 0x5678,
+                },
+                "changed since they were validated",
+            ),
         ];
         for (e, words) in cases {
             let shown = format!("{e}");
