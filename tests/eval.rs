@@ -354,8 +354,8 @@ fn eval_on_a_kitti_raw_tree() {
     let pic = image::open(&png).unwrap_or_else(|e| panic!("{}: {e}", png.display()));
     assert_eq!(
         (pic.width(), pic.height()),
-        (300, 2 * 100 + 4),
-        "at the ground truth's size"
+        (300, 3 * 100 + 8),
+        "the camera frame, the prediction and the ground truth at the ground truth's size"
     );
 }
 

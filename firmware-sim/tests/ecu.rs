@@ -444,3 +444,74 @@ fn capture_to_depth_includes_the_lag() {
     assert!(run.report.capture_to_depth_ms.is_some());
     assert!(run.report.table().contains("capture to depth"));
 }
+
+/// A causal model (every refine and LGE offset in the past: `models/tiny-causal-sim.safetensors`,
+/// offsets -3..0) streams with lag 0: the depth of camera frame `t` is ready when frame `t` is
+/// encoded, the first reference is frame 3, the streamed depth equals full runs, capture-to-depth
+/// equals the compute latency, and the C header says so (`STREAM_LAG 0u`).
+#[test]
+fn a_causal_model_streams_with_no_lag() {
+    let tmp = tempfile::tempdir().unwrap();
+    let blob_path = tmp.path().join("causal.ctd");
+    let ctadepth = ctadepth_binary();
+    let convert = Command::new(&ctadepth)
+        .args(["convert", "--calib-synthetic", "2", "--conv", "direct", "--weights"])
+        .arg(repo().join("models/tiny-causal-sim.safetensors"))
+        .arg("--out")
+        .arg(&blob_path)
+        .output()
+        .unwrap();
+    assert!(convert.status.success(), "{}", String::from_utf8_lossy(&convert.stderr));
+    let header = Command::new(&ctadepth)
+        .arg("inspect")
+        .arg(&blob_path)
+        .args(["--c-header", "-"])
+        .output()
+        .unwrap();
+    let header = String::from_utf8_lossy(&header.stdout);
+    for line in [
+        "MODEL_STREAM_LAG 0u",
+        "MODEL_STREAM_FIRST_REFERENCE 3u",
+        "MODEL_STREAM_START_FRAMES 4u",
+    ] {
+        assert!(header.contains(line), "no {line} in:\n{header}");
+    }
+
+    let blob = std::fs::read(&blob_path).unwrap();
+    let mut storage = vec![0u128; blob.len().div_ceil(16) + 4];
+    // SAFETY: u128 storage viewed as bytes: initialised, 16-aligned, borrowed exclusively.
+    let bytes = unsafe { std::slice::from_raw_parts_mut(storage.as_mut_ptr().cast::<u8>(), storage.len() * 16) };
+    let start = bytes.as_ptr().align_offset(64);
+    bytes[start..start + blob.len()].copy_from_slice(&blob);
+    let model = Model::parse(&bytes[start..start + blob.len()]).unwrap();
+    let stream = ctadepth_runtime::stream::Stream::new(&model).unwrap();
+    assert_eq!(stream.lag(), 0);
+
+    let config = EcuConfig {
+        model: Some(blob_path),
+        source: FrameSource::Images(repo().join("models/test-sequence/seq_0000/image")),
+        ..short(6)
+    };
+    let streamed = ecu::run(&config).unwrap();
+    let full = ecu::run(&EcuConfig { full: true, ..config }).unwrap();
+    for f in 0..6 {
+        let expected = if f >= 3 {
+            Outcome::Ran { deadline_missed: false }
+        } else {
+            Outcome::NoReference
+        };
+        assert_eq!(streamed.timings[f].outcome, expected, "frame {f}");
+        assert_eq!(full.timings[f].outcome, expected, "frame {f} (--full)");
+    }
+    for r in 3..6 {
+        let t = &streamed.timings[r];
+        assert_eq!(t.ready_at, Some(r), "frame {r}'s depth is ready with frame {r}");
+        assert!(
+            t.capture_to_depth_ns.abs_diff(t.latency_ns) <= 1_000,
+            "no lag: capture-to-depth is the latency"
+        );
+        let want = bits(&full_run(&model, &streamed, r));
+        assert_eq!(bits(streamed.depth(r).unwrap()), want, "streamed frame {r}");
+        assert_eq!(bits(full.depth(r).unwrap()), want, "--full frame {r}");
+    }
+}
