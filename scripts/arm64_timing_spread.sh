@@ -43,11 +43,15 @@ for p in "${paths[@]}"; do
     for k in "${kinds[@]}"; do
         n=$p-${k//:/}
         # 0 runs and 1 run: the difference is one inference (blob checks, frame making cancel).
+        # The two emulations run side by side (counts do not depend on the host's scheduling).
+        pids=()
         for runs in 0 1; do
             env -i "$qemu" -cpu cortex-a76 -L /usr/aarch64-linux-gnu \
                 -plugin "$out/insn_count.so,out=$out/$n-$runs.counts" \
-                "$bin" "$p" "$runs" "$(printf '%-16s' "$k")" > "$out/$n-$runs.log"
+                "$bin" "$p" "$runs" "$(printf '%-16s' "$k")" > "$out/$n-$runs.log" &
+            pids+=($!)
         done
+        for pid in "${pids[@]}"; do wait "$pid"; done
         anchor=$(awk '/^anchor/ {print $2}' "$out/$n-1.log")
         python3 scripts/insn-count/attribute.py "$bin" "$anchor" "$out/$n-0.counts" "$out/$n-1.counts" 0 "$p" \
             "$out/$n.func.json" > "$out/$n.json"

@@ -397,13 +397,14 @@ fn kernels_from_env() -> Kernels {
     Kernels::select(choice).unwrap()
 }
 
-/// The deterministic slice CI runs: 12 flips of each kind on the fastest path (6 under qemu,
-/// `CTADEPTH_EMULATED`, where a run takes about a second).
+/// The deterministic slice CI runs: 12 flips of each kind on the fastest path (3 under qemu,
+/// `CTADEPTH_EMULATED`, where a run takes about a second: the flips land in different places on
+/// the Arm paths, and the campaign itself is `campaign_on_one_path`).
 #[test]
 fn small_campaign() {
     let kernels = Kernels::select(KernelChoice::Auto).unwrap();
     let runs = if std::env::var_os("CTADEPTH_EMULATED").is_some() {
-        6
+        3
     } else {
         12
     };
