@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Regenerates tests/fixtures/exact/: the bundled tiny model converted to a blob (calibrated on 2
+# Regenerates tests/fixtures/exact/: the bundled tiny model (models/tiny-causal-sim.safetensors,
+# the product's default: past offsets only, lag 0) converted to a blob (calibrated on 2
 # simulator frame sets) and the hashes of every op's output bytes on the reference kernels, which
 # runtime/tests/network_hashes.rs compares every kernel path, worker count and architecture with;
 # and tests/fixtures/stream/: six camera frames of models/test-sequence and the full-run hashes
@@ -8,7 +9,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mkdir -p tests/fixtures/exact
-cargo run --release -q -- convert --weights models/tiny-sim.safetensors --calib-synthetic 2 \
+cargo run --release -q -- convert --weights models/tiny-causal-sim.safetensors --calib-synthetic 2 \
     --out tests/fixtures/exact/tiny.ctd >/dev/null
 CTADEPTH_BLESS=1 cargo test --release -q -p ctadepth-runtime --features std --test network_hashes -- --nocapture
 CTADEPTH_BLESS=1 cargo test --release -q --test stream_fixture -- --nocapture

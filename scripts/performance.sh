@@ -20,7 +20,7 @@ PAPER_RUNS=${PAPER_RUNS:-5}
 cargo build --release
 BIN=target/release/ctadepth
 
-$BIN convert --weights models/tiny-sim.safetensors --calib-synthetic 8 --out "$OUT/tiny.ctd" >/dev/null
+$BIN convert --weights models/tiny-causal-sim.safetensors --calib-synthetic 8 --out "$OUT/tiny.ctd" >/dev/null
 if [ ! -f "$PAPER" ] && [ -n "${PY:-}" ]; then
     "$PY" reference/export.py --preset paper --seed 1 --out "$PAPER"
 fi
@@ -46,7 +46,7 @@ if [ -f "$OUT/paper.ctd" ]; then
 fi
 
 if [ -n "${PY:-}" ]; then
-    "$PY" reference/bench_peers.py --weights models/tiny-sim.safetensors --threads 2 --runs "$RUNS" \
+    "$PY" reference/bench_peers.py --weights models/tiny-causal-sim.safetensors --threads 2 --runs "$RUNS" \
         --ctadepth-json "$OUT/tiny-avx2-2.json" --json "$OUT/peers-tiny.json" | tee "$OUT/peers-tiny.txt"
     if [ -f "$OUT/paper.ctd" ]; then
         "$PY" reference/bench_peers.py --weights "$PAPER" --threads 2 --runs "$PAPER_RUNS" \

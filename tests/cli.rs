@@ -350,11 +350,12 @@ fn inspect_c_header_writes_the_blobs_sizes_as_c_defines() {
         format!("#define TINY_FRAME_BYTES {}u", h * w * 3),
         format!("#define TINY_OUTPUT_FLOATS {}u", h * w),
         "#define TINY_FRAME_COUNT 4u".to_string(),
-        "#define TINY_FRAME_OFFSETS { -2, -1, 0, 1 }".to_string(),
+        // The bundled causal model: offsets -3..=0, lag 0.
+        "#define TINY_FRAME_OFFSETS { -3, -2, -1, 0 }".to_string(),
         format!("#define TINY_POSE_COUNT {}u", model.header().poses.len()),
         "#define TINY_MAX_WORKERS 2u".to_string(),
-        "#define TINY_STREAM_LAG 1u".to_string(),
-        "#define TINY_STREAM_FIRST_REFERENCE 2u".to_string(),
+        "#define TINY_STREAM_LAG 0u".to_string(),
+        "#define TINY_STREAM_FIRST_REFERENCE 3u".to_string(),
         "#define TINY_STREAM_START_FRAMES 4u".to_string(),
     ] {
         assert!(text.lines().any(|l| l == line), "missing {line:?} in:\n{text}");

@@ -62,7 +62,8 @@ struct Env {
     png_2x: PathBuf,
     /// A copy of `models/test-sequence`.
     data: PathBuf,
-    /// A copy whose frame 4 is not an image (split `two.txt`: frames 2 then 3).
+    /// A copy whose frame 4 is not an image (split `two.txt`: frames 3 then 4; the first reads
+    /// frames 0 to 3).
     data_corrupt: PathBuf,
     /// A copy whose calib.txt has a zero focal length.
     data_zero_focal: PathBuf,
@@ -115,7 +116,7 @@ impl Env {
         let text = p("text.safetensors");
         fs::write(&text, b"not a checkpoint").unwrap();
 
-        let weights = root().join("models/tiny-sim.safetensors");
+        let weights = root().join("models/tiny-causal-sim.safetensors");
         let blob = root().join("tests/fixtures/exact/tiny.ctd");
         let bytes = fs::read(&blob).unwrap();
         let truncated_blob = p("truncated.ctd");
@@ -166,7 +167,7 @@ impl Env {
         let data_corrupt = p("data-corrupt");
         copy_dir(&data, &data_corrupt);
         fs::write(data_corrupt.join("seq_0000/image/000004.png"), b"not a png").unwrap();
-        fs::write(data_corrupt.join("two.txt"), "seq_0000 2\nseq_0000 3\n").unwrap();
+        fs::write(data_corrupt.join("two.txt"), "seq_0000 3\nseq_0000 4\n").unwrap();
         fs::write(data_corrupt.join("empty.txt"), "# no samples\n").unwrap();
         let data_zero_focal = p("data-zero-focal");
         copy_dir(&data, &data_zero_focal);
@@ -202,7 +203,9 @@ impl Env {
         }
     }
 
-    /// `--frame` arguments for `offsets`, the fixture frames except where `replace` says.
+    /// `--frame` arguments for `offsets` (of -3..=0), the fixture frames except where `replace`
+    /// says: the fixture's four frames (`frame-2.npy` .. `frame1.npy`) in time order at the
+    /// bundled model's offsets -3..=0, as the exactness fixture maps them.
     fn frames_with(&self, offsets: &[i32], replace: &[(i32, &Path)]) -> Vec<String> {
         offsets
             .iter()
@@ -210,15 +213,15 @@ impl Env {
                 let path = replace
                     .iter()
                     .find(|r| r.0 == o)
-                    .map_or_else(|| tiny().join(format!("frame{o}.npy")), |r| r.1.to_path_buf());
+                    .map_or_else(|| tiny().join(format!("frame{}.npy", o + 1)), |r| r.1.to_path_buf());
                 ["--frame".to_string(), format!("{o}={}", path.display())]
             })
             .collect()
     }
 
-    /// The four frames the tiny network reads.
+    /// The four frames the bundled model reads.
     fn frames(&self) -> Vec<String> {
-        self.frames_with(&[0, -1, 1, -2], &[])
+        self.frames_with(&[0, -1, -2, -3], &[])
     }
 
     /// An output path in the output folder.
@@ -244,7 +247,12 @@ fn judge(o: &Output, key: &str, outputs: &[&Path], out_dir: &Path) -> Option<Str
     if err.contains("panicked") {
         problems.push("stderr says `panicked`".into());
     }
-    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    // Warnings before the error (split lines the dataset reader skipped) are not part of it.
+    let lines: Vec<&str> = err
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .skip_while(|l| l.starts_with("warning: "))
+        .collect();
     let short = match lines.first() {
         Some(first) if first.starts_with("Error: ") => {
             lines.len() <= 4 && lines[1..].iter().all(|l| l.starts_with("  caused by: "))
@@ -377,11 +385,11 @@ fn frame_and_intrinsics_cases(sw: &mut Sweep, label: &str, base: &[String], tail
     let k = ["--intrinsics".to_string(), e.k.clone()];
     let missing = e.out("missing.npy");
     let inside = e.plain.join("f.npy");
-    let with = |replace: &[(i32, &Path)]| e.frames_with(&[0, -1, 1, -2], replace);
+    let with = |replace: &[(i32, &Path)]| e.frames_with(&[0, -1, -2, -3], replace);
     let frame_cases: Vec<(&str, Vec<String>, String)> = vec![
         ("missing frame file", with(&[(0, &missing)]), s(&missing)),
         ("frame is a directory", with(&[(-1, &e.folder)]), s(&e.folder)),
-        ("frame inside a file", with(&[(1, &inside)]), s(&inside)),
+        ("frame inside a file", with(&[(-2, &inside)]), s(&inside)),
         ("frame not an image", with(&[(0, &e.plain)]), s(&e.plain)),
         ("frame of the wrong size", with(&[(0, &e.npy_small)]), s(&e.npy_small)),
         ("frame of float64", with(&[(0, &e.npy_f64)]), s(&e.npy_f64)),
@@ -389,7 +397,7 @@ fn frame_and_intrinsics_cases(sw: &mut Sweep, label: &str, base: &[String], tail
         ("truncated frame", with(&[(0, &e.npy_truncated)]), s(&e.npy_truncated)),
         ("frame with NaN", with(&[(0, &e.npy_nan)]), s(&e.npy_nan)),
         ("frames of two sizes", with(&[(0, &e.png_2x)]), "all frames".into()),
-        ("too few frames", e.frames_with(&[0, -1, 1], &[]), "frame -2".into()),
+        ("too few frames", e.frames_with(&[0, -1, -2], &[]), "frame -3".into()),
         (
             "an extra frame",
             cat(&[

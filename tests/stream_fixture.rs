@@ -20,7 +20,8 @@ use ctadepth_runtime::kernels::path::{KernelChoice, Kernels};
 use ctadepth_runtime::model::Model;
 use ctadepth_runtime::workers::SingleCore;
 
-/// Camera frames in the fixture: references 2..=4 for the bundled offsets -2..=1.
+/// Camera frames in the fixture: references 3..=5 for the bundled offsets -3..=0 (a stream of
+/// six frames, two past the four-slot ring).
 const FRAMES: usize = 6;
 
 fn root() -> PathBuf {

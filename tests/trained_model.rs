@@ -1,8 +1,9 @@
 //! The bundled trained models on the bundled held-out sequence (`models/test-sequence`): the
-//! README's main command works; the default model's refined prediction beats its initial one
-//! overall and on static pixels, and beats the initial prediction through the same convex
-//! upsampler (`iter0+mask`: the iterations themselves pay); and it is better on moving objects
-//! than the same network trained with the spec's loss alone (`models/tiny-sim-spec-loss.safetensors`).
+//! README's main command works; the default model's (`tiny-causal-sim`) refined prediction beats
+//! its initial one overall and on static pixels, and beats the initial prediction through the
+//! same convex upsampler (`iter0+mask`: the iterations themselves pay); and the dynamic-object
+//! loss pays: `tiny-sim` is better on moving objects than the same run trained with the spec's
+//! loss alone (`models/tiny-sim-spec-loss.safetensors`).
 //! models/README.md has the numbers on every held-out set, the decision log and the analysis.
 
 use serde_json::Value;
@@ -34,7 +35,7 @@ fn eval(weights: &str, png_dir: Option<&Path>, ablations: bool) -> Value {
 }
 
 /// The README's default model.
-const DEFAULT: &str = "tiny-wide-sim.safetensors";
+const DEFAULT: &str = "tiny-causal-sim.safetensors";
 
 fn abs_rel(report: &Value, pred: &str, region: &str) -> f64 {
     report["results"][pred][region]["metrics"]["abs_rel"].as_f64().unwrap()
@@ -79,15 +80,17 @@ fn refinement_beats_the_initial_prediction_and_the_upsampler_alone_on_the_held_o
     );
 }
 
+/// `tiny-sim` and `tiny-sim-spec-loss` are one training run's two branches (the same offsets,
+/// the same references): with and without the dynamic-object and smoothness terms.
 #[test]
-fn the_default_model_is_better_on_moving_objects_than_the_spec_loss_one() {
-    let default = eval(DEFAULT, None, false);
+fn the_dynamic_object_loss_makes_the_model_better_on_moving_objects() {
+    let default = eval("tiny-sim.safetensors", None, false);
     let spec = eval("tiny-sim-spec-loss.safetensors", None, false);
     for pred in ["init", "final"] {
         let (d, s) = (abs_rel(&default, pred, "dynamic"), abs_rel(&spec, pred, "dynamic"));
-        eprintln!("dynamic {pred}: default {d:.4}, spec loss {s:.4}");
-        assert!(d < s, "dynamic {pred}: default model {d} vs spec-loss model {s}");
+        eprintln!("dynamic {pred}: tiny-sim {d:.4}, spec loss {s:.4}");
+        assert!(d < s, "dynamic {pred}: tiny-sim {d} vs spec-loss model {s}");
     }
     let (d, s) = (abs_rel(&default, "final", "all"), abs_rel(&spec, "final", "all"));
-    assert!(d < s, "all pixels, final: default model {d} vs spec-loss model {s}");
+    assert!(d < s, "all pixels, final: tiny-sim {d} vs spec-loss model {s}");
 }

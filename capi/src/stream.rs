@@ -186,8 +186,9 @@ pub unsafe extern "C" fn ctadepth_stream_init(
 /// With frame offsets `min..=max` (`min <= 0 <= max`) and `n` frames encoded, the newest frame is
 /// `n - 1` and the reference `r = n - 1 - max`, ready when `r + min >= 0`, that is from
 /// `n = max - min + 1` frames on. The first reference is frame `-min`, ready once frame `max - min`
-/// is encoded; after that each encode readies the next reference. Offsets `-2..=1`: nothing after
-/// frames 0, 1 and 2, reference 2 after frame 3, reference 3 after frame 4, ...
+/// is encoded; after that each encode readies the next reference. Offsets `-3..=0` (the bundled
+/// model, lag 0): nothing after frames 0, 1 and 2, reference 3 after frame 3, reference 4 after
+/// frame 4, ...; offsets `-2..=1` (lag 1): reference 2 after frame 3, reference 3 after frame 4.
 ///
 /// # Safety
 /// `stream` a `CtadepthStream` (initialised, or with any other contents: reported) or NULL;

@@ -176,7 +176,17 @@ fn c_program_matches_the_rust_api_and_reports_every_error_path() {
     }
 
     // Error paths: the status of each, and words of the message where the runtime gives one.
-    expect_checks(&stdout, expected_run_checks());
+    let model = ctadepth_runtime::model::Model::parse(f.blob()).unwrap();
+    let mut offsets: Vec<i32> = model.header().frames.iter().map(|f| f.0).collect();
+    offsets.sort_unstable();
+    let listed = offsets.iter().map(i32::to_string).collect::<Vec<_>>().join(", ");
+    let missing = format!(
+        "{} frames given, the model takes {}: one per frame offset (the model's frame offsets: {listed})",
+        offsets.len() - 1,
+        offsets.len()
+    );
+    let unknown = format!("frames[0] has offset 1000, which is not one of the model's frame offsets ({listed})");
+    expect_checks(&stdout, &expected_run_checks(&missing, &unknown));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -195,9 +205,9 @@ fn expect_checks(stdout: &str, expect: &[(&str, &str, &str)]) {
     assert_eq!(got.len(), expect.len(), "unexpected checks in:\n{stdout}");
 }
 
-/// The check lines of `run_blob.c`.
-fn expected_run_checks() -> &'static [(&'static str, &'static str, &'static str)] {
-    &[
+/// The check lines of `run_blob.c`, with the messages that name the blob's frame offsets.
+fn expected_run_checks<'a>(missing: &'a str, unknown: &'a str) -> Vec<(&'static str, &'static str, &'a str)> {
+    vec![
         ("parse_null_blob", "CTADEPTH_ERR_NULL_POINTER", "`blob` is NULL"),
         ("parse_null_model", "CTADEPTH_ERR_NULL_POINTER", "`model` is NULL"),
         ("parse_truncated", "CTADEPTH_ERR_BAD_BLOB", "truncated"),
@@ -225,21 +235,13 @@ fn expected_run_checks() -> &'static [(&'static str, &'static str, &'static str)
             "CTADEPTH_ERR_ARENA_MISALIGNED",
             "which is not a multiple of 16",
         ),
-        (
-            "frames_missing",
-            "CTADEPTH_ERR_FRAMES",
-            "3 frames given, the model takes 4: one per frame offset (the model's frame offsets: -2, -1, 0, 1)",
-        ),
+        ("frames_missing", "CTADEPTH_ERR_FRAMES", missing),
         (
             "frames_duplicate",
             "CTADEPTH_ERR_FRAMES",
             "frames[0] and frames[1] both have offset",
         ),
-        (
-            "frames_unknown",
-            "CTADEPTH_ERR_FRAMES",
-            "frames[0] has offset 1000, which is not one of the model's frame offsets (-2, -1, 0, 1)",
-        ),
+        ("frames_unknown", "CTADEPTH_ERR_FRAMES", unknown),
         ("frames_too_many", "CTADEPTH_ERR_FRAMES", "10 frames"),
         (
             "frame_size",
@@ -322,7 +324,20 @@ fn c_stream_matches_the_rust_stream_and_the_full_run_hashes_and_reports_every_er
         lines, cam.hashes,
         "the Rust stream differs from the full runs of hashes.txt"
     );
-    assert_eq!(single.len(), 3, "references 2 to 4 of six frames");
+    let model = ctadepth_runtime::model::Model::parse(f.blob()).unwrap();
+    // The stream start rule (capi/README.md): offsets min..=max, the first reference is frame
+    // -min, ready once max - min + 1 frames are encoded; each later frame readies one more.
+    let offsets: Vec<i32> = model.header().frames.iter().map(|f| f.0).collect();
+    let (min, max) = (*offsets.iter().min().unwrap(), *offsets.iter().max().unwrap());
+    assert_eq!(max - min + 1, 4, "the C program's checks assume a span of four frames");
+    let lag = max.max(0) as u64;
+    let first = (-min) as u64;
+    let refs: Vec<u64> = single.iter().map(|(r, _)| *r).collect();
+    assert_eq!(
+        refs,
+        (first..cam.frames.len() as u64 - lag).collect::<Vec<_>>(),
+        "every reference of the camera"
+    );
 
     let c_hashes = stream_hashes(&stdout);
     for (mode, late) in [("single", false), ("threads", false), ("late", true)] {
@@ -347,14 +362,20 @@ fn c_stream_matches_the_rust_stream_and_the_full_run_hashes_and_reports_every_er
         }
     }
 
-    let model = ctadepth_runtime::model::Model::parse(f.blob()).unwrap();
-    // The stream start rule (capi/README.md): offsets min..=max, the first reference is frame
-    // -min, ready once max - min + 1 frames are encoded.
-    let offsets: Vec<i32> = model.header().frames.iter().map(|f| f.0).collect();
-    let (min, max) = (*offsets.iter().min().unwrap(), *offsets.iter().max().unwrap());
     let start = format!("frames {} reference {}", max - min + 1, -min);
-    assert_eq!(start, "frames 4 reference 2", "the fixture's offsets are -2..=1");
-    let cache = model.stream_plan().unwrap().cache_bytes();
+    let plan = model.stream_plan().unwrap();
+    // After the camera's frames the ring holds the newest `slots`; reference 3's first frame in
+    // the program's order that fell out names the refusal.
+    let oldest_cached = cam.frames.len() as i64 - plan.slots as i64;
+    let evicted = offsets
+        .iter()
+        .map(|&o| 3 + o as i64)
+        .find(|&f| f < oldest_cached)
+        .expect("reference 3 reads an evicted frame");
+    let evicted = format!("camera frame {evicted} ");
+    let lag_text = lag.to_string();
+    let ready_after_broken = (3 - lag).to_string();
+    let cache = plan.cache_bytes();
     assert!(cache > 0 && cache < model.arena_bytes());
     let cache = cache.to_string();
     let expect: Vec<(&str, &str, &str)> = vec![
@@ -371,7 +392,7 @@ fn c_stream_matches_the_rust_stream_and_the_full_run_hashes_and_reports_every_er
         ("ready_uninit", "CTADEPTH_ERR_NOT_PARSED", ""),
         ("ready_empty", "CTADEPTH_OK", "0"),
         ("ready_null_out", "CTADEPTH_ERR_NULL_POINTER", ""),
-        ("lag", "CTADEPTH_OK", "1"),
+        ("lag", "CTADEPTH_OK", lag_text.as_str()),
         ("encode_null_rgb", "CTADEPTH_ERR_NULL_POINTER", "`rgb` is NULL"),
         ("encode_null_stream", "CTADEPTH_ERR_NULL_POINTER", "`stream` is NULL"),
         (
@@ -393,14 +414,14 @@ fn c_stream_matches_the_rust_stream_and_the_full_run_hashes_and_reports_every_er
         ),
         ("encode_other_model", "CTADEPTH_ERR_STREAM_MISMATCH", "another blob"),
         ("refused_frames_not_counted", "CTADEPTH_OK", "0"),
-        ("ready_before_lag", "CTADEPTH_OK", "0"),
+        ("ready_before_start", "CTADEPTH_OK", "0"),
         ("run_not_yet_encoded", "CTADEPTH_ERR_NOT_CACHED", "camera frame 3 "),
         ("run_before_first_frame", "CTADEPTH_ERR_NOT_CACHED", "camera frame -"),
         ("encode_other_arena", "CTADEPTH_ERR_STREAM_MISMATCH", "another arena"),
         ("run_other_arena", "CTADEPTH_ERR_STREAM_MISMATCH", "another arena"),
         ("encode_workers_broken", "CTADEPTH_ERR_WORKERS", "contract"),
         ("broken_frame_sequence", "CTADEPTH_OK", "3"),
-        ("ready_after_broken", "CTADEPTH_OK", "2"),
+        ("ready_after_broken", "CTADEPTH_OK", ready_after_broken.as_str()),
         ("run_needs_broken_frame", "CTADEPTH_ERR_NOT_CACHED", "camera frame 3 "),
         ("run_after_broken", "CTADEPTH_OK", ""),
         ("run_null_output", "CTADEPTH_ERR_NULL_POINTER", "`output.depth` is NULL"),
@@ -411,7 +432,7 @@ fn c_stream_matches_the_rust_stream_and_the_full_run_hashes_and_reports_every_er
         ("failed_run_pose_count", "CTADEPTH_OK", "0"),
         ("run_after_failed_run", "CTADEPTH_OK", ""),
         ("run_evicted", "CTADEPTH_ERR_NOT_CACHED", "not in the stream's cache"),
-        ("late_reference_evicted", "CTADEPTH_ERR_NOT_CACHED", "camera frame 1 "),
+        ("late_reference_evicted", "CTADEPTH_ERR_NOT_CACHED", evicted.as_str()),
     ];
     expect_checks(&stdout, &expect);
     std::fs::remove_dir_all(&dir).unwrap();
@@ -461,7 +482,10 @@ fn the_example_streams_the_camera_fixture_with_a_static_arena_sized_by_inspect_c
     // Its full run of the first reference is the stream's.
     let full = stdout.lines().find_map(|l| l.strip_prefix("full ")).unwrap();
     assert_eq!(full, cam.hashes[0], "the full run differs from the stream");
-    assert!(stdout.contains("first reference 2 after 4 frames"), "{stdout}");
+    let offsets: Vec<i32> = model.header().frames.iter().map(|f| f.0).collect();
+    let (min, max) = (*offsets.iter().min().unwrap(), *offsets.iter().max().unwrap());
+    let start = format!("first reference {} after {} frames", -min, max - min + 1);
+    assert!(stdout.contains(&start), "{start:?} missing in:\n{stdout}");
     for error in [
         "error CTADEPTH_ERR_FRAME_SIZE: the camera frame has 82943 bytes",
         "error CTADEPTH_ERR_NOT_CACHED: ",

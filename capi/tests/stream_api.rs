@@ -242,6 +242,7 @@ fn an_encode_that_broke_the_workers_contract_is_not_cached_and_later_references_
     let m = parse(f.blob());
     let policy: Policy = skip_last;
     let broken = workers(&policy);
+    let (first, _) = first_and_lag(&f);
     let mut c = Cam::new(&m);
     // Frame 0's encode skips parts: it takes sequence number 0 but its features are unusable.
     assert_eq!(c.encode(&m, &cam.frames[0], Some(&broken)), (CTADEPTH_ERR_WORKERS, 0));
@@ -250,8 +251,8 @@ fn an_encode_that_broke_the_workers_contract_is_not_cached_and_later_references_
         assert_eq!(c.encode(&m, frame, None), (CTADEPTH_OK, i as u64), "{}", c.message());
         let Some(r) = c.ready() else { continue };
         let (s, got) = c.run(&m, r, cam.intrinsics, None);
-        if r == 2 {
-            // Reference 2 needs frames 0 to 3.
+        if r == first {
+            // The first reference needs frame 0 (the blob spans four frames: 0 to 3).
             assert_eq!(s, CTADEPTH_ERR_NOT_CACHED);
             let m = c.message();
             assert!(m.contains("camera frame 0 ") && m.contains("its encode failed"), "{m}");
@@ -262,7 +263,7 @@ fn an_encode_that_broke_the_workers_contract_is_not_cached_and_later_references_
         assert!(got.as_ref() == Some(e), "reference {r} differs from the Rust stream");
         exact += 1;
     }
-    assert_eq!(exact, 2, "references 3 and 4 ran");
+    assert_eq!(exact, 2, "the two references after the first ran");
 }
 
 #[test]
@@ -270,30 +271,40 @@ fn a_stream_is_tied_to_its_blob_and_a_second_init_starts_over() {
     let f = Fixture::load();
     let cam = Camera::load(f.size);
     let m = parse(f.blob());
+    let (first, lag_of_blob) = first_and_lag(&f);
     let mut c = Cam::new(&m);
     for frame in &cam.frames[..4] {
         assert_eq!(c.encode(&m, frame, None).0, CTADEPTH_OK, "{}", c.message());
     }
-    assert_eq!(c.ready(), Some(2));
+    assert_eq!(c.ready(), Some(first), "four frames ready the first reference");
     // The same bytes at another address are another blob: its model is refused.
     let other = Fixture::load();
     let m2 = parse(other.blob());
     assert_eq!(c.encode(&m2, &cam.frames[4], None).0, CTADEPTH_ERR_STREAM_MISMATCH);
     assert_eq!(
-        c.run(&m2, 2, cam.intrinsics, None).0,
+        c.run(&m2, first, cam.intrinsics, None).0,
         CTADEPTH_ERR_STREAM_MISMATCH,
         "{}",
         c.message()
     );
     assert_eq!(c.next_frame(), 4, "a refused frame is not counted");
-    assert_eq!(c.run(&m, 2, cam.intrinsics, None).0, CTADEPTH_OK, "{}", c.message());
+    assert_eq!(c.run(&m, first, cam.intrinsics, None).0, CTADEPTH_OK, "{}", c.message());
 
     // SAFETY: a parsed model and live storage.
     assert_eq!(unsafe { ctadepth_stream_init(&*m, &mut *c.stream) }, CTADEPTH_OK);
     assert_eq!((c.next_frame(), c.ready()), (0, None));
-    assert_eq!(c.run(&m, 2, cam.intrinsics, None).0, CTADEPTH_ERR_NOT_CACHED);
+    assert_eq!(c.run(&m, first, cam.intrinsics, None).0, CTADEPTH_ERR_NOT_CACHED);
     let mut lag = 0;
     // SAFETY: an initialised stream and a live out-value.
     assert_eq!(unsafe { ctadepth_stream_lag(&*c.stream, &mut lag) }, CTADEPTH_OK);
-    assert_eq!(lag, 1, "the bundled model's largest offset");
+    assert_eq!(lag, lag_of_blob, "the blob's largest offset");
+}
+
+/// The fixture blob's first reference (`-min` of its offsets) and lag (`max`): 3 and 0 for the
+/// bundled -3..=0.
+fn first_and_lag(f: &Fixture) -> (u64, u64) {
+    let model = ctadepth_runtime::model::Model::parse(f.blob()).unwrap();
+    let offsets: Vec<i32> = model.header().frames.iter().map(|f| f.0).collect();
+    let (min, max) = (*offsets.iter().min().unwrap(), *offsets.iter().max().unwrap());
+    ((-min) as u64, max as u64)
 }

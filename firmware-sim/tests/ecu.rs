@@ -57,6 +57,15 @@ fn full_run(model: &Model<'_>, run: &EcuRun, r: usize) -> Vec<f32> {
     depth
 }
 
+/// The bundled blob's first reference (`-min` of its offsets) and lag (`max`): the camera frames
+/// that get a depth are `first..frames - lag`, each ready `lag` frames after its own.
+fn first_and_lag() -> (usize, usize) {
+    let model = Model::parse(BUNDLED_MODEL).unwrap();
+    let offsets: Vec<i32> = model.header().frames.iter().map(|f| f.0).collect();
+    let (min, max) = (*offsets.iter().min().unwrap(), *offsets.iter().max().unwrap());
+    ((-min) as usize, max as usize)
+}
+
 fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
@@ -69,9 +78,12 @@ fn streamed_depth_is_byte_identical_to_full_runs() {
     let full = ecu::run(&EcuConfig { full: true, ..short(6) }).unwrap();
     assert!(stream.report.alloc_guard.installed);
     assert_eq!((stream.report.mode, full.report.mode), ("stream", "full"));
-    // Offsets -2..+1: frames 2, 3 and 4 of 0..6 have all their neighbours.
+    // The frames of 0..6 that have all their neighbours: 3, 4 and 5 for the bundled -3..=0.
+    let (first, lag) = first_and_lag();
+    let refs = first..6 - lag;
+    assert_eq!(refs.len(), 3);
     for f in 0..6 {
-        let expected = if (2..=4).contains(&f) {
+        let expected = if refs.contains(&f) {
             Outcome::Ran { deadline_missed: false }
         } else {
             Outcome::NoReference
@@ -80,13 +92,13 @@ fn streamed_depth_is_byte_identical_to_full_runs() {
         assert_eq!(full.timings[f].outcome, expected, "frame {f} (--full)");
     }
     assert_eq!((stream.report.references_run, stream.report.dropped), (3, 0));
-    for r in 2..=4 {
+    for r in refs.clone() {
         let want = bits(&full_run(&model, &stream, r));
         assert_eq!(bits(stream.depth(r).unwrap()), want, "streamed frame {r}");
         assert_eq!(bits(full.depth(r).unwrap()), want, "--full frame {r}");
-        assert_eq!(stream.timings[r].ready_at, Some(r + 1), "reference lags by one frame");
+        assert_eq!(stream.timings[r].ready_at, Some(r + lag), "reference lags by the lag");
     }
-    assert!(stream.depth(0).is_none() && stream.depth(5).is_none());
+    assert!((0..6).filter(|f| !refs.contains(f)).all(|f| stream.depth(f).is_none()));
 }
 
 /// A sink that allocates on the ECU thread, as a careless consumer of the depth would.
@@ -121,10 +133,12 @@ fn allocation_on_an_ecu_thread_after_boot_fails_the_run() {
     let mut sink = Counting([0; 8]);
     let run = ecu::run_with_sink(&short(5), &mut sink).unwrap();
     assert_eq!(run.report.alloc_guard.allocations_after_boot, 0);
+    let (first, lag) = first_and_lag();
+    let expected: Vec<usize> = (0..5).map(|f| usize::from((first..5 - lag).contains(&f))).collect();
     assert_eq!(
         sink.0[..5],
-        [0, 0, 1, 1, 0],
-        "the sink gets the references of 5 frames, 2 and 3"
+        expected[..],
+        "the sink gets each reference of 5 frames once (3 and 4 for the bundled -3..=0)"
     );
 }
 
@@ -205,13 +219,21 @@ fn out_dir_holds_the_bytes_of_ctadepth_run() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     names.sort();
-    assert_eq!(names, ["000002.npy", "000003.npy", "000004.npy"]);
+    // The bundled blob reads offsets -3..=0: references 3 to 5 of six frames.
+    assert_eq!(names, ["000003.npy", "000004.npy", "000005.npy"]);
+    let offsets: Vec<i32> = Model::parse(BUNDLED_MODEL)
+        .unwrap()
+        .header()
+        .frames
+        .iter()
+        .map(|f| f.0)
+        .collect();
     for name in &names {
         let r: i32 = name.trim_end_matches(".npy").parse().unwrap();
         let want = tmp.path().join(format!("run-{name}"));
         let mut cmd = Command::new(&ctadepth);
         cmd.arg("run").arg("--model").arg(&model);
-        for o in [-2, -1, 0, 1] {
+        for &o in &offsets {
             cmd.arg("--frame")
                 .arg(format!("{o}={}", seq.join(format!("image/{:06}.png", r + o)).display()));
         }
@@ -378,7 +400,8 @@ fn report_and_images_cover_every_frame() {
     assert!(r.profile.reference.iter().any(|k| k.kind == "depth_output"));
     let json: serde_json::Value = serde_json::from_str(&r.json()).unwrap();
     assert_eq!(json["per_frame"].as_array().unwrap().len(), 5);
-    assert_eq!(json["per_frame"][2]["outcome"], "ran");
+    let (first, _) = first_and_lag();
+    assert_eq!(json["per_frame"][first]["outcome"], "ran");
     let tmp = tempfile::tempdir().unwrap();
     let files = ecu::images::write_pngs(&run, tmp.path()).unwrap();
     assert_eq!(files.len(), 6, "one PNG per frame and the strip");
@@ -420,49 +443,62 @@ fn the_weight_scrub_checks_one_slice_per_frame() {
     assert!(matches!(err, EcuError::Scrub { frame: None, .. }), "{err}");
 }
 
-/// Capture-to-depth counts the stream's lag: for every reference that ran it is the compute
-/// latency plus the time from the reference's own capture to the capture of the frame that made
-/// it ready (at `--hz 0` the frames come as fast as the ECU takes them, so only the ordering
-/// holds; at a camera rate the lag is whole periods).
+/// A blob of `weights` (a checkpoint in models/) converted into `dir` the fast way (2 calibration
+/// sets, direct convolutions): the ECU loop's figures do not depend on the calibration.
+fn convert(dir: &Path, weights: &str) -> PathBuf {
+    let blob = dir.join(weights.replace(".safetensors", ".ctd"));
+    let out = Command::new(ctadepth_binary())
+        .args(["convert", "--calib-synthetic", "2", "--conv", "direct", "--weights"])
+        .arg(repo().join("models").join(weights))
+        .arg("--out")
+        .arg(&blob)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    blob
+}
+
+/// Capture-to-depth counts the stream's lag: with a model that reads future frames
+/// (`models/tiny-wide-sim.safetensors`, offsets -2..=2, lag 2), every reference that ran is made
+/// ready by the frame two after it, and its capture-to-depth is the compute latency plus the time
+/// from its own capture to that frame's (at `--hz 0` the frames come as fast as the ECU takes
+/// them, so only the ordering holds; at a camera rate the lag is whole periods).
 #[test]
 fn capture_to_depth_includes_the_lag() {
-    let run = ecu::run(&short(6)).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let config = EcuConfig {
+        model: Some(convert(tmp.path(), "tiny-wide-sim.safetensors")),
+        source: FrameSource::Images(repo().join("models/test-sequence/seq_0000/image")),
+        ..short(7)
+    };
+    let run = ecu::run(&config).unwrap();
     let mut checked = 0;
     for (r, t) in run.timings.iter().enumerate() {
         if !matches!(t.outcome, Outcome::Ran { .. }) {
             continue;
         }
-        let ready = t.ready_at.expect("a reference that ran was made ready");
-        assert!(ready > r, "the bundled model reads a later frame");
-        let gap = run.timings[ready].captured_ns - t.captured_ns;
+        assert_eq!(t.ready_at, Some(r + 2), "reference {r} is ready with frame {r} + 2");
+        let gap = run.timings[r + 2].captured_ns - t.captured_ns;
         // Capture-to-depth and latency are measured to the same instant from two captures.
         assert!(t.capture_to_depth_ns >= t.latency_ns + gap - 1_000, "reference {r}");
         assert!(t.capture_to_depth_ns <= t.latency_ns + gap + 1_000, "reference {r}");
+        assert!(gap > 0, "reference {r}: the lag adds time");
         checked += 1;
     }
-    assert!(checked > 0);
+    assert_eq!(checked, 3, "references 2 to 4 of seven frames");
     assert!(run.report.capture_to_depth_ms.is_some());
     assert!(run.report.table().contains("capture to depth"));
 }
 
-/// A causal model (every refine and LGE offset in the past: `models/tiny-causal-sim.safetensors`,
-/// offsets -3..0) streams with lag 0: the depth of camera frame `t` is ready when frame `t` is
-/// encoded, the first reference is frame 3, the streamed depth equals full runs, capture-to-depth
-/// equals the compute latency, and the C header says so (`STREAM_LAG 0u`).
+/// The bundled model is causal (every refine and LGE offset in the past:
+/// `models/tiny-causal-sim.safetensors`, offsets -3..=0) and streams with lag 0: the depth of
+/// camera frame `t` is ready when frame `t` is encoded, the first reference is frame 3, the
+/// streamed depth equals full runs, capture-to-depth equals the compute latency, and the C header
+/// says so (`STREAM_LAG 0u`).
 #[test]
-fn a_causal_model_streams_with_no_lag() {
-    let tmp = tempfile::tempdir().unwrap();
-    let blob_path = tmp.path().join("causal.ctd");
-    let ctadepth = ctadepth_binary();
-    let convert = Command::new(&ctadepth)
-        .args(["convert", "--calib-synthetic", "2", "--conv", "direct", "--weights"])
-        .arg(repo().join("models/tiny-causal-sim.safetensors"))
-        .arg("--out")
-        .arg(&blob_path)
-        .output()
-        .unwrap();
-    assert!(convert.status.success(), "{}", String::from_utf8_lossy(&convert.stderr));
-    let header = Command::new(&ctadepth)
+fn the_bundled_causal_model_streams_with_no_lag() {
+    let blob_path = repo().join("tests/fixtures/exact/tiny.ctd");
+    let header = Command::new(ctadepth_binary())
         .arg("inspect")
         .arg(&blob_path)
         .args(["--c-header", "-"])
@@ -477,18 +513,11 @@ fn a_causal_model_streams_with_no_lag() {
         assert!(header.contains(line), "no {line} in:\n{header}");
     }
 
-    let blob = std::fs::read(&blob_path).unwrap();
-    let mut storage = vec![0u128; blob.len().div_ceil(16) + 4];
-    // SAFETY: u128 storage viewed as bytes: initialised, 16-aligned, borrowed exclusively.
-    let bytes = unsafe { std::slice::from_raw_parts_mut(storage.as_mut_ptr().cast::<u8>(), storage.len() * 16) };
-    let start = bytes.as_ptr().align_offset(64);
-    bytes[start..start + blob.len()].copy_from_slice(&blob);
-    let model = Model::parse(&bytes[start..start + blob.len()]).unwrap();
+    let model = Model::parse(BUNDLED_MODEL).unwrap();
     let stream = ctadepth_runtime::stream::Stream::new(&model).unwrap();
     assert_eq!(stream.lag(), 0);
 
     let config = EcuConfig {
-        model: Some(blob_path),
         source: FrameSource::Images(repo().join("models/test-sequence/seq_0000/image")),
         ..short(6)
     };

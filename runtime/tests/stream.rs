@@ -90,23 +90,42 @@ fn streaming_equals_full_runs_on_every_reference() {
     let fast = Kernels::select(KernelChoice::Auto).unwrap();
     // Every path gives the same bytes op by op (tests/network_hashes.rs); the stream logic is the
     // same on all of them, so the fastest path (one and two workers) keeps this test short.
-    let paths: [(&str, Kernels, &dyn Workers); 2] = [("auto x1", fast, &SingleCore), ("auto x2", fast, &pool)];
-    // The full runs of the references a stream makes ready, 2..=n-2 (the bundled model's offsets
-    // are -2..=1), once for both streams.
+    // Under qemu (`CTADEPTH_EMULATED`) two workers only, checked on the last two references,
+    // which read slots the ring has reused (the firmware image streams on both core counts).
+    let emulated = std::env::var_os("CTADEPTH_EMULATED").is_some();
+    let paths: Vec<(&str, Kernels, &dyn Workers)> = if emulated {
+        vec![("auto x2", fast, &pool)]
+    } else {
+        vec![("auto x1", fast, &SingleCore), ("auto x2", fast, &pool)]
+    };
+    // The references whose frames all lie in the stream: from -(earliest offset) to
+    // n - 1 - (latest offset).
+    let offsets: Vec<i32> = model.header().frames.iter().map(|&(o, _)| o).collect();
+    let first = (-offsets.iter().copied().min().unwrap().min(0)) as usize;
+    let last = n - 1 - offsets.iter().copied().max().unwrap().max(0) as usize;
+    let checked = if emulated { last - 1..last + 1 } else { first..last + 1 };
+    // Their full runs, once for every stream.
     let single = RunOptions {
         kernels: fast,
         workers: &SingleCore,
     };
-    let full: Vec<Vec<u8>> = (2..n - 1).map(|r| full_run(&model, &cam, r, k, &single)).collect();
+    let full: Vec<Vec<u8>> = checked.clone().map(|r| full_run(&model, &cam, r, k, &single)).collect();
     for (name, kernels, workers) in paths {
         let options = RunOptions { kernels, workers };
         let streamed = stream_run(&model, &cam, k, &options);
-        assert_eq!(streamed.len(), n - 3, "{name}");
+        let refs: Vec<u64> = streamed.iter().map(|(r, _)| *r).collect();
+        assert_eq!(
+            refs,
+            (first as u64..=last as u64).collect::<Vec<_>>(),
+            "{name}: references made ready"
+        );
         for (r, bytes) in &streamed {
-            assert!(
-                full[*r as usize - 2] == *bytes,
-                "{name}: reference {r}: streaming differs from the full run"
-            );
+            if checked.contains(&(*r as usize)) {
+                assert!(
+                    full[*r as usize - checked.start] == *bytes,
+                    "{name}: reference {r}: streaming differs from the full run"
+                );
+            }
         }
     }
 }
@@ -140,19 +159,24 @@ fn a_reference_whose_frames_are_not_cached_is_refused() {
         stream.encode_frame(&model, arena, f, &o).unwrap();
     }
     let newest = cam.len() as u64 - 1;
-    assert_eq!(stream.ready_reference(), Some(newest - 1));
-    // Its +1 neighbour is not encoded yet.
+    let ready = newest - stream.lag();
+    assert_eq!(stream.ready_reference(), Some(ready));
+    // The next reference needs the frame after the newest (its own with lag 0, a future
+    // neighbour's otherwise).
     assert_eq!(
-        stream.run_reference(&model, arena, newest, k, &mut out, &o),
+        stream.run_reference(&model, arena, ready + 1, k, &mut out, &o),
         Err(Error::NotCached {
             frame: newest as i64 + 1
         })
     );
-    // Reference 2's neighbours -1 and -2 (frames 1 and 0) were overwritten by the ring; the -1
-    // one is found first.
+    // The first reference's oldest frames (0 and 1) were overwritten by the ring: the first of
+    // them in the program's frame order is named.
+    let offsets: Vec<i64> = model.header().frames.iter().map(|&(o, _)| o as i64).collect();
+    let first = -offsets.iter().copied().min().unwrap();
+    let evicted = offsets.iter().map(|o| first + o).find(|&f| f < 2).unwrap();
     assert_eq!(
-        stream.run_reference(&model, arena, 2, k, &mut out, &o),
-        Err(Error::NotCached { frame: 1 })
+        stream.run_reference(&model, arena, first as u64, k, &mut out, &o),
+        Err(Error::NotCached { frame: evicted })
     );
     // A frame of the wrong size is refused and not counted.
     assert!(matches!(
@@ -174,13 +198,13 @@ fn a_reference_whose_frames_are_not_cached_is_refused() {
     ] {
         out.inverse_depth.fill(-7.0);
         assert_eq!(
-            stream.run_reference(&model, arena, newest - 1, bad, &mut out, &o),
+            stream.run_reference(&model, arena, ready, bad, &mut out, &o),
             Err(Error::BadIntrinsics),
             "{bad:?}"
         );
         assert!(out.inverse_depth.iter().all(|&v| v == -7.0));
     }
-    assert!(stream.run_reference(&model, arena, newest - 1, k, &mut out, &o).is_ok());
+    assert!(stream.run_reference(&model, arena, ready, k, &mut out, &o).is_ok());
 }
 
 #[test]

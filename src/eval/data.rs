@@ -7,7 +7,9 @@
 //! (and the split line) concerned.
 //!
 //! * Simulator: a missing file is an error (the generator guarantees every listed sample has its
-//!   neighbours, ground truth and mask).
+//!   neighbours, ground truth and mask); a sample whose model offsets reach before the sequence
+//!   start is skipped and reported (the generator's splits start at frame 2, for offsets down to
+//!   -2; a causal model that reads frame -3 skips those first references).
 //! * KITTI raw: a sample whose ground-truth PNG, an image it needs (the reference or a neighbour,
 //!   e.g. at a sequence start) or its calibration is missing is skipped and reported, because the
 //!   Eigen split lists 697 frames of which only 652 have the improved ground truth.
@@ -174,7 +176,8 @@ pub struct Dataset {
     pub split_file: PathBuf,
     /// The samples, in split order.
     pub samples: Vec<Sample>,
-    /// Lines left out (KITTI only).
+    /// Lines left out: KITTI samples without all their files, simulator samples whose offsets
+    /// reach before their sequence's start.
     pub skipped: Vec<Skipped>,
 }
 
@@ -256,7 +259,10 @@ pub fn open(root: &Path, split: &str, offsets: &[i32]) -> Result<Dataset, DataEr
     let mut skipped = Vec::new();
     for &(line, text) in &lines {
         match layout {
-            Layout::Sim => samples.push(sim_sample(root, &split_file, line, text, offsets)?),
+            Layout::Sim => match sim_sample(root, &split_file, line, text, offsets)? {
+                Ok(s) => samples.push(s),
+                Err(s) => skipped.push(s),
+            },
             Layout::Kitti => match kitti_sample(root, &split_file, line, text, offsets)? {
                 Ok(s) => samples.push(s),
                 Err(s) => skipped.push(s),
@@ -294,7 +300,15 @@ fn shifted(index: u64, offset: i32) -> Option<u64> {
     index.checked_add_signed(i64::from(offset))
 }
 
-fn sim_sample(root: &Path, split: &Path, line: usize, text: &str, offsets: &[i32]) -> Result<Sample, DataError> {
+/// One simulator split line. The outer error is a malformed line or a missing file; the inner
+/// `Err` a sample skipped because an offset reaches before the sequence start.
+fn sim_sample(
+    root: &Path,
+    split: &Path,
+    line: usize,
+    text: &str,
+    offsets: &[i32],
+) -> Result<Result<Sample, Skipped>, DataError> {
     let parse_err = |reason: String| DataError::Parse {
         path: split.to_path_buf(),
         line,
@@ -313,11 +327,13 @@ fn sim_sample(root: &Path, split: &Path, line: usize, text: &str, offsets: &[i32
     let dir = root.join(seq);
     let mut frames = BTreeMap::new();
     for &o in offsets {
-        let i = shifted(index, o).ok_or_else(|| {
-            parse_err(format!(
-                "frame {index} of {seq} has no frame at offset {o:+} (before the sequence start), which the model needs"
-            ))
-        })?;
+        let Some(i) = shifted(index, o) else {
+            return Ok(Err(Skipped {
+                line,
+                sample: name,
+                reason: format!("frame {o:+} is before the sequence start"),
+            }));
+        };
         let path = require(dir.join("image").join(format!("{i:06}.png")), || {
             format!("image of frame {o:+} of sample {name}, split line {line}")
         })?;
@@ -332,14 +348,14 @@ fn sim_sample(root: &Path, split: &Path, line: usize, text: &str, offsets: &[i32
     let calib = require(dir.join("calib.txt"), || {
         format!("intrinsics of sequence {seq}, split line {line}")
     })?;
-    Ok(Sample {
+    Ok(Ok(Sample {
         name,
         line,
         frames,
         depth,
         mask: Some(mask),
         calib: Calib::Sim(calib),
-    })
+    }))
 }
 
 /// A KITTI image path, `.png` or (as some preprocessed copies store them) `.jpg`.
@@ -697,9 +713,30 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         let root = tmp.path();
         sim_dataset(root);
-        // Frame 1 needs offset -2: before the sequence start.
+        // Frame 1 needs offset -2, before the sequence start: skipped, and with nothing else in
+        // the split, an error that says why.
         let e = open(root, "train", &OFFSETS).unwrap_err().to_string();
-        assert!(e.contains("train.txt:1") && e.contains("-2"), "{e}");
+        assert!(
+            e.contains("train.txt") && e.contains("line 1") && e.contains("-2"),
+            "{e}"
+        );
+        // Beside samples that have their frames, it is skipped and reported.
+        fs::write(
+            root.join("splits/mixed.txt"),
+            "seq_0000 1
+seq_0000 2
+",
+        )
+        .unwrap();
+        let mixed = root.join("splits/mixed.txt");
+        let ds = open(root, mixed.to_str().unwrap(), &OFFSETS).unwrap();
+        assert_eq!(ds.samples.len(), 1);
+        assert_eq!(ds.skipped.len(), 1);
+        assert_eq!(
+            (ds.skipped[0].line, ds.skipped[0].sample.as_str()),
+            (1, "seq_0000/000001")
+        );
+        assert!(ds.skipped[0].reason.contains("-2"), "{:?}", ds.skipped);
         // A missing split file.
         let e = open(root, "val", &OFFSETS).unwrap_err().to_string();
         assert!(e.contains("val.txt") && e.contains("cannot read"), "{e}");

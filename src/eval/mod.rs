@@ -83,7 +83,9 @@ pub struct EvalArgs {
     /// colour-mapped together on one scale (black = no depth).
     #[arg(long, value_name = "DIR")]
     png_dir: Option<PathBuf>,
-    /// Evaluate only the first N samples of the split (after any skipped KITTI lines).
+    /// Evaluate only the first N samples of the split (after any skipped split lines: KITTI
+    /// samples without their files, simulator samples whose offsets reach before the sequence
+    /// start).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
     limit: Option<u64>,
     /// Also score the float network's ablation rows (needs --weights): the inverse depth after

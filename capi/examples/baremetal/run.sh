@@ -36,9 +36,11 @@ if [ "$code" != 0 ]; then
     echo "bare-metal C image: exit code $code" >&2
     exit 1
 fi
-expected=$(grep '^reference 2 ' "$root/tests/fixtures/stream/hashes.txt")
+# The first reference the stream makes ready is the first line of hashes.txt.
+expected=$(grep -m1 '^reference ' "$root/tests/fixtures/stream/hashes.txt")
+first=$(echo "$expected" | cut -d' ' -f2)
 if ! grep -qxF "$expected" <(tr -d '\r' <"$out/uart.txt"); then
-    echo "bare-metal C image: reference 2 is not hashes.txt's: $expected" >&2
+    echo "bare-metal C image: reference $first is not hashes.txt's: $expected" >&2
     exit 1
 fi
-echo "-- bare-metal C image: reference 2 equals hashes.txt"
+echo "-- bare-metal C image: reference $first equals hashes.txt"

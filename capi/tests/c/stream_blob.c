@@ -42,6 +42,7 @@ typedef struct {
     size_t frames, frame_len;
     float intrinsics[4];
     CtadepthOutput output;
+    uint64_t lag; /* ctadepth_stream_lag: frames between a reference and the newest it reads */
 } Ctx;
 
 static CtadepthStatus encode(const Ctx *c, CtadepthStream *stream, size_t frame, const CtadepthWorkers *workers,
@@ -77,6 +78,7 @@ static int stream_camera(const char *mode, const Ctx *c, const CtadepthWorkers *
         return 0;
     }
     int started = 0;
+    uint64_t first = 0;
     for (i = 0; i < c->frames; i++) {
         uint64_t sequence = 0, reference = 0;
         uint8_t ready = 0;
@@ -94,6 +96,9 @@ static int stream_camera(const char *mode, const Ctx *c, const CtadepthWorkers *
             /* The stream start: the first reference and how many frames it took (the rule of
              * ctadepth_stream_ready_reference; c_program.rs derives it from the offsets). */
             printf("check stream_start CTADEPTH_OK frames %zu reference %" PRIu64 "\n", i + 1, reference);
+        }
+        if (!started) {
+            first = reference;
         }
         started = 1;
         if (odd_are_late && reference % 2 == 1) {
@@ -117,7 +122,7 @@ static int stream_camera(const char *mode, const Ctx *c, const CtadepthWorkers *
     }
     /* Once the ring has moved on, the first reference's oldest frame is gone. */
     if (strcmp(mode, "single") == 0) {
-        check_reference("run_evicted", c, &stream, 2);
+        check_reference("run_evicted", c, &stream, first);
     } else if (odd_are_late) {
         check_reference("late_reference_evicted", c, &stream, 3);
     }
@@ -209,9 +214,11 @@ static int check_stream_errors(const Ctx *c, const CtadepthModel *no_plan, uint8
             return 0;
         }
     }
+    /* Three frames: fewer than the blob's span of four, so nothing is ready, and reference 3's
+     * own frame is the first one missing. */
     s = ctadepth_stream_ready_reference(&stream, &ready, &reference);
-    check_value("ready_before_lag", s, ready);
-    check_reference("run_not_yet_encoded", c, &stream, 2);
+    check_value("ready_before_start", s, ready);
+    check_reference("run_not_yet_encoded", c, &stream, 3);
     check_reference("run_before_first_frame", c, &stream, 0);
     bad = *c;
     bad.arena = other_arena;
@@ -226,35 +233,37 @@ static int check_stream_errors(const Ctx *c, const CtadepthModel *no_plan, uint8
     check_value("broken_frame_sequence", CTADEPTH_OK, value);
     s = ctadepth_stream_ready_reference(&stream, &ready, &reference);
     check_value("ready_after_broken", s, ready ? reference : UINT64_MAX);
-    check_reference("run_needs_broken_frame", c, &stream, 2);
-    /* Frames 4 to 7 (the camera again from its start): reference 6 no longer needs frame 3. */
+    /* The reference whose newest frame is 3 (3 - lag) needs it. */
+    check_reference("run_needs_broken_frame", c, &stream, 3 - c->lag);
+    /* Frames 4 to 7 (the camera again from its start): the reference whose newest frame is 7
+     * (7 - lag) reads frames 4 to 7 (the blob spans four frames) and no longer needs frame 3. */
     for (i = 4; i < 8; i++) {
         if (encode(c, &stream, i % c->frames, NULL, NULL, message, sizeof message) != CTADEPTH_OK) {
             fprintf(stderr, "encode %zu: %s\n", i, message);
             return 0;
         }
     }
-    check_reference("run_after_broken", c, &stream, 6);
+    check_reference("run_after_broken", c, &stream, 7 - c->lag);
 
     bad = *c;
     bad.output.depth = NULL;
-    s = run_reference(&bad, &stream, 6, NULL, &out, message, sizeof message);
+    s = run_reference(&bad, &stream, 7 - c->lag, NULL, &out, message, sizeof message);
     check("run_null_output", s, message);
     bad = *c;
     bad.intrinsics[0] = 0.0f;
-    s = run_reference(&bad, &stream, 6, NULL, &out, message, sizeof message);
+    s = run_reference(&bad, &stream, 7 - c->lag, NULL, &out, message, sizeof message);
     check("run_bad_intrinsics", s, message);
     bad = *c;
     bad.arena_len -= 1;
-    s = run_reference(&bad, &stream, 6, NULL, &out, message, sizeof message);
+    s = run_reference(&bad, &stream, 7 - c->lag, NULL, &out, message, sizeof message);
     check("run_arena_small", s, message);
-    s = run_reference(c, &uninit, 6, NULL, &out, message, sizeof message);
+    s = run_reference(c, &uninit, 7 - c->lag, NULL, &out, message, sizeof message);
     check("run_uninit", s, message);
-    s = run_reference(c, &stream, 6, &broken, &out, message, sizeof message);
+    s = run_reference(c, &stream, 7 - c->lag, &broken, &out, message, sizeof message);
     check("run_workers_broken", s, message);
     check_value("failed_run_pose_count", CTADEPTH_OK, out.pose_count);
     /* A failed run reads the cache only: the reference still runs afterwards. */
-    check_reference("run_after_failed_run", c, &stream, 6);
+    check_reference("run_after_failed_run", c, &stream, 7 - c->lag);
     return 1;
 }
 
@@ -321,6 +330,13 @@ int main(int argc, char **argv) {
     c.output.depth = depth;
     c.output.depth_len = h * w;
     printf("stream frames %zu of %zux%zu\n", c.frames, h, w);
+    {
+        static CtadepthStream probe;
+        if (ctadepth_stream_init(&model, &probe) != CTADEPTH_OK || ctadepth_stream_lag(&probe, &c.lag) != CTADEPTH_OK) {
+            fprintf(stderr, "cannot read the stream's lag\n");
+            return 1;
+        }
+    }
 
     if (!check_stream_errors(&c, &no_plan, other_arena.data)) {
         return 1;

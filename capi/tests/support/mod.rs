@@ -1,5 +1,5 @@
 //! The tiny exactness fixture (`tests/fixtures/exact/tiny.ctd` with the `tiny` frames and
-//! intrinsics), loaded as `runtime/tests/support/fixture.rs` does, and the Rust API's run of it:
+//! intrinsics), loaded by `runtime/tests/support/fixture.rs`, and the Rust API's run of it:
 //! the reference every C-API run is compared with; the camera-stream fixture
 //! (`tests/fixtures/stream/`) and the Rust `Stream`'s run of it, for the streaming calls.
 #![allow(dead_code)]
@@ -12,6 +12,10 @@ use ctadepth_runtime::model::Model;
 use ctadepth_runtime::stream::Stream;
 use ctadepth_runtime::workers::Workers;
 
+/// The runtime's loader of the exactness fixture (blob, frames at the blob's offsets, intrinsics).
+#[path = "../../../runtime/tests/support/fixture.rs"]
+mod exact;
+
 /// The repository's `tests/fixtures/`.
 pub fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures")
@@ -22,7 +26,7 @@ pub struct Fixture {
     storage: Vec<u128>,
     start: usize,
     len: usize,
-    /// u8 HWC frames by offset (-2, -1, 0, 1).
+    /// u8 HWC frames by offset (the blob's offsets, as `runtime/tests/support/fixture.rs` maps them).
     pub frames: Vec<(i32, Vec<u8>)>,
     /// `intrinsics.txt` as written (`fx,fy,cx,cy`).
     pub intrinsics_text: String,
@@ -35,7 +39,9 @@ pub struct Fixture {
 impl Fixture {
     /// Reads the fixture.
     pub fn load() -> Self {
-        let blob = std::fs::read(fixtures().join("exact/tiny.ctd")).unwrap();
+        // The blob and frames as the runtime's own tests load them (one loader for both).
+        let exact = exact::Exact::load();
+        let blob = exact.blob().to_vec();
         let mut storage = vec![0u128; blob.len().div_ceil(16) + 4];
         let start = (64 - (storage.as_ptr() as usize % 64)) % 64;
         // SAFETY: u128 storage viewed as bytes: initialised, exclusively borrowed, same length.
@@ -45,19 +51,16 @@ impl Fixture {
             .unwrap()
             .trim()
             .to_string();
-        let k: Vec<f32> = intrinsics_text.split(',').map(|v| v.parse().unwrap()).collect();
         let mut f = Self {
             storage,
             start,
             len: blob.len(),
-            frames: Vec::new(),
+            frames: exact.frames,
             intrinsics_text,
-            intrinsics: [k[0], k[1], k[2], k[3]],
+            intrinsics: exact.intrinsics,
             size: (0, 0),
         };
-        let (h, w) = Model::parse(f.blob()).unwrap().input_size();
-        f.size = (h, w);
-        f.frames = [-2, -1, 0, 1].into_iter().map(|o| (o, frame_u8(o, h, w))).collect();
+        f.size = Model::parse(f.blob()).unwrap().input_size();
         f
     }
 
@@ -71,31 +74,6 @@ impl Fixture {
     pub fn frame_refs(&self) -> Vec<(i32, &[u8])> {
         self.frames.iter().map(|(o, f)| (*o, f.as_slice())).collect()
     }
-}
-
-/// Fixture frame `offset` (float32 `(3, H, W)` .npy in [0, 1]) as u8 HWC, `round(255 · v)` clamped.
-fn frame_u8(offset: i32, h: usize, w: usize) -> Vec<u8> {
-    let name = format!("frame{offset}.npy");
-    let raw = std::fs::read(fixtures().join("tiny").join(&name)).unwrap();
-    assert_eq!(&raw[..6], b"\x93NUMPY", "{name} is not a .npy file");
-    let header_len = u16::from_le_bytes([raw[8], raw[9]]) as usize;
-    let header = std::str::from_utf8(&raw[10..10 + header_len]).unwrap();
-    assert!(
-        header.contains("'<f4'") && header.contains(&format!("(3, {h}, {w})")),
-        "{name}: {header}"
-    );
-    let data: Vec<f32> = raw[10 + header_len..]
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
-    assert_eq!(data.len(), 3 * h * w, "{name}: wrong element count");
-    let mut out = Vec::with_capacity(3 * h * w);
-    for p in 0..h * w {
-        for c in 0..3 {
-            out.push((255.0 * data[c * h * w + p]).round().clamp(0.0, 255.0) as u8);
-        }
-    }
-    out
 }
 
 /// What a run writes, as the little-endian bytes the C program writes.

@@ -1,5 +1,6 @@
 //! The exactness fixture of `tests/fixtures/exact/` (the bundled tiny model as a blob, hashed op
-//! by op), shared by `tests/network_hashes.rs` and `examples/count_tiny.rs`.
+//! by op), shared by `tests/network_hashes.rs`, `examples/count_tiny.rs` and the C API's tests
+//! (`capi/tests/support`).
 #![allow(dead_code)]
 
 use std::path::PathBuf;
@@ -27,7 +28,7 @@ pub struct Exact {
     storage: Vec<u128>,
     start: usize,
     len: usize,
-    /// u8 HWC frames by offset (-2, -1, 0, 1).
+    /// u8 HWC frames by offset (the blob's offsets; see `fixture_frames_at`).
     pub frames: Vec<(i32, Vec<u8>)>,
     /// fx, fy, cx, cy.
     pub intrinsics: [f32; 4],
@@ -57,7 +58,7 @@ impl Exact {
         let (h, w) = ctadepth_runtime::model::Model::parse(exact.blob())
             .unwrap()
             .input_size();
-        exact.frames = [-2, -1, 0, 1].into_iter().map(|o| (o, frame_u8(o, h, w))).collect();
+        exact.frames = fixture_frames_at(&ctadepth_runtime::model::Model::parse(exact.blob()).unwrap(), h, w);
         exact
     }
 
@@ -95,4 +96,21 @@ fn frame_u8(offset: i32, h: usize, w: usize) -> Vec<u8> {
         }
     }
     out
+}
+
+/// The tiny fixture's four frames (`frame-2.npy` .. `frame1.npy`, in time order) at the blob's
+/// frame offsets in time order: the exactness checks need four different camera frames, not the
+/// ones a float fixture took at those offsets (the bundled model reads -3..=0).
+fn fixture_frames_at(model: &ctadepth_runtime::model::Model<'_>, h: usize, w: usize) -> Vec<(i32, Vec<u8>)> {
+    let mut offsets: Vec<i32> = model.header().frames.iter().map(|&(o, _)| o).collect();
+    offsets.sort_unstable();
+    assert!(
+        offsets.len() <= 4,
+        "the tiny fixture has four frames; the blob reads {offsets:?}"
+    );
+    offsets
+        .into_iter()
+        .zip(-2..)
+        .map(|(o, file)| (o, frame_u8(file, h, w)))
+        .collect()
 }
