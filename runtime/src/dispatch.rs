@@ -16,7 +16,7 @@ use crate::kernels::path::Kernels;
 use crate::kernels::reference::attention::{
     AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams, WindowAttentionShape,
 };
-use crate::kernels::reference::winograd::{check_winograd, WinogradConv2dParams, WINOGRAD_TILE};
+use crate::kernels::reference::winograd::{check_winograd, WinogradConv2dParams, WinogradVariant};
 use crate::kernels::reference::{check_packed, PackedConv2dParams};
 use crate::kernels::{Buffer, Conv2dShape, KernelError};
 use crate::workers::Workers;
@@ -248,8 +248,9 @@ pub(crate) fn conv(
     })
 }
 
-/// A Winograd convolution on the selected path, split into whole pairs of output rows (a
-/// 2×2 output tile never straddles two parts).
+/// A Winograd convolution on the selected path, split into whole rows of output tiles (pairs of
+/// output rows for `F(2×2, 3×3)`, single rows for 1×5, four rows for 5×1: a tile never straddles
+/// two parts).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn conv_winograd(
     kernels: &Kernels,
@@ -263,7 +264,8 @@ pub(crate) fn conv_winograd(
     let (oh, ow) = shape.output_dims()?;
     let pixels = oh * ow;
     check_winograd(shape, params, input, &(0..pixels), output, (0, 0))?;
-    let cut = conv_cut(workers, shape, pixels, WINOGRAD_TILE * ow);
+    let tile_rows = WinogradVariant::of(shape).map_or(1, |v| v.tile().0);
+    let cut = conv_cut(workers, shape, pixels, tile_rows * ow);
     let part = kernels.table().conv2d_winograd;
     split(workers, scratch, cut, output, &|r, o, s| {
         part(shape, params, input, r, o, s)

@@ -315,9 +315,10 @@ pub enum KernelError {
     },
     /// A convex-upsampling exp table whose entry for code difference 0 is 0 (a weight sum could be 0).
     InvalidExpTable,
-    /// A Winograd convolution whose shape is not 3×3, stride 1, dilation 1.
+    /// A Winograd convolution whose shape is not 3×3, 1×5 or 5×1 with stride 1 and dilation 1.
     NotWinograd,
-    /// `Σ|w[c]| ≥ 2^22` for this output channel: the Winograd sums could wrap (see
+    /// `Σ|w[c]|` at or above the variant's limit for this output channel (`2^22` for
+    /// `F(2×2, 3×3)`, `2^20` for `F(4, 5)`): the Winograd sums could wrap (see
     /// `reference::winograd`), so the convolution must run the direct method.
     WinogradBound {
         /// The output channel.
@@ -383,10 +384,13 @@ impl fmt::Display for KernelError {
                 write!(f, "the int32 accumulator of attention row {row} could overflow")
             }
             Self::InvalidExpTable => write!(f, "convex-upsampling exp table has entry 0 equal to 0"),
-            Self::NotWinograd => write!(f, "a Winograd convolution must be 3x3 with stride 1 and dilation 1"),
+            Self::NotWinograd => write!(
+                f,
+                "a Winograd convolution must be 3x3, 1x5 or 5x1 with stride 1 and dilation 1"
+            ),
             Self::WinogradBound { channel } => write!(
                 f,
-                "output channel {channel} has a weight magnitude sum of 2^22 or more: Winograd would not be exact"
+                "output channel {channel} has a weight magnitude sum at the Winograd limit or above: Winograd would not be exact"
             ),
             Self::WinogradMismatch { buffer, index } => write!(
                 f,

@@ -13,7 +13,7 @@ use crate::kernels::reference::attention::{
     attention_apply_scratch_bytes, attention_matrix_scratch_bytes, window_attention_scratch_bytes, AttentionShape,
     WindowAttentionShape,
 };
-use crate::kernels::reference::winograd::{WinogradLayout, WINOGRAD_NR, WINOGRAD_POINTS};
+use crate::kernels::reference::winograd::{WinogradLayout, WINOGRAD_NR};
 use crate::kernels::Conv2dShape;
 
 /// Rows of one micro-kernel tile.
@@ -216,14 +216,16 @@ pub fn conv2d_bytes(shape: &Conv2dShape) -> usize {
 pub const WINOGRAD_BLOCK_TILES: usize = PANEL_MR;
 
 /// Bytes of the Winograd loops' two regions, each aligned to 32 bytes: the transformed-input
-/// panel, `16 · WINOGRAD_BLOCK_TILES · k_padded` i16 (`k_padded = in_c` rounded up to 4), and
-/// the transform-domain sums of one block of 8 channels, `16 · WINOGRAD_BLOCK_TILES · 8` i32.
+/// panel, `points · WINOGRAD_BLOCK_TILES · k_padded` i16 (`k_padded = in_c` rounded up to 4;
+/// `points` 16 for `F(2×2, 3×3)`, 8 for `F(4, 5)`), and the transform-domain sums of one block of
+/// 8 channels, `points · WINOGRAD_BLOCK_TILES · 8` i32.
 pub fn winograd_loops_bytes(shape: &Conv2dShape) -> usize {
-    let kp = WinogradLayout::of(shape).k_padded();
-    (WINOGRAD_POINTS * WINOGRAD_BLOCK_TILES)
+    let layout = WinogradLayout::of(shape);
+    let kp = layout.k_padded();
+    (layout.points * WINOGRAD_BLOCK_TILES)
         .saturating_mul(kp)
         .saturating_mul(2)
-        .saturating_add(WINOGRAD_POINTS * WINOGRAD_BLOCK_TILES * WINOGRAD_NR * 4)
+        .saturating_add(layout.points * WINOGRAD_BLOCK_TILES * WINOGRAD_NR * 4)
         .saturating_add(64)
 }
 

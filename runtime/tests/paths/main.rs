@@ -16,3 +16,4 @@ mod movement;
 mod norm;
 mod upsample;
 mod warp;
+mod winograd1d;

@@ -445,6 +445,34 @@ pub fn winograd_case() -> impl Strategy<Value = Case> {
         })
 }
 
+/// 1-D Winograd cases (`F(4, 5)`): 1×5 or 5×1, stride 1, dilation 1, maps from 1x1 (smaller
+/// than a tile) to 14x15 (sides that are not a multiple of the 4-pixel tile), padding 0..=4 on
+/// every side separately, `in_c` from 1 to 140, and every data, weight and multiplier kind of
+/// [`case`] (extreme codes and zero points, weights at ±127, bias near the bound).
+pub fn winograd_1d_case() -> impl Strategy<Value = Case> {
+    (
+        any::<bool>(),
+        (
+            1usize..=14,
+            1usize..=15,
+            prop_oneof![1usize..=37, 60usize..=140],
+            1usize..=41,
+        ),
+        (0usize..=4, 0usize..=4, 0usize..=4, 0usize..=4),
+        (0u8..6, 0u8..6, 0u8..=9, any::<u64>()),
+        (
+            prop_oneof![Just(-128), Just(127), -128i32..=127],
+            prop_oneof![Just(-128), Just(127), -128i32..=127],
+            any::<bool>(),
+        ),
+        (-30i32..=1, 0.0f64..1.0, prop::bool::weighted(0.15)),
+    )
+        .prop_filter_map("output empty", |(row, dims, pad, e, f, g)| {
+            let kernel = if row { (1, 5) } else { (5, 1) };
+            build(kernel, dims, (1, 1, 1, 1), pad, e, f, g)
+        })
+}
+
 /// The transformed weights and bias of `c` (its packed weights `packed`).
 pub fn winograd_items(c: &Case, packed: &[i8]) -> (Vec<i16>, Vec<i32>) {
     let mut w = vec![0i16; WinogradLayout::of(&c.shape).len().unwrap()];

@@ -17,7 +17,7 @@
 //! | [`resize_bilinear_s8`] (align_corners = False), [`adaptive_avg_pool_s8`] | [`movement`] |
 //! | [`layer_norm_s8`], [`group_norm_s8`]: integer-only norms with per-channel affine and clamp | [`norm`] |
 //! | [`mul_q15`], [`gru_update_q15`], [`lut_s8_to_s16`], [`add_s16`]: Q15 / int16 GRU kernels | [`gru`] |
-//! | [`winograd::conv2d_s8_winograd_rows`]: exact integer Winograd F(2×2, 3×3) (its transforms, checks and proof) | [`winograd`] |
+//! | [`winograd::conv2d_s8_winograd_rows`]: exact integer Winograd F(2×2, 3×3) and the 1-D F(4, 5) (transforms, checks and proofs) | [`winograd`], [`winograd1d`] |
 //! | [`upsample::convex_upsample_s16`]: convex ×f upsampling of the inverse depth | [`upsample`] |
 
 pub mod add;
@@ -33,6 +33,7 @@ pub mod softmax;
 pub mod upsample;
 pub mod warp;
 pub mod winograd;
+pub mod winograd1d;
 
 pub use add::{add_s8, AddParams};
 pub use conv2d::{

@@ -1,5 +1,8 @@
-//! Exact integer Winograd convolution `F(2×2, 3×3)`: the transformed weights, the checks that make
-//! it exact, and its reference part kernel (which computes the direct definition).
+//! Exact integer Winograd convolutions: the transformed weights, the checks that make them exact,
+//! and their reference part kernel (which computes the direct definition). Two algorithms
+//! ([`WinogradVariant`]): `F(2×2, 3×3)` for 3×3 kernels (this page) and the 1-D `F(4, 5)` for the
+//! SepConvGRU's 1×5 and 5×1 kernels (its transforms and proof: [`super::winograd1d`]); the layout,
+//! the bias folding, the checks and the part kernels below serve both.
 //!
 //! A stride-1, dilation-1 3×3 convolution computes each 2×2 output tile from a 4×4 input tile.
 //! Winograd's minimal filtering (Lavin & Gray 2016) does it with 16 products per input channel
@@ -60,7 +63,7 @@
 //!
 //! # Transformed weight layout `8x4`
 //!
-//! For position `p = 4 i + j` (16 of them), blocks of [`WINOGRAD_NR`] = 8 output channels and
+//! For position `p = 4 i + j` (16 of them; `F(4, 5)`: its 8 points), blocks of [`WINOGRAD_NR`] = 8 output channels and
 //! groups of [`WINOGRAD_KR`] = 4 input channels, one 64-byte line of i16 per (position, block,
 //! group):
 //!
@@ -74,6 +77,7 @@
 //!
 //! [`conv2d_winograd_bytes`]: crate::kernels::scratch::conv2d_winograd_bytes
 
+use super::winograd1d;
 use crate::kernels::packed::PackedLayout;
 use crate::kernels::reference::{check_packed, conv2d_s8_packed_rows, PackedConv2dParams};
 use crate::kernels::{check_len, checked_len, Buffer, Conv2dShape, KernelError};
@@ -98,14 +102,132 @@ pub const WINOGRAD_SUM_ABS_LIMIT: u64 = 1 << 22;
 /// scales of `G'`.
 const EQUALISE: [i32; WINOGRAD_POINTS] = [4, 2, 2, 4, 2, 1, 1, 2, 2, 1, 1, 2, 4, 2, 2, 4];
 
-/// Whether `shape` is a convolution this module computes: 3×3, stride 1, dilation 1.
+/// The most transform-domain positions of any variant.
+pub const WINOGRAD_MAX_POINTS: usize = WINOGRAD_POINTS;
+
+/// The exact Winograd algorithm of a convolution shape (stride 1, dilation 1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WinogradVariant {
+    /// `F(2×2, 3×3)` for 3×3 kernels: 2×2 output tiles, 16 positions.
+    F2x2K3x3,
+    /// `F(4, 5)` along the rows for 1×5 kernels: 1×4 output tiles, 8 positions.
+    Row,
+    /// `F(4, 5)` down the columns for 5×1 kernels: 4×1 output tiles, 8 positions.
+    Col,
+}
+
+impl WinogradVariant {
+    /// The variant of `shape`, `None` where no Winograd algorithm computes it.
+    pub const fn of(shape: &Conv2dShape) -> Option<Self> {
+        if shape.stride_h != 1 || shape.stride_w != 1 || shape.dilation_h != 1 || shape.dilation_w != 1 {
+            return None;
+        }
+        match (shape.kernel_h, shape.kernel_w) {
+            (3, 3) => Some(Self::F2x2K3x3),
+            (1, 5) => Some(Self::Row),
+            (5, 1) => Some(Self::Col),
+            _ => None,
+        }
+    }
+
+    /// Positions of the transform domain.
+    pub const fn points(self) -> usize {
+        match self {
+            Self::F2x2K3x3 => WINOGRAD_POINTS,
+            Self::Row | Self::Col => winograd1d::F4_POINTS,
+        }
+    }
+
+    /// `(rows, columns)` of an output tile (4 pixels for every variant).
+    pub const fn tile(self) -> (usize, usize) {
+        match self {
+            Self::F2x2K3x3 => (WINOGRAD_TILE, WINOGRAD_TILE),
+            Self::Row => (1, winograd1d::F4_TILE),
+            Self::Col => (winograd1d::F4_TILE, 1),
+        }
+    }
+
+    /// `(rows, columns)` of an input tile (the output tile plus the kernel, less 1).
+    pub const fn input_tile(self) -> (usize, usize) {
+        match self {
+            Self::F2x2K3x3 => (WINOGRAD_INPUT_TILE, WINOGRAD_INPUT_TILE),
+            Self::Row => (1, winograd1d::F4_INPUT_TILE),
+            Self::Col => (winograd1d::F4_INPUT_TILE, 1),
+        }
+    }
+
+    /// The exactness bound: a channel is exact for every input when `Σ|w[c]|` is below this.
+    pub const fn sum_abs_limit(self) -> u64 {
+        match self {
+            Self::F2x2K3x3 => WINOGRAD_SUM_ABS_LIMIT,
+            Self::Row | Self::Col => winograd1d::F4_SUM_ABS_LIMIT,
+        }
+    }
+
+    /// The algorithm's name (as `inspect` prints it).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::F2x2K3x3 => "F(2x2, 3x3)",
+            Self::Row => "F(4, 5) 1x5",
+            Self::Col => "F(4, 5) 5x1",
+        }
+    }
+
+    /// The transformed filter of one kernel's taps (`taps[ky · kernel_w + kx]`), the first
+    /// [`points`](Self::points) entries.
+    pub fn transform_filter(self, taps: &[i32; 9]) -> [i32; WINOGRAD_MAX_POINTS] {
+        let mut u = [0i32; WINOGRAD_MAX_POINTS];
+        match self {
+            Self::F2x2K3x3 => {
+                let g = [
+                    [taps[0], taps[1], taps[2]],
+                    [taps[3], taps[4], taps[5]],
+                    [taps[6], taps[7], taps[8]],
+                ];
+                u = transform_filter(&g);
+            }
+            Self::Row | Self::Col => {
+                let g = [taps[0], taps[1], taps[2], taps[3], taps[4]];
+                u[..winograd1d::F4_POINTS].copy_from_slice(&winograd1d::transform_filter(&g));
+            }
+        }
+        u
+    }
+
+    /// The transformed input of one input tile (`d[row · cols + col]` of the
+    /// [`input_tile`](Self::input_tile)), the first [`points`](Self::points) entries.
+    pub fn transform_input(self, d: &[i32; 16]) -> [i32; WINOGRAD_MAX_POINTS] {
+        let mut v = [0i32; WINOGRAD_MAX_POINTS];
+        match self {
+            Self::F2x2K3x3 => {
+                let t = core::array::from_fn(|a| core::array::from_fn(|b| d[4 * a + b]));
+                v = transform_input(&t);
+            }
+            Self::Row | Self::Col => {
+                let t = core::array::from_fn(|k| d[k]);
+                v[..winograd1d::F4_POINTS].copy_from_slice(&winograd1d::transform_input(&t));
+            }
+        }
+        v
+    }
+
+    /// The tile's 4 direct sums `S` (without the bias; row-major in the tile) from its
+    /// transform-domain sums `m` (wrapping, exact under the bound).
+    pub fn output(self, m: &[i32; WINOGRAD_MAX_POINTS]) -> [i32; 4] {
+        match self {
+            Self::F2x2K3x3 => transform_output(m).map(|y| y >> WINOGRAD_SHIFT),
+            Self::Row | Self::Col => {
+                let t = core::array::from_fn(|i| m[i]);
+                winograd1d::transform_output(&t).map(winograd1d::finish)
+            }
+        }
+    }
+}
+
+/// Whether `shape` is a convolution this module computes (it has a [`WinogradVariant`]): 3×3,
+/// 1×5 or 5×1, stride 1, dilation 1.
 pub const fn is_winograd_shape(shape: &Conv2dShape) -> bool {
-    shape.kernel_h == 3
-        && shape.kernel_w == 3
-        && shape.stride_h == 1
-        && shape.stride_w == 1
-        && shape.dilation_h == 1
-        && shape.dilation_w == 1
+    WinogradVariant::of(shape).is_some()
 }
 
 /// The transformed weight layout of one convolution (see the module docs).
@@ -115,6 +237,8 @@ pub struct WinogradLayout {
     pub out_c: usize,
     /// Input channels.
     pub in_c: usize,
+    /// Positions of the transform domain (16 for a shape without a variant).
+    pub points: usize,
 }
 
 impl WinogradLayout {
@@ -123,6 +247,10 @@ impl WinogradLayout {
         Self {
             out_c: shape.out_c,
             in_c: shape.in_c,
+            points: match WinogradVariant::of(shape) {
+                Some(v) => v.points(),
+                None => WINOGRAD_POINTS,
+            },
         }
     }
 
@@ -145,7 +273,7 @@ impl WinogradLayout {
     pub fn len(&self) -> Result<usize, KernelError> {
         checked_len(
             Buffer::TransformedWeights,
-            &[WINOGRAD_POINTS, self.blocks(), WINOGRAD_NR, self.k_padded()],
+            &[self.points, self.blocks(), WINOGRAD_NR, self.k_padded()],
         )
     }
 
@@ -220,40 +348,43 @@ pub fn transform_output(m: &[i32; WINOGRAD_POINTS]) -> [i32; 4] {
     [a[0], a[1], b[0], b[1]]
 }
 
-/// The 3×3 filter `W[c][·][·][ic]` read from the direct packed weights.
-fn filter(layout: &PackedLayout, direct: &[i8], in_c: usize, c: usize, ic: usize) -> [[i32; 3]; 3] {
-    let mut g = [[0i32; 3]; 3];
-    for (ky, row) in g.iter_mut().enumerate() {
-        for (kx, v) in row.iter_mut().enumerate() {
-            *v = direct[layout.index(c, (ky * 3 + kx) * in_c + ic)] as i32;
-        }
+/// The transformed filter `Û[c][ic]` of the direct packed weights (the kernel's taps of
+/// `W[c][·][·][ic]`, at most 9 of them).
+fn transformed(
+    v: WinogradVariant,
+    layout: &PackedLayout,
+    direct: &[i8],
+    shape: &Conv2dShape,
+    (c, ic): (usize, usize),
+) -> [i32; WINOGRAD_MAX_POINTS] {
+    let mut taps = [0i32; 9];
+    for (t, tap) in taps.iter_mut().enumerate().take(shape.kernel_h * shape.kernel_w) {
+        *tap = direct[layout.index(c, t * shape.in_c + ic)] as i32;
     }
-    g
+    v.transform_filter(&taps)
 }
 
 /// Checks that `shape` is a Winograd shape and that `direct` has the packed layout's length.
-fn check_shape(shape: &Conv2dShape, direct: &[i8]) -> Result<PackedLayout, KernelError> {
-    if !is_winograd_shape(shape) {
-        return Err(KernelError::NotWinograd);
-    }
+fn check_shape(shape: &Conv2dShape, direct: &[i8]) -> Result<(PackedLayout, WinogradVariant), KernelError> {
+    let v = WinogradVariant::of(shape).ok_or(KernelError::NotWinograd)?;
     let layout = PackedLayout::of(shape)?;
     check_len(Buffer::Weights, layout.len()?, direct.len())?;
-    Ok(layout)
+    Ok((layout, v))
 }
 
 /// Writes the transformed weights `Û` of the direct packed weights `direct` into `out` (length
 /// [`WinogradLayout::len`]; the padding entries 0). Used by the converter and the tests.
 pub fn transform_weights(shape: &Conv2dShape, direct: &[i8], out: &mut [i16]) -> Result<(), KernelError> {
-    let layout = check_shape(shape, direct)?;
+    let (layout, variant) = check_shape(shape, direct)?;
     let wl = WinogradLayout::of(shape);
     check_len(Buffer::TransformedWeights, wl.len()?, out.len())?;
     out.fill(0);
     for c in 0..shape.out_c {
         for ic in 0..shape.in_c {
-            let u = transform_filter(&filter(&layout, direct, shape.in_c, c, ic));
-            for (p, &v) in u.iter().enumerate() {
-                // |v| ≤ 9 · 127 once no weight is −128; a −128 weight is refused by
-                // `check_packed_weights` before any kernel runs.
+            let u = transformed(variant, &layout, direct, shape, (c, ic));
+            for (p, &v) in u.iter().enumerate().take(wl.points) {
+                // |v| ≤ 9 · 127 (F(4, 5): 121 · 127) once no weight is −128; a −128 weight is
+                // refused by `check_packed_weights` before any kernel runs.
                 out[wl.index(p, c, ic)] = v as i16;
             }
         }
@@ -269,7 +400,7 @@ pub fn transform_bias(
     input_zero_point: i32,
     out: &mut [i32],
 ) -> Result<(), KernelError> {
-    let layout = check_shape(shape, direct)?;
+    let (layout, _) = check_shape(shape, direct)?;
     check_len(Buffer::Bias, shape.out_c, bias.len())?;
     check_len(Buffer::TransformedBias, shape.out_c, out.len())?;
     for (c, o) in out.iter_mut().enumerate() {
@@ -279,14 +410,16 @@ pub fn transform_bias(
     Ok(())
 }
 
-/// Checks that every output channel meets the exactness bound `Σ|w[c]| < 2^22`.
+/// Checks that every output channel meets its variant's exactness bound
+/// ([`WinogradVariant::sum_abs_limit`]: `Σ|w[c]| < 2^22` for `F(2×2, 3×3)`, `< 2^20` for
+/// `F(4, 5)`).
 pub fn check_winograd_bound(shape: &Conv2dShape, direct: &[i8]) -> Result<(), KernelError> {
-    let layout = check_shape(shape, direct)?;
+    let (layout, variant) = check_shape(shape, direct)?;
     for c in 0..shape.out_c {
         let sum: u64 = (0..layout.k)
             .map(|k| direct[layout.index(c, k)].unsigned_abs() as u64)
             .sum();
-        if sum >= WINOGRAD_SUM_ABS_LIMIT {
+        if sum >= variant.sum_abs_limit() {
             return Err(KernelError::WinogradBound { channel: c });
         }
     }
@@ -315,9 +448,7 @@ pub fn check_winograd(
     output: &[i8],
     scratch: (usize, usize),
 ) -> Result<(usize, usize), KernelError> {
-    if !is_winograd_shape(shape) {
-        return Err(KernelError::NotWinograd);
-    }
+    WinogradVariant::of(shape).ok_or(KernelError::NotWinograd)?;
     let dims = check_packed(shape, &params.direct, input, pixels, output, scratch)?;
     check_len(
         Buffer::TransformedWeights,
@@ -334,7 +465,7 @@ pub fn check_winograd(
 /// blob cannot make the Winograd paths disagree with the reference). [`crate::model::Model::parse`]
 /// runs them once per convolution.
 pub fn check_winograd_weights(shape: &Conv2dShape, params: &WinogradConv2dParams<'_>) -> Result<(), KernelError> {
-    let layout = check_shape(shape, params.direct.weights)?;
+    let (layout, variant) = check_shape(shape, params.direct.weights)?;
     check_winograd_bound(shape, params.direct.weights)?;
     let wl = WinogradLayout::of(shape);
     check_len(Buffer::TransformedWeights, wl.len()?, params.weights.len())?;
@@ -344,9 +475,9 @@ pub fn check_winograd_weights(shape: &Conv2dShape, params: &WinogradConv2dParams
     let stride = wl.index(1, 0, 0);
     for c in 0..shape.out_c {
         for ic in 0..shape.in_c {
-            let u = transform_filter(&filter(&layout, params.direct.weights, shape.in_c, c, ic));
+            let u = transformed(variant, &layout, params.direct.weights, shape, (c, ic));
             let base = wl.index(0, c, ic);
-            for (p, &v) in u.iter().enumerate() {
+            for (p, &v) in u.iter().enumerate().take(wl.points) {
                 let at = base + p * stride;
                 if params.weights[at] as i32 != v {
                     return Err(KernelError::WinogradMismatch {
@@ -363,7 +494,7 @@ pub fn check_winograd_weights(shape: &Conv2dShape, params: &WinogradConv2dParams
         .chain((0..shape.out_c).flat_map(|c| (shape.in_c..wl.k_padded()).map(move |ic| (c, ic))));
     for (c, ic) in padding {
         let base = wl.index(0, c, ic);
-        for p in 0..WINOGRAD_POINTS {
+        for p in 0..wl.points {
             let at = base + p * stride;
             if params.weights[at] != 0 {
                 return Err(KernelError::WinogradMismatch {
@@ -414,6 +545,8 @@ pub fn conv2d_s8_winograd_scalar(
     output: &mut [i8],
 ) -> Result<(), KernelError> {
     let (_, out_w) = check_winograd(shape, params, input, &pixels, output, (0, 0))?;
+    let variant = WinogradVariant::of(shape).ok_or(KernelError::NotWinograd)?;
+    let ((th, tw), (ih, iw)) = (variant.tile(), variant.input_tile());
     let wl = WinogradLayout::of(shape);
     let d = &params.direct;
     let z = d.input_zero_point;
@@ -435,24 +568,22 @@ pub fn conv2d_s8_winograd_scalar(
     };
     for (pixel, out_pixel) in pixels.zip(output.chunks_exact_mut(out_c)) {
         let (oy, ox) = (pixel / out_w, pixel % out_w);
-        let (ty, tx) = (oy / WINOGRAD_TILE, ox / WINOGRAD_TILE);
-        let which = (oy % WINOGRAD_TILE) * WINOGRAD_TILE + ox % WINOGRAD_TILE;
+        let (ty, tx) = (oy / th, ox / tw);
+        let which = (oy % th) * tw + ox % tw;
         for (c, out) in out_pixel.iter_mut().enumerate() {
-            let mut m = [0i32; WINOGRAD_POINTS];
+            let mut m = [0i32; WINOGRAD_MAX_POINTS];
             for ic in 0..in_c {
-                let mut tile = [[0i32; 4]; 4];
-                for (a, row) in tile.iter_mut().enumerate() {
-                    for (b, v) in row.iter_mut().enumerate() {
-                        *v = code(2 * ty + a, 2 * tx + b, ic);
-                    }
+                let mut tile = [0i32; 16];
+                for (k, v) in tile.iter_mut().enumerate().take(ih * iw) {
+                    *v = code(th * ty + k / iw, tw * tx + k % iw, ic);
                 }
-                let v = transform_input(&tile);
-                for p in 0..WINOGRAD_POINTS {
+                let v = variant.transform_input(&tile);
+                for (p, (mp, &vp)) in m.iter_mut().zip(&v).enumerate().take(wl.points) {
                     let u = params.weights[wl.index(p, c, ic)] as i32;
-                    m[p] = m[p].wrapping_add(u.wrapping_mul(v[p]));
+                    *mp = mp.wrapping_add(u.wrapping_mul(vp));
                 }
             }
-            let s = transform_output(&m)[which] >> WINOGRAD_SHIFT;
+            let s = variant.output(&m)[which];
             let acc = params.bias[c].wrapping_add(s);
             *out = requantize(acc, d.multipliers[c], d.output_zero_point, d.range.lo, d.range.hi) as i8;
         }

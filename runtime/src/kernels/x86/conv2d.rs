@@ -234,4 +234,19 @@ impl Conv2dLoops for Avx2 {
     ) {
         unsafe { super::winograd::conv_winograd_avx2(shape, params, input, out_w, pixels, output, scratch) }
     }
+
+    // The same loops: they take the transforms of the shape's variant.
+    #[inline(always)]
+    unsafe fn conv2d_winograd_1d(
+        self,
+        shape: &Conv2dShape,
+        params: &WinogradConv2dParams<'_>,
+        input: &[i8],
+        out_w: usize,
+        pixels: Range<usize>,
+        output: &mut [i8],
+        scratch: &mut [u8],
+    ) {
+        unsafe { super::winograd::conv_winograd_avx2(shape, params, input, out_w, pixels, output, scratch) }
+    }
 }

@@ -35,6 +35,8 @@ mod upsample;
 mod warp;
 #[cfg(target_arch = "x86_64")]
 mod winograd;
+#[cfg(target_arch = "x86_64")]
+mod winograd1d;
 
 /// Proof that this CPU executes AVX2 (and FMA-free integer AVX2 is all the kernels use).
 #[derive(Clone, Copy, Debug)]

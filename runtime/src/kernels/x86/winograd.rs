@@ -1,31 +1,38 @@
-//! AVX2 exact Winograd `F(2×2, 3×3)`: the inner loops of
-//! [`Conv2dLoops::conv2d_winograd`](crate::kernels::conv2d::Conv2dLoops::conv2d_winograd),
-//! bit-identical to the direct kernel (the proof is in
-//! [`reference::winograd`](crate::kernels::reference::winograd)).
+//! AVX2 exact Winograd: the inner loops of
+//! [`Conv2dLoops::conv2d_winograd`](crate::kernels::conv2d::Conv2dLoops::conv2d_winograd)
+//! (`F(2×2, 3×3)`, its transforms here) and
+//! [`Conv2dLoops::conv2d_winograd_1d`](crate::kernels::conv2d::Conv2dLoops::conv2d_winograd_1d)
+//! (`F(4, 5)` for 1×5 and 5×1, its transforms in `winograd1d.rs`), one loop structure for both,
+//! bit-identical to the direct kernel (the proofs are in
+//! [`reference::winograd`](crate::kernels::reference::winograd) and
+//! [`reference::winograd1d`](crate::kernels::reference::winograd1d)).
 //!
 //! # Loop structure
 //!
-//! A part's output tiles (2×2 pixels; the rows of tiles that hold its pixels, flattened) go in
-//! blocks of 6 tiles, the GEMM tile's rows:
-//! 1. **input transform**: `V = Bᵀ x̃ B` of each tile, 16 channels per step in i16 lanes (adds
-//!    and subtracts only; `|V| ≤ 512`), into a panel of 16 positions × 6 tiles × `k_padded` i16;
-//! 2. for each block of 8 output channels, **16 GEMMs** of the `6x8` `vpmaddwd` tile
-//!    ([`tile_6x8`], shared with the direct kernel) against the position's transformed weights,
-//!    into 16 × 6 sums of 8 channels in the scratch;
-//! 3. **output transform** `Aᵀ M A` (i32 adds, wrapping as the proof allows), `>> 2`, the
-//!    direct kernel's epilogue with the Winograd bias `b̂`, and the pixels of the tile that lie
-//!    inside the part.
+//! A part's output tiles (4 pixels: 2×2, 1×4 or 4×1; the rows of tiles that hold its pixels,
+//! flattened) go in blocks of 6 tiles, the GEMM tile's rows:
+//! 1. **input transform** of each tile, 16 channels per step in i16 lanes (`V = Bᵀ x̃ B`: adds and
+//!    subtracts only, `|V| ≤ 512`; `F(4, 5)`: `V = B' x̃`, `|V| ≤ 12800`), into a panel of
+//!    `points` positions × 6 tiles × `k_padded` i16;
+//! 2. for each block of 8 output channels, **one GEMM per position** (16, or 8) of the `6x8`
+//!    `vpmaddwd` tile ([`tile_6x8`], shared with the direct kernel) against the position's
+//!    transformed weights, into `points` × 6 sums of 8 channels in the scratch;
+//! 3. **output transform** (i32, wrapping as the proofs allow; `Aᵀ M A >> 2`, or
+//!    `(Aᵀ diag(e) M) · 45⁻¹ >> 4`), the direct kernel's epilogue with the Winograd bias `b̂`, and
+//!    the pixels of the tile that lie inside the part.
 //!
 //! Per 4 input channels and 6 tiles (24 output pixels) the GEMM step is the direct kernel's per
 //! 4 taps and 6 pixels (2 weight loads, 6 broadcasts, 12 `vpmaddwd`), 16 times instead of the
-//! direct kernel's 36 (9 taps × 4 pixel groups): 2.25x fewer multiplications.
+//! direct kernel's 36 (9 taps × 4 pixel groups): 2.25x fewer multiplications; `F(4, 5)`: 8 times
+//! instead of 20 (5 taps × 4 pixel groups), 2.5x.
 
 use core::arch::x86_64::*;
 use core::ops::Range;
 
 use super::conv_tile::{narrow8, tile_6x8, Epilogue};
 use crate::kernels::reference::winograd::{
-    WinogradConv2dParams, WinogradLayout, WINOGRAD_KR, WINOGRAD_NR, WINOGRAD_POINTS, WINOGRAD_SHIFT,
+    WinogradConv2dParams, WinogradLayout, WinogradVariant, WINOGRAD_KR, WINOGRAD_MAX_POINTS, WINOGRAD_NR,
+    WINOGRAD_SHIFT,
 };
 use crate::kernels::reference::PackedConv2dParams;
 use crate::kernels::scratch::WINOGRAD_BLOCK_TILES;
@@ -34,7 +41,7 @@ use crate::kernels::Conv2dShape;
 /// Tiles per block.
 const MR: usize = WINOGRAD_BLOCK_TILES;
 /// Channels per input-transform step (i16 lanes of a ymm).
-const LANES: usize = 16;
+pub(super) const LANES: usize = 16;
 
 /// `(a + b, a − b)` in i16 lanes.
 #[target_feature(enable = "avx2")]
@@ -47,19 +54,22 @@ fn bt_row(d: [__m256i; 4]) -> [__m256i; 4] {
     ]
 }
 
-/// 16 channels (`c0..c0 + 16`, lanes past `in_c` zero) of the input tile at `(ty, tx)`, as
-/// `d[a][b]`: raw codes, the zero point `z` where the tap is padding.
+/// 16 channels (`c0..c0 + 16`, lanes past `in_c` zero) of the input tile of `variant` at tile
+/// `(ty, tx)`, row-major (`d[row · cols + col]`, the variant's
+/// [`input_tile`](WinogradVariant::input_tile) `(rows, cols)`): raw codes, the zero point `z`
+/// where the tap is padding.
 ///
 /// # Safety
 /// AVX2; `input` is the checked input of `shape`.
 #[target_feature(enable = "avx2")]
 unsafe fn load_tile(
     shape: &Conv2dShape,
+    variant: WinogradVariant,
     z: __m256i,
     input: &[i8],
     (ty, tx): (usize, usize),
     c0: usize,
-) -> [[__m256i; 4]; 4] {
+) -> [__m256i; 16] {
     let &Conv2dShape {
         in_h,
         in_w,
@@ -67,44 +77,59 @@ unsafe fn load_tile(
         padding,
         ..
     } = shape;
+    let ((th, tw), (rows, cols)) = (variant.tile(), variant.input_tile());
     let n = (in_c - c0).min(LANES);
     let iota = _mm256_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     let live = _mm256_cmpgt_epi16(_mm256_set1_epi16(n as i16), iota);
     let pad = _mm256_and_si256(z, live);
-    let mut d = [[pad; 4]; 4];
-    for (a, row) in d.iter_mut().enumerate() {
-        let py = 2 * ty + a;
-        if py < padding.top || py - padding.top >= in_h {
+    let mut d = [pad; 16];
+    for (k, v) in d.iter_mut().enumerate().take(rows * cols) {
+        let (py, px) = (th * ty + k / cols, tw * tx + k % cols);
+        if py < padding.top || py - padding.top >= in_h || px < padding.left || px - padding.left >= in_w {
             continue;
         }
-        for (b, v) in row.iter_mut().enumerate() {
-            let px = 2 * tx + b;
-            if px < padding.left || px - padding.left >= in_w {
-                continue;
-            }
-            let at = ((py - padding.top) * in_w + px - padding.left) * in_c + c0;
-            *v = if n == LANES {
-                // SAFETY: `at + 16 ≤ (pixel + 1) · in_c` inside the checked input.
-                _mm256_cvtepi8_epi16(unsafe { _mm_loadu_si128(input.as_ptr().add(at).cast()) })
-            } else {
-                let mut buf = [0i8; LANES];
-                buf[..n].copy_from_slice(&input[at..at + n]);
-                // SAFETY: 16 bytes of `buf`.
-                _mm256_cvtepi8_epi16(unsafe { _mm_loadu_si128(buf.as_ptr().cast()) })
-            };
-        }
+        let at = ((py - padding.top) * in_w + px - padding.left) * in_c + c0;
+        *v = if n == LANES {
+            // SAFETY: `at + 16 ≤ (pixel + 1) · in_c` inside the checked input.
+            _mm256_cvtepi8_epi16(unsafe { _mm_loadu_si128(input.as_ptr().add(at).cast()) })
+        } else {
+            let mut buf = [0i8; LANES];
+            buf[..n].copy_from_slice(&input[at..at + n]);
+            // SAFETY: 16 bytes of `buf`.
+            _mm256_cvtepi8_epi16(unsafe { _mm_loadu_si128(buf.as_ptr().cast()) })
+        };
     }
     d
 }
 
-/// Writes `V = Bᵀ x̃ B` of the tile at `(ty, tx)` into row `r` of the 16 position panels
-/// (`panel[(p · MR + r) · kp ..][..kp]`).
+/// `V = Bᵀ x̃ B` of one 4×4 input tile (`d[4 a + b]`), positions in row-major order.
+#[target_feature(enable = "avx2")]
+fn transform_2x2(d: &[__m256i; 16]) -> [__m256i; WINOGRAD_MAX_POINTS] {
+    // Rows: Bᵀ d (per column b), then columns: (Bᵀ d) B.
+    let mut rows = [[_mm256_setzero_si256(); 4]; 4];
+    for b in 0..4 {
+        let col = bt_row([d[b], d[4 + b], d[8 + b], d[12 + b]]);
+        for i in 0..4 {
+            rows[i][b] = col[i];
+        }
+    }
+    let mut v = [_mm256_setzero_si256(); WINOGRAD_MAX_POINTS];
+    for (i, row) in rows.iter().enumerate() {
+        v[4 * i..4 * i + 4].copy_from_slice(&bt_row(*row));
+    }
+    v
+}
+
+/// Writes the transformed input of `variant`'s tile at `tile` into row `r` of the position
+/// panels (`panel[(p · MR + r) · kp ..][..kp]`).
 ///
 /// # Safety
-/// AVX2; `panel` valid for `16 · MR · kp` i16, `r < MR`, `kp` = `in_c` rounded up to 4.
+/// AVX2; `panel` valid for `points · MR · kp` i16, `r < MR`, `kp` = `in_c` rounded up to 4.
 #[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
 unsafe fn transform_tile(
     shape: &Conv2dShape,
+    variant: WinogradVariant,
     z: __m256i,
     input: &[i8],
     tile: (usize, usize),
@@ -115,31 +140,24 @@ unsafe fn transform_tile(
     let mut c0 = 0;
     while c0 < kp {
         // SAFETY: c0 < kp ≤ in_c + 3 and c0 is a multiple of 16, so c0 < in_c.
-        let d = unsafe { load_tile(shape, z, input, tile, c0) };
-        // Rows: Bᵀ d (per column b), then columns: (Bᵀ d) B.
-        let mut rows = [[_mm256_setzero_si256(); 4]; 4];
-        for b in 0..4 {
-            let col = bt_row([d[0][b], d[1][b], d[2][b], d[3][b]]);
-            for i in 0..4 {
-                rows[i][b] = col[i];
-            }
-        }
+        let d = unsafe { load_tile(shape, variant, z, input, tile, c0) };
+        let v = match variant {
+            WinogradVariant::F2x2K3x3 => transform_2x2(&d),
+            WinogradVariant::Row | WinogradVariant::Col => super::winograd1d::transform_input(&d),
+        };
         let width = (kp - c0).min(LANES);
-        for (i, row) in rows.iter().enumerate() {
-            for (j, v) in bt_row(*row).into_iter().enumerate() {
-                let p = 4 * i + j;
-                // SAFETY: position p, row r: `(p · MR + r) · kp + c0 + width ≤ 16 · MR · kp`.
-                let dst = unsafe { panel.add((p * MR + r) * kp + c0) };
-                if width == LANES {
-                    // SAFETY: as above.
-                    unsafe { _mm256_storeu_si256(dst.cast(), v) };
-                } else {
-                    let mut buf = [0i16; LANES];
-                    // SAFETY: 32 bytes of `buf`; `width` i16 of `dst` (as above).
-                    unsafe {
-                        _mm256_storeu_si256(buf.as_mut_ptr().cast(), v);
-                        core::ptr::copy_nonoverlapping(buf.as_ptr(), dst, width);
-                    }
+        for (p, &v) in v.iter().enumerate().take(variant.points()) {
+            // SAFETY: position p, row r: `(p · MR + r) · kp + c0 + width ≤ points · MR · kp`.
+            let dst = unsafe { panel.add((p * MR + r) * kp + c0) };
+            if width == LANES {
+                // SAFETY: as above.
+                unsafe { _mm256_storeu_si256(dst.cast(), v) };
+            } else {
+                let mut buf = [0i16; LANES];
+                // SAFETY: 32 bytes of `buf`; `width` i16 of `dst` (as above).
+                unsafe {
+                    _mm256_storeu_si256(buf.as_mut_ptr().cast(), v);
+                    core::ptr::copy_nonoverlapping(buf.as_ptr(), dst, width);
                 }
             }
         }
@@ -153,7 +171,7 @@ unsafe fn transform_tile(
 /// # Safety
 /// AVX2; `m` valid for `16 · MR` registers.
 #[target_feature(enable = "avx2")]
-unsafe fn output_transform(m: *const __m256i) -> [__m256i; 4] {
+unsafe fn output_2x2(m: *const __m256i) -> [__m256i; 4] {
     // SAFETY: positions 0..16 at stride MR.
     let at = |p: usize| unsafe { _mm256_load_si256(m.add(p * MR)) };
     let (mut q0, mut q1) = ([_mm256_setzero_si256(); 4], [_mm256_setzero_si256(); 4]);
@@ -174,7 +192,7 @@ unsafe fn output_transform(m: *const __m256i) -> [__m256i; 4] {
 
 /// # Safety
 /// AVX2, and every length checked by `check_winograd` with the scratch of
-/// `conv2d_winograd_bytes` (the 3×3 stride-1 shape included).
+/// `conv2d_winograd_bytes` (the shape has a [`WinogradVariant`]).
 #[target_feature(enable = "avx2")]
 #[allow(clippy::too_many_arguments)]
 pub(super) unsafe fn conv_winograd_avx2(
@@ -189,16 +207,21 @@ pub(super) unsafe fn conv_winograd_avx2(
     if pixels.is_empty() {
         return;
     }
+    let Some(variant) = WinogradVariant::of(shape) else {
+        return;
+    };
     let layout = WinogradLayout::of(shape);
     let (kp, kq, blocks, out_c) = (layout.k_padded(), layout.k_groups(), layout.blocks(), shape.out_c);
-    let out_h = shape.in_h + shape.padding.top + shape.padding.bottom - 2;
-    // Scratch: the panel (16 · MR · kp i16) and the sums (16 · MR ymm), both 32-aligned; the
-    // panel's bytes are a multiple of 32 (kp a multiple of 4).
+    let points = layout.points;
+    let out_h = shape.in_h + shape.padding.top + shape.padding.bottom + 1 - shape.kernel_h;
+    // Scratch: the panel (points · MR · kp i16) and the sums (points · MR ymm), both 32-aligned;
+    // the panel's bytes are a multiple of 32 (kp a multiple of 4).
     let align = scratch.as_ptr().align_offset(32).min(32);
-    // SAFETY: `winograd_loops_bytes` = 16 · MR · kp · 2 + 16 · MR · 32 + 64 covers both regions.
+    // SAFETY: `winograd_loops_bytes` = points · MR · kp · 2 + points · MR · 32 + 64 covers both
+    // regions.
     let panel = unsafe { scratch.as_mut_ptr().add(align).cast::<i16>() };
     // SAFETY: as above.
-    let sums = unsafe { panel.add(WINOGRAD_POINTS * MR * kp).cast::<__m256i>() };
+    let sums = unsafe { panel.add(points * MR * kp).cast::<__m256i>() };
     let epi_params = PackedConv2dParams {
         bias: params.bias,
         ..params.direct
@@ -207,9 +230,10 @@ pub(super) unsafe fn conv_winograd_avx2(
     let z_out = _mm256_set1_epi64x(params.direct.output_zero_point as i64);
     let lo = _mm256_set1_epi64x(params.direct.range.lo as i64);
     let hi = _mm256_set1_epi64x(params.direct.range.hi as i64);
-    let tiles_w = out_w.div_ceil(2);
-    let ty0 = pixels.start / out_w / 2;
-    let ty1 = (pixels.end - 1) / out_w / 2 + 1;
+    let (th, tw) = variant.tile();
+    let tiles_w = out_w.div_ceil(tw);
+    let ty0 = pixels.start / out_w / th;
+    let ty1 = (pixels.end - 1) / out_w / th + 1;
     let tiles = (ty1 - ty0) * tiles_w;
     let line = WINOGRAD_NR * WINOGRAD_KR;
     let mut t0 = 0;
@@ -219,9 +243,9 @@ pub(super) unsafe fn conv_winograd_avx2(
         for r in 0..MR {
             if r < n {
                 // SAFETY: r < MR rows of the panel.
-                unsafe { transform_tile(shape, z, input, tile_of(r), panel, r, kp) };
+                unsafe { transform_tile(shape, variant, z, input, tile_of(r), panel, r, kp) };
             } else {
-                for p in 0..WINOGRAD_POINTS {
+                for p in 0..points {
                     // SAFETY: row r of position p.
                     unsafe { core::ptr::write_bytes(panel.add((p * MR + r) * kp), 0, kp) };
                 }
@@ -230,7 +254,7 @@ pub(super) unsafe fn conv_winograd_avx2(
         for g in 0..blocks {
             let first = g * WINOGRAD_NR;
             let width = WINOGRAD_NR.min(out_c - first);
-            for p in 0..WINOGRAD_POINTS {
+            for p in 0..points {
                 // SAFETY: position p, block g: kq lines of 32 i16 inside the checked weights.
                 let w = unsafe { params.weights.as_ptr().add((p * blocks + g) * kq * line) };
                 let weights = |q: usize| {
@@ -251,10 +275,15 @@ pub(super) unsafe fn conv_winograd_avx2(
             let epi = unsafe { Epilogue::load(&epi_params, first, out_c) };
             for r in 0..n {
                 let (ty, tx) = tile_of(r);
-                // SAFETY: the 16 sums of tile r.
-                let y = unsafe { output_transform(sums.add(r)) };
+                // SAFETY: the `points` sums of tile r.
+                let y = unsafe {
+                    match variant {
+                        WinogradVariant::F2x2K3x3 => output_2x2(sums.add(r)),
+                        WinogradVariant::Row | WinogradVariant::Col => super::winograd1d::output(sums.add(r), MR),
+                    }
+                };
                 for (k, &s) in y.iter().enumerate() {
-                    let (oy, ox) = (2 * ty + k / 2, 2 * tx + k % 2);
+                    let (oy, ox) = (th * ty + k / tw, tw * tx + k % tw);
                     let pixel = oy * out_w + ox;
                     if oy >= out_h || ox >= out_w || !pixels.contains(&pixel) {
                         continue;
