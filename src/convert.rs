@@ -65,11 +65,12 @@ pub struct ConvertArgs {
     /// set with models/tiny-sim-spec-loss.safetensors was 0.548 % (percentile), 0.552 % (minmax), 0.659 % (mse).
     #[arg(long, default_value = "percentile")]
     clip: String,
-    /// Convolution method: `auto` computes every 3x3 stride-1 convolution whose weights meet the
-    /// exactness bound with the integer Winograd F(2x2, 3x3) on the paths that have it (AVX2),
-    /// carrying its transformed weights beside the direct ones (a larger blob: 2.9 MB -> 8.1 MB
-    /// for tiny-sim); `direct` keeps every convolution direct (the smaller blob). Both give the
-    /// same output bytes on every path.
+    /// Convolution method: `auto` computes every convolution whose shape has an exact integer
+    /// Winograd variant and whose weights meet its exactness bound with it on the paths that have
+    /// it (AVX2): F(2x2, 3x3) for 3x3 stride 1, F(4, 5) for the GRU's 1x5 and 5x1, carrying the
+    /// transformed weights beside the direct ones (a larger blob: 2.9 MB -> 8.5 MB for tiny-sim);
+    /// `direct` keeps every convolution direct (the smaller blob). Both give the same output bytes
+    /// on every path.
     #[arg(long, value_name = "METHOD", default_value = "auto", value_parser = ["auto", "direct"])]
     conv: String,
     /// Write the size report as JSON.

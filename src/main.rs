@@ -16,6 +16,8 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use ctadepth_converter::graph::{self, Graph};
 use ctadepth_converter::{Checkpoint, FloatInputs, FloatModel};
+use ctadepth_runtime::kernels::reference::winograd::WinogradVariant;
+use ctadepth_runtime::kernels::Conv2dShape;
 use ctadepth_runtime::program::Op;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -183,22 +185,69 @@ fn inspect_blob(path: &Path, bytes: &[u8], c_out: Option<(&Path, &str)>) -> Resu
     let mut ops = 0;
     // Distinct weight items (the refiner's iterations share theirs): direct and Winograd bytes.
     let (mut direct_items, mut winograd_items) = (BTreeMap::new(), BTreeMap::new());
+    // Conv multiplications of one run: the direct method's, and with the Winograd ops'.
+    let (mut direct_mults, mut winograd_mults) = (0u64, 0u64);
     for (i, op) in model.ops().enumerate() {
         let op = op.map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         *kinds.entry(op.kind()).or_default() += 1;
-        match &op {
-            Op::Conv { weights, .. } => {
+        let conv = match &op {
+            Op::Conv {
+                input,
+                output,
+                kernel,
+                weights,
+                ..
+            } => {
                 direct_items.insert(weights.offset, weights.len);
+                Some((*input, *output, *kernel, false))
             }
             Op::ConvWinograd {
+                input,
+                output,
                 weights,
                 transformed_weights,
                 ..
             } => {
                 direct_items.insert(weights.offset, weights.len);
                 winograd_items.insert(transformed_weights.offset, transformed_weights.len);
+                Some((*input, *output, (3, 3), true))
             }
-            _ => {}
+            Op::ConvWinograd1d {
+                input,
+                output,
+                kernel,
+                weights,
+                transformed_weights,
+                ..
+            } => {
+                direct_items.insert(weights.offset, weights.len);
+                winograd_items.insert(transformed_weights.offset, transformed_weights.len);
+                Some((*input, *output, *kernel, true))
+            }
+            _ => None,
+        };
+        if let Some((input, output, (kh, kw), winograd)) = conv {
+            let desc = |t| model.tensor(t).map_err(|e| anyhow::anyhow!("{e}"));
+            let (x, y) = (desc(input)?, desc(output)?);
+            let pairs = y.c as u64 * x.c as u64;
+            let direct = y.h as u64 * y.w as u64 * kh as u64 * kw as u64 * pairs;
+            direct_mults += direct;
+            let shape = Conv2dShape::new(
+                x.h as usize,
+                x.w as usize,
+                x.c as usize,
+                y.c as usize,
+                kh as usize,
+                kw as usize,
+            );
+            winograd_mults += match WinogradVariant::of(&shape).filter(|_| winograd) {
+                // One product per position, channel pair and tile of 4 output pixels.
+                Some(v) => {
+                    let (th, tw) = v.tile();
+                    (y.h as u64).div_ceil(th as u64) * (y.w as u64).div_ceil(tw as u64) * v.points() as u64 * pairs
+                }
+                None => direct,
+            };
         }
         op.for_each_input(|t| {
             let t = t as usize;
@@ -253,11 +302,20 @@ fn inspect_blob(path: &Path, bytes: &[u8], c_out: Option<(&Path, &str)>) -> Resu
         mib(sum(&direct_items)),
         model.view().header().version
     );
-    let convs = kinds.get("conv").copied().unwrap_or(0) + kinds.get("conv_winograd").copied().unwrap_or(0);
+    let kind = |k: &str| kinds.get(k).copied().unwrap_or(0);
+    let convs = kind("conv") + kind("conv_winograd") + kind("conv_winograd_1d");
     println!(
-        "winograd     {} of {convs} convs exact Winograd F(2x2, 3x3) on avx2 (the other paths: direct); transformed weights {:.2} MiB (`convert --conv direct` leaves them out)",
-        kinds.get("conv_winograd").copied().unwrap_or(0),
+        "winograd     {} of {convs} convs exact Winograd on avx2 (the other paths: direct): {} F(2x2, 3x3) (3x3), {} F(4, 5) (1x5, 5x1); transformed weights {:.2} MiB (`convert --conv direct` leaves them out)",
+        kind("conv_winograd") + kind("conv_winograd_1d"),
+        kind("conv_winograd"),
+        kind("conv_winograd_1d"),
         mib(sum(&winograd_items))
+    );
+    println!(
+        "conv mults   {:.3} G per run direct, {:.3} G with the Winograd ops ({:.2}x fewer)",
+        direct_mults as f64 / 1e9,
+        winograd_mults as f64 / 1e9,
+        direct_mults as f64 / winograd_mults.max(1) as f64
     );
     match model.stream_plan() {
         Some(p) => println!(

@@ -5,7 +5,8 @@
 mod common;
 
 use ctadepth_converter::blob::{AlignedBytes, BlobWriter};
-use ctadepth_runtime::format::BlobView;
+use ctadepth_runtime::format::{BlobView, ItemRef};
+use ctadepth_runtime::kernels::{Buffer, KernelError};
 use ctadepth_runtime::model::{Error, Model};
 use ctadepth_runtime::program::{Op, ProgramHeader, StreamPlan, TensorDesc, TENSOR_RECORD_LEN};
 use std::sync::OnceLock;
@@ -262,33 +263,41 @@ fn a_program_without_a_stream_plan_still_runs_in_full() {
     assert!(model.stream_plan().is_none());
 }
 
-/// The first Winograd conv of the tiny program (every 3x3 stride-1 conv is one: `--conv auto`).
-fn winograd_op(
-    p: &Program,
-) -> (
-    usize,
-    ctadepth_runtime::format::ItemRef,
-    ctadepth_runtime::format::ItemRef,
-) {
-    let k = p.find(|o| matches!(o, Op::ConvWinograd { .. }));
-    let Op::ConvWinograd {
-        weights,
-        transformed_weights,
-        ..
-    } = p.ops[k]
-    else {
-        unreachable!()
-    };
-    (k, weights, transformed_weights)
+/// The first Winograd conv of the tiny program of the 2-D (`ConvWinograd`: every 3x3 stride-1
+/// conv, `--conv auto`) or the 1-D kind (`ConvWinograd1d`: the GRU's 1x5 and 5x1 convs): its
+/// index, direct weights, transformed weights and transformed bias.
+fn winograd_op(p: &Program, one_d: bool) -> (usize, ItemRef, ItemRef, ItemRef) {
+    let k = p.find(|o| match o {
+        Op::ConvWinograd { .. } => !one_d,
+        Op::ConvWinograd1d { .. } => one_d,
+        _ => false,
+    });
+    match p.ops[k] {
+        Op::ConvWinograd {
+            weights,
+            transformed_weights,
+            transformed_bias,
+            ..
+        }
+        | Op::ConvWinograd1d {
+            weights,
+            transformed_weights,
+            transformed_bias,
+            ..
+        } => (k, weights, transformed_weights, transformed_bias),
+        _ => unreachable!(),
+    }
 }
 
 /// A transformed weight that is not the transform of the direct weights, or a direct weight
 /// changed under its transform, is refused: the Winograd and direct paths could disagree.
 #[test]
 fn winograd_weights_that_are_not_the_transform() {
-    for direct in [false, true] {
+    for (one_d, direct) in [(false, false), (false, true), (true, false), (true, true)] {
         let mut p = tiny();
-        let (k, weights, transformed) = winograd_op(&p);
+        let (k, weights, transformed, _) = winograd_op(&p, one_d);
+        // The second transformed entry (position 0 of output channel 0, input channel 1), or
+        // the first direct weight.
         let at = if direct {
             weights.offset as usize
         } else {
@@ -298,9 +307,9 @@ fn winograd_weights_that_are_not_the_transform() {
         match p.parse() {
             Err(Error::Kernel {
                 op,
-                error: ctadepth_runtime::kernels::KernelError::WinogradMismatch { .. },
+                error: KernelError::WinogradMismatch { .. },
             }) => assert_eq!(op, k as u32),
-            other => panic!("direct {direct}: {other:?}"),
+            other => panic!("1-D {one_d}, direct {direct}: {other:?}"),
         }
     }
 }
@@ -308,37 +317,56 @@ fn winograd_weights_that_are_not_the_transform() {
 /// A Winograd bias that is not `bias − z_in · Σ w` is refused.
 #[test]
 fn winograd_bias_that_is_not_the_transform() {
-    let mut p = tiny();
-    let k = p.find(|o| matches!(o, Op::ConvWinograd { .. }));
-    let Op::ConvWinograd { transformed_bias, .. } = p.ops[k] else {
-        unreachable!()
-    };
-    let at = transformed_bias.offset as usize + 4;
-    p.data[at] ^= 1;
-    assert_eq!(
-        p.parse(),
-        Err(Error::Kernel {
-            op: k as u32,
-            error: ctadepth_runtime::kernels::KernelError::WinogradMismatch {
-                buffer: ctadepth_runtime::kernels::Buffer::TransformedBias,
-                index: 1
-            }
-        })
-    );
+    for one_d in [false, true] {
+        let mut p = tiny();
+        let (k, _, _, transformed_bias) = winograd_op(&p, one_d);
+        let at = transformed_bias.offset as usize + 4;
+        p.data[at] ^= 1;
+        assert_eq!(
+            p.parse(),
+            Err(Error::Kernel {
+                op: k as u32,
+                error: KernelError::WinogradMismatch {
+                    buffer: Buffer::TransformedBias,
+                    index: 1
+                }
+            })
+        );
+    }
 }
 
-/// `ConvWinograd` exists from format version 4 on: a version 3 blob (CRC resealed) with one is
-/// refused.
+/// `ConvWinograd` exists from format version 4 on, `ConvWinograd1d` from 5 on: a blob of the
+/// version before (CRC resealed) with one is refused at the first such op.
 #[test]
-fn winograd_op_in_a_version_3_blob() {
+fn winograd_op_in_an_older_blob() {
     use ctadepth_runtime::format::{body_checksum, Header, HEADER_LEN};
+    for (one_d, version) in [(false, 3), (true, 4)] {
+        let p = tiny();
+        let (k, _, _, _) = winograd_op(&p, one_d);
+        let mut bytes = p.encode();
+        let mut h = Header::decode(bytes[..HEADER_LEN].try_into().unwrap());
+        h.version = version;
+        h.crc32 = body_checksum(version, &bytes[HEADER_LEN..]);
+        bytes[..HEADER_LEN].copy_from_slice(&h.encode());
+        let blob = AlignedBytes::copy_from(&bytes);
+        assert_eq!(Model::parse(blob.as_slice()).map(|_| ()), Err(Error::Param(k as u32)));
+    }
+}
+
+/// A `ConvWinograd1d` whose kernel is not 1x5 or 5x1 (1x1, 3x3, 1x3) is refused.
+#[test]
+fn winograd_1d_op_with_another_kernel() {
     let p = tiny();
-    let (k, _, _) = winograd_op(&p);
-    let mut bytes = p.encode();
-    let mut h = Header::decode(bytes[..HEADER_LEN].try_into().unwrap());
-    h.version = 3;
-    h.crc32 = body_checksum(3, &bytes[HEADER_LEN..]);
-    bytes[..HEADER_LEN].copy_from_slice(&h.encode());
-    let blob = AlignedBytes::copy_from(&bytes);
-    assert_eq!(Model::parse(blob.as_slice()).map(|_| ()), Err(Error::Param(k as u32)));
+    let (k, _, _, _) = winograd_op(&p, true);
+    let Op::ConvWinograd1d { kernel, .. } = p.ops[k] else {
+        unreachable!()
+    };
+    assert!(kernel == (1, 5) || kernel == (5, 1), "{kernel:?}");
+    for bad in [(1, 1), (3, 3), (1, 3)] {
+        let mut p = p.clone();
+        if let Op::ConvWinograd1d { kernel, .. } = &mut p.ops[k] {
+            *kernel = bad;
+        }
+        assert_eq!(p.parse(), Err(Error::Param(k as u32)), "{bad:?}");
+    }
 }

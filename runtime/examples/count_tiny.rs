@@ -87,6 +87,9 @@ fn main() {
                 input, output, kernel, ..
             }) => (input, output, kernel),
             Ok(Op::ConvWinograd { input, output, .. }) => (input, output, (3, 3)),
+            Ok(Op::ConvWinograd1d {
+                input, output, kernel, ..
+            }) => (input, output, kernel),
             _ => continue,
         };
         let (i, y) = (model.tensor(input).unwrap(), model.tensor(output).unwrap());

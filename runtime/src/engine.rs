@@ -517,9 +517,25 @@ impl Engine {
                 relu,
                 transformed_weights,
                 transformed_bias,
+            }
+            | Op::ConvWinograd1d {
+                input,
+                output,
+                pad,
+                weights,
+                bias,
+                multipliers,
+                relu,
+                transformed_weights,
+                transformed_bias,
+                ..
             } => {
                 let (i, y) = (desc(*input)?, desc(*output)?);
-                let shape = crate::model::conv_shape(&i, &y, (3, 3), (1, 1), *pad);
+                let kernel = match o {
+                    Op::ConvWinograd1d { kernel, .. } => *kernel,
+                    _ => (3, 3),
+                };
+                let shape = crate::model::conv_shape(&i, &y, kernel, (1, 1), *pad);
                 let params = WinogradConv2dParams {
                     direct: conv_params(view, staging, op, (&i, &y), (*weights, *bias, *multipliers), *relu)?,
                     weights: view.item_i16(*transformed_weights).map_err(item)?,

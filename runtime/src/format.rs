@@ -28,9 +28,9 @@ use crate::config::{ConfigError, ModelConfig};
 /// The first eight bytes of every blob.
 pub const MAGIC: [u8; 8] = *b"CTADEPTH";
 
-/// The format version the converter writes (4: the program may carry `Op::ConvWinograd`; 3: a
-/// stream plan).
-pub const FORMAT_VERSION: u16 = 4;
+/// The format version the converter writes (5: the program may carry `Op::ConvWinograd1d`; 4:
+/// `Op::ConvWinograd`; 3: a stream plan).
+pub const FORMAT_VERSION: u16 = 5;
 
 /// The oldest format version this runtime reads (2: the same program without a stream plan).
 pub const OLDEST_FORMAT_VERSION: u16 = 2;

@@ -600,6 +600,32 @@ pub enum Op {
         /// `b̂ = bias − z_in · Σ w` per output channel, i32.
         transformed_bias: ItemRef,
     },
+    /// A 1×5 or 5×1, stride-1 [`Op::Conv`] (the SepConvGRU's) that the paths with 1-D Winograd
+    /// loops compute with the exact integer Winograd `F(4, 5)` along the kernel's long axis
+    /// (`kernels::reference::winograd1d`), the others by the direct method on the same weights,
+    /// with the same bytes. Format version 5.
+    ConvWinograd1d {
+        /// Input (I8).
+        input: u32,
+        /// Output (I8).
+        output: u32,
+        /// `(kh, kw)`: `(1, 5)` or `(5, 1)`.
+        kernel: (u32, u32),
+        /// `(ph, pw)` on both sides.
+        pad: (u32, u32),
+        /// Packed int8 weights, as [`Op::Conv`]'s.
+        weights: ItemRef,
+        /// int32 bias, as [`Op::Conv`]'s.
+        bias: ItemRef,
+        /// int32 pairs `(mantissa, shift)`.
+        multipliers: ItemRef,
+        /// Fused ReLU (clamp at the output zero point).
+        relu: bool,
+        /// The transformed weights `Û`, i16 in the `8x4` Winograd layout with 8 positions.
+        transformed_weights: ItemRef,
+        /// `b̂ = bias − z_in · Σ w` per output channel, i32.
+        transformed_bias: ItemRef,
+    },
 }
 
 impl Op {
@@ -611,6 +637,7 @@ impl Op {
             Zeros { output }
             | Conv { output, .. }
             | ConvWinograd { output, .. }
+            | ConvWinograd1d { output, .. }
             | MaxPool { output, .. }
             | AdaptiveAvgPool { output, .. }
             | ResizeBilinear { output, .. }
@@ -649,6 +676,7 @@ impl Op {
             Zeros { .. } => {}
             Conv { input, .. }
             | ConvWinograd { input, .. }
+            | ConvWinograd1d { input, .. }
             | MaxPool { input, .. }
             | AdaptiveAvgPool { input, .. }
             | ResizeBilinear { input, .. }
@@ -719,6 +747,7 @@ impl Op {
             Zeros { .. } => "zeros",
             Conv { .. } => "conv",
             ConvWinograd { .. } => "conv_winograd",
+            ConvWinograd1d { .. } => "conv_winograd_1d",
             MaxPool { .. } => "max_pool",
             AdaptiveAvgPool { .. } => "adaptive_avg_pool",
             ResizeBilinear { .. } => "resize_bilinear",

@@ -527,28 +527,31 @@ fn err_bad_magic() {
 
 #[test]
 fn a_version_bit_flip_between_readable_versions_fails_the_crc() {
-    // The readable versions are 2, 3 and 4; only 3 -> 2 (and back) is one bit apart (4 is 0b100:
-    // its one-bit neighbours 0, 5 and 6 are unsupported). The CRC from version 3 on covers the
-    // version, so the flipped blob is refused.
-    assert_eq!(FORMAT_VERSION, 4);
+    // The readable versions are 2 to 5; the pairs one bit apart are 2 and 3 (0b010, 0b011) and
+    // 4 and 5 (0b100, 0b101). The CRC from version 3 on covers the version, so a blob whose
+    // version bit flipped to another readable version is refused.
+    assert_eq!(FORMAT_VERSION, 5);
     assert_eq!(OLDEST_FORMAT_VERSION, 2);
     let readable = |v: u16| (OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&v);
-    for bit in 0..16 {
-        let flipped = FORMAT_VERSION ^ (1 << bit);
+    let neighbours: Vec<u16> = (0..16)
+        .map(|bit| FORMAT_VERSION ^ (1 << bit))
+        .filter(|&v| readable(v))
+        .collect();
+    assert_eq!(neighbours, [4]);
+    for (from, to) in [(FORMAT_VERSION, 4), (4, FORMAT_VERSION), (3, 2)] {
+        let mut b = valid_blob();
+        put_u16(&mut b, 8, from);
+        reseal(&mut b);
+        assert!(parse(&b).is_ok(), "{from}");
+        put_u16(&mut b, 8, to);
         assert!(
-            !readable(flipped),
-            "version {FORMAT_VERSION} is one bit from readable {flipped}"
+            matches!(parse_err(&b), FormatError::CrcMismatch { .. }),
+            "{from} -> {to}"
         );
+        // Resealed as the other version it is a readable container again.
+        reseal(&mut b);
+        assert!(parse(&b).is_ok(), "{to}");
     }
-    let mut b = valid_blob();
-    put_u16(&mut b, 8, 3);
-    reseal(&mut b);
-    assert!(parse(&b).is_ok());
-    put_u16(&mut b, 8, 2);
-    assert!(matches!(parse_err(&b), FormatError::CrcMismatch { .. }));
-    // Resealed as version 2 it is a readable container again.
-    reseal(&mut b);
-    assert!(parse(&b).is_ok());
 }
 
 #[test]

@@ -1,17 +1,18 @@
 //! Lowering of the convolution and pooling family (runtime `kernels::reference::conv2d` and
 //! `pool`): weights quantized per output channel and packed, the fused activations, and the
-//! choice of the convolution method (exact Winograd for every 3×3 stride-1 layer whose bound
-//! holds, with [`ConvMethod::Auto`]; the direct method otherwise).
+//! choice of the convolution method (with [`ConvMethod::Auto`](super::ConvMethod::Auto), exact Winograd for every layer
+//! whose shape has a variant and whose weights meet its bound: `F(2×2, 3×3)` for 3×3 stride-1,
+//! `F(4, 5)` for the GRU's 1×5 and 5×1; the direct method otherwise).
 
 use super::context::{perr, sanitize, Io, L, Q};
-use super::{ConvMethod, LowerError};
+use super::LowerError;
 use crate::calibrate::{QuantParams, TensorStats};
 use crate::checkpoint::fold_batchnorm;
 use crate::graph::{Act, ConvSpec};
 use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::reference::build_lut_s8_to_s16;
 use ctadepth_runtime::kernels::reference::winograd::{
-    check_winograd_bound, is_winograd_shape, transform_bias, transform_weights, WinogradLayout,
+    transform_bias, transform_weights, WinogradLayout, WinogradVariant,
 };
 use ctadepth_runtime::kernels::scratch::{conv2d_bytes, conv2d_winograd_bytes};
 use ctadepth_runtime::kernels::{Conv2dShape, Padding};
@@ -86,17 +87,15 @@ pub(super) fn conv(l: &mut L<'_>, io: &Io, spec: &ConvSpec, stats: &TensorStats)
     let layout = PackedLayout::of(&kshape).map_err(|e| perr(name, e))?;
     let mut packed = vec![0i8; layout.len().map_err(|e| perr(name, e))?];
     pack_weights(&layout, &wq, &mut packed).map_err(|e| perr(name, e))?;
-    let winograd = l.options.conv == ConvMethod::Auto
-        && is_winograd_shape(&kshape)
-        && check_winograd_bound(&kshape, &packed).is_ok();
+    let winograd = l.options.conv.winograd(&kshape, &packed);
     let weights = l.item(packed.iter().map(|&v| v as u8).collect())?;
     let bias_item = l.item_i32(&bias)?;
     let multipliers = l.item_i32(&mults)?;
     l.staging_channels = l.staging_channels.max(co);
     let (pad, input) = ((spec.pad.0 as u32, spec.pad.1 as u32), x);
-    if winograd {
-        // Exact Winograd F(2x2, 3x3): the transformed weights and the bias with the input zero
-        // point folded in, beside the direct weights (runtime kernels::reference::winograd).
+    if let Some(variant) = winograd {
+        // Exact Winograd: the transformed weights and the bias with the input zero point folded
+        // in, beside the direct weights (runtime kernels::reference::winograd, winograd1d).
         let mut transformed = vec![0i16; WinogradLayout::of(&kshape).len().map_err(|e| perr(name, e))?];
         transform_weights(&kshape, &packed, &mut transformed).map_err(|e| perr(name, e))?;
         let mut tbias = vec![0i32; co];
@@ -104,16 +103,30 @@ pub(super) fn conv(l: &mut L<'_>, io: &Io, spec: &ConvSpec, stats: &TensorStats)
         l.scratch = l.scratch.max(conv2d_winograd_bytes(&kshape));
         let transformed_weights = l.item(transformed.iter().flat_map(|v| v.to_le_bytes()).collect())?;
         let transformed_bias = l.item_i32(&tbias)?;
-        l.ops.push(Op::ConvWinograd {
-            input,
-            output: conv_out,
-            pad,
-            weights,
-            bias: bias_item,
-            multipliers,
-            relu,
-            transformed_weights,
-            transformed_bias,
+        l.ops.push(match variant {
+            WinogradVariant::F2x2K3x3 => Op::ConvWinograd {
+                input,
+                output: conv_out,
+                pad,
+                weights,
+                bias: bias_item,
+                multipliers,
+                relu,
+                transformed_weights,
+                transformed_bias,
+            },
+            WinogradVariant::Row | WinogradVariant::Col => Op::ConvWinograd1d {
+                input,
+                output: conv_out,
+                kernel: (kh as u32, kw as u32),
+                pad,
+                weights,
+                bias: bias_item,
+                multipliers,
+                relu,
+                transformed_weights,
+                transformed_bias,
+            },
         });
     } else {
         l.scratch = l.scratch.max(conv2d_bytes(&kshape));

@@ -40,6 +40,8 @@ use crate::calibrate::{default_precision, Calibration, ClipMethod, Precision, Qu
 use crate::checkpoint::{Checkpoint, CheckpointError};
 use crate::graph::{Graph, GraphInput, Op as GOp};
 use crate::plan::{self, Buffer};
+use ctadepth_runtime::kernels::reference::winograd::{check_winograd_bound, WinogradVariant};
+use ctadepth_runtime::kernels::Conv2dShape;
 use ctadepth_runtime::model::STAGING_ENTRY_BYTES;
 use ctadepth_runtime::program::{DType, ModuleSpan, ProgramHeader, TensorDesc, MAX_MODULE_SPANS, TENSOR_RECORD_LEN};
 use std::collections::HashMap;
@@ -112,12 +114,24 @@ pub const SCRATCH_SLOTS: usize = 2;
 /// How the converter computes convolutions.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum ConvMethod {
-    /// Exact integer Winograd `F(2×2, 3×3)` for every 3×3 stride-1 convolution whose weights meet
-    /// its bound (`Op::ConvWinograd`), the direct method for the others.
+    /// Exact integer Winograd for every convolution whose shape has a variant and whose weights
+    /// meet its bound: `F(2×2, 3×3)` for 3×3 stride 1 (`Op::ConvWinograd`), `F(4, 5)` for 1×5 and
+    /// 5×1 stride 1 (`Op::ConvWinograd1d`); the direct method for the others.
     #[default]
     Auto,
     /// The direct method for every convolution (`Op::Conv`): a smaller blob, the same bytes.
     Direct,
+}
+
+impl ConvMethod {
+    /// The Winograd algorithm a convolution of `shape` with the packed int8 weights `packed` is
+    /// lowered to: with [`ConvMethod::Auto`], its shape's variant (one per shape: `F(2×2, 3×3)`
+    /// saves 2.25x, `F(4, 5)` 2.5x; `F(2, 5)`, with a looser bound but a smaller saving, is not
+    /// implemented) when every output channel meets that variant's exactness bound; `None` (the
+    /// direct method) otherwise, and always with [`ConvMethod::Direct`].
+    pub fn winograd(self, shape: &Conv2dShape, packed: &[i8]) -> Option<WinogradVariant> {
+        WinogradVariant::of(shape).filter(|_| self == Self::Auto && check_winograd_bound(shape, packed).is_ok())
+    }
 }
 
 /// The lowering's choices (everything but the quantization).

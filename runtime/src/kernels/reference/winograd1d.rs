@@ -78,6 +78,9 @@ pub const F4_SHIFT: u32 = 4;
 /// A channel is exact for every input when `Σ|w[c]|` is below this (see the module docs).
 pub const F4_SUM_ABS_LIMIT: u64 = 1 << 20;
 
+// 1651 input channels of ±127 are the most under the limit (the module docs).
+const _: () = assert!(5 * 127 * 1651 < F4_SUM_ABS_LIMIT && 5 * 127 * 1652 >= F4_SUM_ABS_LIMIT);
+
 /// The equalising multipliers `e_i`, applied to the channel sums.
 pub const F4_EQUALISE: [i32; F4_POINTS] = [20, 15, 15, 6, 6, 1, 1, 720];
 
@@ -193,8 +196,6 @@ mod tests {
                 assert_eq!(a, at * F4_EQUALISE[i]);
             }
         }
-        // The largest channel count of ±127 weights under the limit.
-        assert!(5 * 127 * 1651 < F4_SUM_ABS_LIMIT && 5 * 127 * 1652 >= F4_SUM_ABS_LIMIT);
     }
 
     #[test]

@@ -1,5 +1,6 @@
-//! The checks of the convolutions ([`Op::Conv`], [`Op::ConvWinograd`]): shape, packed weights,
-//! bias and multipliers, and for Winograd the exactness bound and the transformed weights.
+//! The checks of the convolutions ([`Op::Conv`], [`Op::ConvWinograd`], [`Op::ConvWinograd1d`]):
+//! shape, packed weights, bias and multipliers, and for Winograd the exactness bound and the
+//! transformed weights.
 
 use super::OpCheck;
 use crate::format::ItemRef;
@@ -17,9 +18,13 @@ use crate::quant::Multiplier;
 /// on the same items, so each distinct one is checked once (the first 128 direct and 64 Winograd
 /// ones; any beyond are checked every time). About 4 KiB of stack during the parse.
 pub(super) struct Seen {
-    direct: heapless::Vec<[u32; 5], 128>,
-    winograd: heapless::Vec<[u32; 3], 64>,
+    direct: heapless::Vec<DirectKey, 128>,
+    winograd: heapless::Vec<[u32; 9], 64>,
 }
+
+/// What a direct convolution's `O(weights)` check reads: the weights item, the bias item (its
+/// length: `out_c`), the input zero point, the kernel and the input channels.
+type DirectKey = [u32; 6];
 
 impl Seen {
     pub(super) fn new() -> Self {
@@ -64,15 +69,31 @@ pub(super) fn check(c: &OpCheck<'_, '_>, o: &Op, seen: &mut Seen) -> Result<(), 
             transformed_weights,
             transformed_bias,
             ..
+        }
+        | Op::ConvWinograd1d {
+            input,
+            output,
+            pad,
+            weights,
+            bias,
+            multipliers,
+            transformed_weights,
+            transformed_bias,
+            ..
         } => {
-            // The op exists from format version 4 on.
-            if c.model.view().header().version < 4 {
+            // ConvWinograd exists from format version 4 on, ConvWinograd1d from 5 on, with a
+            // 1×5 or 5×1 kernel.
+            let (kernel, since) = match o {
+                Op::ConvWinograd1d { kernel, .. } => (*kernel, 5),
+                _ => ((3, 3), 4),
+            };
+            if c.model.view().header().version < since || (since == 5 && kernel != (1, 5) && kernel != (5, 1)) {
                 return Err(c.param());
             }
-            let (s, params) = direct(
+            let (s, params, direct_key) = direct(
                 c,
                 (*input, *output),
-                (3, 3),
+                kernel,
                 (1, 1),
                 *pad,
                 (*weights, *bias, *multipliers),
@@ -90,9 +111,15 @@ pub(super) fn check(c: &OpCheck<'_, '_>, o: &Op, seen: &mut Seen) -> Result<(), 
             // transforms of the direct weights: every path then computes the same bytes. The
             // check reads only the four items (whole: their lengths were checked against the
             // shape) and the input zero point.
-            // The direct checks of this op passed with the same weights, bias and zero point;
-            // what Winograd adds reads only its two items.
-            let key = [weights.offset, transformed_weights.offset, transformed_bias.offset];
+            // The check reads what the direct one does (its key: the same weights, bias, zero
+            // point, kernel and channels) and the two transformed items.
+            let mut key = [0u32; 9];
+            key[..6].copy_from_slice(&direct_key);
+            key[6..].copy_from_slice(&[
+                transformed_weights.offset,
+                transformed_weights.len,
+                transformed_bias.offset,
+            ]);
             if !seen.winograd.contains(&key) {
                 check_winograd_weights(&s, &params).map_err(|error| Error::Kernel { op: c.op, error })?;
                 let _ = seen.winograd.push(key);
@@ -103,7 +130,8 @@ pub(super) fn check(c: &OpCheck<'_, '_>, o: &Op, seen: &mut Seen) -> Result<(), 
     Ok(())
 }
 
-/// The checks of a direct convolution; returns its shape and its parameters (no multipliers).
+/// The checks of a direct convolution; returns its shape, its parameters (no multipliers) and the
+/// key of its `O(weights)` check.
 fn direct<'a>(
     c: &OpCheck<'_, 'a>,
     (input, output): (u32, u32),
@@ -112,7 +140,7 @@ fn direct<'a>(
     pad: (u32, u32),
     (weights, bias, multipliers): (ItemRef, ItemRef, ItemRef),
     seen: &mut Seen,
-) -> Result<(Conv2dShape, PackedConv2dParams<'a>), Error> {
+) -> Result<(Conv2dShape, PackedConv2dParams<'a>, DirectKey), Error> {
     let (i, y) = (c.tensor(input, I8)?, c.tensor(output, I8)?);
     let s = conv_shape(&i, &y, kernel, stride, pad);
     let dims = s.output_dims().map_err(|_| c.param())?;
@@ -137,6 +165,7 @@ fn direct<'a>(
         weights.offset,
         weights.len,
         bias.offset,
+        bias.len,
         (i.zero_point as u8 as u32) | (kernel.0 << 8) | (kernel.1 << 20),
         s.in_c as u32,
     ];
@@ -153,5 +182,5 @@ fn direct<'a>(
         })?;
     }
     c.staging(y.c as usize)?;
-    Ok((s, params))
+    Ok((s, params, key))
 }

@@ -180,7 +180,7 @@ fn check_op(model: &Model<'_>, op: u32, o: &Op, defined: &Bits, seen: &mut conv:
     let c = OpCheck { model, op };
     match o {
         Op::Zeros { .. } => Ok(()),
-        Op::Conv { .. } | Op::ConvWinograd { .. } => conv::check(&c, o, seen),
+        Op::Conv { .. } | Op::ConvWinograd { .. } | Op::ConvWinograd1d { .. } => conv::check(&c, o, seen),
         Op::MaxPool { .. }
         | Op::AdaptiveAvgPool { .. }
         | Op::ResizeBilinear { .. }
