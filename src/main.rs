@@ -207,22 +207,17 @@ fn inspect_blob(path: &Path, bytes: &[u8], c_out: Option<(&Path, &str)>) -> Resu
                 weights,
                 transformed_weights,
                 ..
-            } => {
-                direct_items.insert(weights.offset, weights.len);
-                winograd_items.insert(transformed_weights.offset, transformed_weights.len);
-                Some((*input, *output, (3, 3), true))
             }
-            Op::ConvWinograd1d {
+            | Op::ConvWinograd1d {
                 input,
                 output,
-                kernel,
                 weights,
                 transformed_weights,
                 ..
             } => {
                 direct_items.insert(weights.offset, weights.len);
                 winograd_items.insert(transformed_weights.offset, transformed_weights.len);
-                Some((*input, *output, *kernel, true))
+                Some((*input, *output, op.winograd_kernel().unwrap_or((3, 3)), true))
             }
             _ => None,
         };

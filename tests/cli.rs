@@ -235,6 +235,11 @@ fn inspect_prints_a_blobs_arena_and_largest_live_set() {
         "warp",
         "scratch      2 slots",
         "packed 16x4",
+        // --conv auto: the 3x3 convs on F(2x2, 3x3), the GRU's 1x5 / 5x1 on F(4, 5).
+        "conv_winograd  ",
+        "conv_winograd_1d",
+        "F(4, 5) (1x5, 5x1)",
+        "conv mults",
     ] {
         assert!(text.contains(needle), "missing {needle}:\n{text}");
     }

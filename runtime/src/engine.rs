@@ -531,10 +531,7 @@ impl Engine {
                 ..
             } => {
                 let (i, y) = (desc(*input)?, desc(*output)?);
-                let kernel = match o {
-                    Op::ConvWinograd1d { kernel, .. } => *kernel,
-                    _ => (3, 3),
-                };
+                let kernel = o.winograd_kernel().unwrap_or((3, 3));
                 let shape = crate::model::conv_shape(&i, &y, kernel, (1, 1), *pad);
                 let params = WinogradConv2dParams {
                     direct: conv_params(view, staging, op, (&i, &y), (*weights, *bias, *multipliers), *relu)?,

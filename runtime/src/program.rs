@@ -629,6 +629,16 @@ pub enum Op {
 }
 
 impl Op {
+    /// The kernel `(kh, kw)` of a Winograd convolution ([`Op::ConvWinograd`]: 3×3,
+    /// [`Op::ConvWinograd1d`]: its `kernel`); `None` for every other op.
+    pub fn winograd_kernel(&self) -> Option<(u32, u32)> {
+        match self {
+            Op::ConvWinograd { .. } => Some((3, 3)),
+            Op::ConvWinograd1d { kernel, .. } => Some(*kernel),
+            _ => None,
+        }
+    }
+
     /// The tensor the op writes (`None` for [`Op::DepthOutput`], which writes the caller's
     /// slices).
     pub fn output(&self) -> Option<u32> {

@@ -16,8 +16,8 @@
 //! (prints the paths tested).
 
 use crate::support::conv2d_cases::{
-    case, check_case, check_winograd_case, plain_case, reference_ohwi, run_path, scratch_need, wide_case,
-    wide_reduction_cases, winograd_case, winograd_items, Case,
+    bound_case, case, check_case, check_winograd_case, plain_case, random_case, reference_ohwi, run_path, scratch_need,
+    wide_case, wide_reduction_cases, winograd_case, winograd_items, Case,
 };
 use crate::support::paths::{all_paths, property};
 use crate::support::rng::Rng;
@@ -307,18 +307,8 @@ fn conv2d_winograd_at_its_bound() {
     for (x, w, z_in) in [(-128i8, 127i8, 127), (127, -127, -128), (-128, -127, 127)] {
         let shape = Conv2dShape::new(3, 2, 3669, 2, 3, 3).with_padding(Padding::hw(1, 1));
         let k = 9 * 3669;
-        let c = Case {
-            shape,
-            input: vec![x; 6 * 3669],
-            weights: (0..2 * k).map(|i| if i % 5 == 0 { -w } else { w }).collect(),
-            bias: vec![0; 2],
-            multipliers: vec![Multiplier::from_real(2e-9).unwrap(); 2],
-            z_in,
-            z_out: 0,
-            relu: false,
-            split: 0.5,
-            fill: 0xa5,
-        };
+        let weights = (0..2 * k).map(|i| if i % 5 == 0 { -w } else { w }).collect();
+        let c = bound_case(shape, x, weights, z_in, 0);
         assert!(
             check_winograd_case(&c, &paths),
             "the accumulator bound refused {shape:?}"
@@ -353,20 +343,8 @@ fn conv2d_winograd_at_its_bound() {
 #[test]
 fn conv2d_winograd_refuses_bad_calls() {
     let paths = all_paths();
-    let mut rng = Rng::new(11);
     let shape = Conv2dShape::new(4, 5, 6, 9, 3, 3).with_padding(Padding::hw(1, 1));
-    let c = Case {
-        shape,
-        input: (0..shape.input_len().unwrap()).map(|_| rng.u32() as i8).collect(),
-        weights: (0..9 * 54).map(|_| ((rng.u32() % 255) as i32 - 127) as i8).collect(),
-        bias: vec![5; 9],
-        multipliers: vec![Multiplier::from_real(0.002).unwrap(); 9],
-        z_in: 3,
-        z_out: -1,
-        relu: true,
-        split: 0.4,
-        fill: 0,
-    };
+    let c = random_case(shape, 11);
     assert!(check_winograd_case(&c, &paths));
     let packed = crate::support::conv2d_cases::packed(&c);
     let (tw, tb) = winograd_items(&c, &packed);

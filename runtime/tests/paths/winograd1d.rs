@@ -2,7 +2,7 @@
 //! every path, and the scalar Winograd algorithm, against the direct OHWI reference byte for
 //! byte: random shapes, at the exactness bound, and on bad calls.
 
-use crate::support::conv2d_cases::{check_winograd_case, winograd_1d_case, winograd_items, Case};
+use crate::support::conv2d_cases::{bound_case, check_winograd_case, random_case, winograd_1d_case, winograd_items};
 use crate::support::paths::{all_paths, property};
 use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};
 use ctadepth_runtime::kernels::reference::winograd::{
@@ -10,7 +10,6 @@ use ctadepth_runtime::kernels::reference::winograd::{
 };
 use ctadepth_runtime::kernels::scratch::conv2d_winograd_bytes;
 use ctadepth_runtime::kernels::{Buffer, Conv2dShape, KernelError, Padding};
-use ctadepth_runtime::quant::Multiplier;
 
 /// Random 1×5 / 5×1 stride-1 shapes (maps smaller than a tile and of sides not a multiple of
 /// 4, padding 0..=4 on each side, extreme codes, zero points and weights).
@@ -47,20 +46,10 @@ fn conv2d_winograd_1d_at_its_bound() {
         ] {
             let shape = gru_shape(row, (3, 6), n, 2);
             let k = 5 * n;
-            let c = Case {
-                shape,
-                input: vec![x; 18 * n],
-                weights: (0..2 * k)
-                    .map(|i| if alternate && i % 5 == 0 { -w } else { w })
-                    .collect(),
-                bias: vec![-7; 2],
-                multipliers: vec![Multiplier::from_real(2e-9).unwrap(); 2],
-                z_in,
-                z_out: 0,
-                relu: false,
-                split: 0.5,
-                fill: 0xa5,
-            };
+            let weights = (0..2 * k)
+                .map(|i| if alternate && i % 5 == 0 { -w } else { w })
+                .collect();
+            let c = bound_case(shape, x, weights, z_in, -7);
             assert!(
                 check_winograd_case(&c, &paths),
                 "the accumulator bound refused {shape:?}"
@@ -96,19 +85,7 @@ fn conv2d_winograd_1d_refuses_bad_items() {
     let paths = all_paths();
     for row in [true, false] {
         let shape = gru_shape(row, (5, 7), 6, 9);
-        let mut rng = crate::support::rng::Rng::new(23);
-        let c = Case {
-            shape,
-            input: (0..shape.input_len().unwrap()).map(|_| rng.u32() as i8).collect(),
-            weights: (0..5 * 54).map(|_| ((rng.u32() % 255) as i32 - 127) as i8).collect(),
-            bias: vec![5; 9],
-            multipliers: vec![Multiplier::from_real(0.002).unwrap(); 9],
-            z_in: 3,
-            z_out: -1,
-            relu: true,
-            split: 0.4,
-            fill: 0,
-        };
+        let c = random_case(shape, 23);
         assert!(check_winograd_case(&c, &paths));
         let packed = crate::support::conv2d_cases::packed(&c);
         let (tw, tb) = winograd_items(&c, &packed);

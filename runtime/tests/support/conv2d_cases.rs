@@ -424,14 +424,21 @@ pub fn check_case(c: &Case, paths: &[Kernels]) -> bool {
 /// `in_c` from 1 (not a multiple of 4 or 16) to 140, every data, weight and multiplier kind of
 /// [`case`] (extreme codes and zero points, weights at ±127, bias near the bound).
 pub fn winograd_case() -> impl Strategy<Value = Case> {
+    winograd_cases(Just((3, 3)), 2)
+}
+
+/// Stride-1 cases of the kernels `kernel` with padding `0..=max_pad` on every side (the ranges
+/// of [`winograd_case`]).
+fn winograd_cases(kernel: impl Strategy<Value = (usize, usize)>, max_pad: usize) -> impl Strategy<Value = Case> {
     (
+        kernel,
         (
             1usize..=14,
             1usize..=15,
             prop_oneof![1usize..=37, 60usize..=140],
             1usize..=41,
         ),
-        (0usize..=2, 0usize..=2, 0usize..=2, 0usize..=2),
+        (0..=max_pad, 0..=max_pad, 0..=max_pad, 0..=max_pad),
         (0u8..6, 0u8..6, 0u8..=9, any::<u64>()),
         (
             prop_oneof![Just(-128), Just(127), -128i32..=127],
@@ -440,8 +447,8 @@ pub fn winograd_case() -> impl Strategy<Value = Case> {
         ),
         (-30i32..=1, 0.0f64..1.0, prop::bool::weighted(0.15)),
     )
-        .prop_filter_map("output empty", |(dims, pad, e, f, g)| {
-            build((3, 3), dims, (1, 1, 1, 1), pad, e, f, g)
+        .prop_filter_map("output empty", |(kernel, dims, pad, e, f, g)| {
+            build(kernel, dims, (1, 1, 1, 1), pad, e, f, g)
         })
 }
 
@@ -450,27 +457,46 @@ pub fn winograd_case() -> impl Strategy<Value = Case> {
 /// every side separately, `in_c` from 1 to 140, and every data, weight and multiplier kind of
 /// [`case`] (extreme codes and zero points, weights at ±127, bias near the bound).
 pub fn winograd_1d_case() -> impl Strategy<Value = Case> {
-    (
-        any::<bool>(),
-        (
-            1usize..=14,
-            1usize..=15,
-            prop_oneof![1usize..=37, 60usize..=140],
-            1usize..=41,
-        ),
-        (0usize..=4, 0usize..=4, 0usize..=4, 0usize..=4),
-        (0u8..6, 0u8..6, 0u8..=9, any::<u64>()),
-        (
-            prop_oneof![Just(-128), Just(127), -128i32..=127],
-            prop_oneof![Just(-128), Just(127), -128i32..=127],
-            any::<bool>(),
-        ),
-        (-30i32..=1, 0.0f64..1.0, prop::bool::weighted(0.15)),
-    )
-        .prop_filter_map("output empty", |(row, dims, pad, e, f, g)| {
-            let kernel = if row { (1, 5) } else { (5, 1) };
-            build(kernel, dims, (1, 1, 1, 1), pad, e, f, g)
-        })
+    winograd_cases(prop_oneof![Just((1, 5)), Just((5, 1))], 4)
+}
+
+/// A case of `shape` at the extremes of a Winograd bound: every code `x`, the weights `weights`
+/// (all `out_c` filters), the input zero point `z_in`, bias `bias`, a multiplier of 2e-9 (the
+/// large sums still give informative codes), split at 0.5, the scratch filled with 0xa5.
+pub fn bound_case(shape: Conv2dShape, x: i8, weights: Vec<i8>, z_in: i32, bias: i32) -> Case {
+    Case {
+        shape,
+        input: vec![x; shape.input_len().unwrap()],
+        weights,
+        bias: vec![bias; shape.out_c],
+        multipliers: vec![Multiplier::from_real(2e-9).unwrap(); shape.out_c],
+        z_in,
+        z_out: 0,
+        relu: false,
+        split: 0.5,
+        fill: 0xa5,
+    }
+}
+
+/// A case of `shape` with random codes and weights in `[-127, 127]` (seed `seed`), bias 5,
+/// multiplier 0.002, zero points 3 and −1, ReLU, split at 0.4: the bad-call tests' case.
+pub fn random_case(shape: Conv2dShape, seed: u64) -> Case {
+    let mut rng = Rng::new(seed);
+    let k = shape.kernel_h * shape.kernel_w * shape.in_c;
+    Case {
+        shape,
+        input: (0..shape.input_len().unwrap()).map(|_| rng.u32() as i8).collect(),
+        weights: (0..k * shape.out_c)
+            .map(|_| ((rng.u32() % 255) as i32 - 127) as i8)
+            .collect(),
+        bias: vec![5; shape.out_c],
+        multipliers: vec![Multiplier::from_real(0.002).unwrap(); shape.out_c],
+        z_in: 3,
+        z_out: -1,
+        relu: true,
+        split: 0.4,
+        fill: 0,
+    }
 }
 
 /// The transformed weights and bias of `c` (its packed weights `packed`).

@@ -83,11 +83,12 @@ pub(super) fn check(c: &OpCheck<'_, '_>, o: &Op, seen: &mut Seen) -> Result<(), 
         } => {
             // ConvWinograd exists from format version 4 on, ConvWinograd1d from 5 on, with a
             // 1×5 or 5×1 kernel.
-            let (kernel, since) = match o {
-                Op::ConvWinograd1d { kernel, .. } => (*kernel, 5),
-                _ => ((3, 3), 4),
+            let kernel = o.winograd_kernel().unwrap_or((3, 3));
+            let (since, allowed): (u16, &[(u32, u32)]) = match o {
+                Op::ConvWinograd1d { .. } => (5, &[(1, 5), (5, 1)]),
+                _ => (4, &[(3, 3)]),
             };
-            if c.model.view().header().version < since || (since == 5 && kernel != (1, 5) && kernel != (5, 1)) {
+            if c.model.view().header().version < since || !allowed.contains(&kernel) {
                 return Err(c.param());
             }
             let (s, params, direct_key) = direct(
