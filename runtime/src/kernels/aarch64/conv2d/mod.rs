@@ -52,6 +52,8 @@
 //! instructions, 4.6 MACs per instruction (the products-and-pair-sums pattern caps at 5.3).
 
 mod dotprod;
+mod epilogue;
+mod winograd;
 
 use core::arch::aarch64::*;
 use core::ops::Range;
@@ -59,8 +61,11 @@ use core::ops::Range;
 use super::Neon;
 use crate::kernels::conv2d::Conv2dLoops;
 use crate::kernels::packed::{PackedLayout, PACK_KR, PACK_NR};
+use crate::kernels::reference::winograd::WinogradConv2dParams;
 use crate::kernels::reference::PackedConv2dParams;
 use crate::kernels::{Conv2dShape, Padding};
+
+pub(crate) use epilogue::{block_consts, store_codes, BlockConsts, Requant};
 
 /// Bytes of one packed weight line (16 channels × 4 taps).
 pub(crate) const LINE: usize = PACK_NR * PACK_KR;
@@ -68,32 +73,6 @@ pub(crate) const LINE: usize = PACK_NR * PACK_KR;
 /// The panel holds a multiple of this many pixel rows (the dot-product tile height; the NEON
 /// tile of 2 divides it).
 pub(crate) const PANEL_STEP: usize = 4;
-
-/// The per-block constants of 16 output channels (channels past `out_c`: offset 0, `M = 0`).
-#[repr(C, align(16))]
-#[derive(Clone, Copy)]
-pub(crate) struct BlockConsts {
-    /// `bias[c] − z_in · Σ_{k<K} w[c][k]` (wrapping).
-    pub(crate) offs: [i32; PACK_NR],
-    /// Mantissas `M`.
-    pub(crate) mant: [i32; PACK_NR],
-    /// `srshl` amounts: `31 − t` on the fast path (every channel `t ≥ 32` or `M = 0`), `−t` on
-    /// the 64-bit path.
-    pub(crate) sh: [i32; PACK_NR],
-    /// 1 for the fast path.
-    pub(crate) fast: i32,
-    _pad: [i32; 3],
-}
-
-impl BlockConsts {
-    const ZERO: Self = Self {
-        offs: [0; PACK_NR],
-        mant: [0; PACK_NR],
-        sh: [0; PACK_NR],
-        fast: 0,
-        _pad: [0; 3],
-    };
-}
 
 /// Where the scratch puts the constants table and the panel.
 pub(crate) struct Plan {
@@ -155,156 +134,6 @@ pub(crate) unsafe fn plan(shape: &Conv2dShape, scratch: &mut [u8]) -> Option<Pla
     })
 }
 
-/// The constants of block `b` (channels `16b..16b + 16`).
-///
-/// # Safety
-/// NEON; the weights hold `blocks · kq` lines (checked), bias and multipliers `out_c` entries.
-#[target_feature(enable = "neon")]
-pub(crate) unsafe fn block_consts(
-    params: &PackedConv2dParams<'_>,
-    out_c: usize,
-    k: usize,
-    kq: usize,
-    b: usize,
-) -> BlockConsts {
-    let mut c = BlockConsts::ZERO;
-    // Σ w over the block's lines, per channel: `saddlp` to i16 pairs, `sadalp` into i32.
-    let mut sum = [vdupq_n_s32(0); 4];
-    // SAFETY: the block's kq lines of 64 bytes are inside the packed weights (checked length).
-    let w = unsafe { params.weights.as_ptr().add(b * kq * LINE) };
-    for q in 0..kq {
-        // SAFETY: line q < kq of the block.
-        let l = unsafe { vld1q_s8_x4(w.add(q * LINE)) };
-        let mut l = [l.0, l.1, l.2, l.3];
-        let rem = k - q * PACK_KR; // taps of this group inside K (≥ 1)
-        if rem < PACK_KR {
-            // Mask the layout padding taps ≥ K (bytes kr ≥ rem of each 4-byte channel lane).
-            let keep: u32 = (1u32 << (8 * rem)) - 1;
-            let m = vreinterpretq_s8_u32(vdupq_n_u32(keep));
-            for v in &mut l {
-                *v = vandq_s8(*v, m);
-            }
-        }
-        for (s, v) in sum.iter_mut().zip(l) {
-            *s = vpadalq_s16(*s, vpaddlq_s8(v));
-        }
-    }
-    let mut sums = [0i32; PACK_NR];
-    for (j, s) in sum.iter().enumerate() {
-        // SAFETY: 4 i32 into sums[4j..4j + 4].
-        unsafe { vst1q_s32(sums.as_mut_ptr().add(4 * j), *s) };
-    }
-    let z = params.input_zero_point;
-    let mut fast = true;
-    let first = b * PACK_NR;
-    for j in 0..PACK_NR.min(out_c - first) {
-        let m = params.multipliers[first + j];
-        c.offs[j] = params.bias[first + j].wrapping_sub(z.wrapping_mul(sums[j]));
-        c.mant[j] = m.mantissa;
-        fast &= m.mantissa == 0 || m.shift <= -1;
-    }
-    for j in 0..PACK_NR.min(out_c - first) {
-        let m = params.multipliers[first + j];
-        let t = 31 - m.shift; // in [1, 62]: `Multiplier::is_valid`, checked
-        c.sh[j] = if !fast {
-            -t
-        } else if m.mantissa == 0 {
-            0
-        } else {
-            31 - t
-        };
-    }
-    if !fast {
-        for j in PACK_NR.min(out_c - first)..PACK_NR {
-            c.sh[j] = -1;
-        }
-    }
-    c.fast = fast as i32;
-    c
-}
-
-/// The epilogue constants in registers (one tile's worth).
-pub(crate) struct Requant {
-    mant: [int32x4_t; 4],
-    sh: [int32x4_t; 4],
-    sh64: [int64x2_t; 8],
-    fast: bool,
-    z: int16x8_t,
-    lo: int8x16_t,
-    hi: int8x16_t,
-}
-
-impl Requant {
-    /// Loads `c` and the output zero point and range.
-    #[target_feature(enable = "neon")]
-    #[inline]
-    pub(crate) fn load(c: &BlockConsts, params: &PackedConv2dParams<'_>) -> Self {
-        // SAFETY: the arrays hold 16 i32 each.
-        let ld = |a: &[i32; PACK_NR], j: usize| unsafe { vld1q_s32(a.as_ptr().add(4 * j)) };
-        let sh = [ld(&c.sh, 0), ld(&c.sh, 1), ld(&c.sh, 2), ld(&c.sh, 3)];
-        let fast = c.fast != 0;
-        let mut sh64 = [vdupq_n_s64(0); 8];
-        if !fast {
-            for j in 0..4 {
-                sh64[2 * j] = vmovl_s32(vget_low_s32(sh[j]));
-                sh64[2 * j + 1] = vmovl_high_s32(sh[j]);
-            }
-        }
-        Self {
-            mant: [ld(&c.mant, 0), ld(&c.mant, 1), ld(&c.mant, 2), ld(&c.mant, 3)],
-            sh,
-            sh64,
-            fast,
-            z: vdupq_n_s16(params.output_zero_point as i16),
-            lo: vdupq_n_s8(params.range.lo as i8),
-            hi: vdupq_n_s8(params.range.hi as i8),
-        }
-    }
-
-    /// Requantizes 16 channel sums (4 registers, channel order) to 16 codes.
-    #[target_feature(enable = "neon")]
-    #[inline]
-    pub(crate) fn apply(&self, acc: [int32x4_t; 4]) -> int8x16_t {
-        let mut r = [vdupq_n_s32(0); 4];
-        if self.fast {
-            for j in 0..4 {
-                r[j] = vrshlq_s32(vqdmulhq_s32(acc[j], self.mant[j]), self.sh[j]);
-            }
-        } else {
-            for j in 0..4 {
-                let lo = vmull_s32(vget_low_s32(acc[j]), vget_low_s32(self.mant[j]));
-                let hi = vmull_high_s32(acc[j], self.mant[j]);
-                let lo = vrshlq_s64(lo, self.sh64[2 * j]);
-                let hi = vrshlq_s64(hi, self.sh64[2 * j + 1]);
-                r[j] = vqmovn_high_s64(vqmovn_s64(lo), hi);
-            }
-        }
-        let h0 = vqaddq_s16(vqmovn_high_s32(vqmovn_s32(r[0]), r[1]), self.z);
-        let h1 = vqaddq_s16(vqmovn_high_s32(vqmovn_s32(r[2]), r[3]), self.z);
-        let b = vqmovn_high_s16(vqmovn_s16(h0), h1);
-        vminq_s8(vmaxq_s8(b, self.lo), self.hi)
-    }
-}
-
-/// Stores the first `width` (1..=16) codes of `v` at `dst`.
-///
-/// # Safety
-/// NEON; `dst` valid for `width` bytes.
-#[target_feature(enable = "neon")]
-#[inline]
-pub(crate) unsafe fn store_codes(v: int8x16_t, dst: *mut i8, width: usize) {
-    if width >= PACK_NR {
-        // SAFETY: 16 bytes.
-        unsafe { vst1q_s8(dst, v) };
-        return;
-    }
-    let mut tmp = [0i8; PACK_NR];
-    // SAFETY: tmp is 16 bytes.
-    unsafe { vst1q_s8(tmp.as_mut_ptr(), v) };
-    // SAFETY: width < 16 bytes at dst, read from tmp.
-    unsafe { copy_small(tmp.as_ptr(), dst, width) };
-}
-
 /// Copies `n` bytes (any `n`; non-overlapping buffers) with 16/8/4/2/1-byte moves, the last move
 /// overlapping the previous one instead of a byte loop.
 ///
@@ -312,7 +141,7 @@ pub(crate) unsafe fn store_codes(v: int8x16_t, dst: *mut i8, width: usize) {
 /// NEON; `src` valid for `n` reads, `dst` for `n` writes.
 #[target_feature(enable = "neon")]
 #[inline]
-unsafe fn copy_small(src: *const i8, dst: *mut i8, n: usize) {
+pub(crate) unsafe fn copy_small(src: *const i8, dst: *mut i8, n: usize) {
     use core::ptr::{read_unaligned as rd, write_unaligned as wr};
     // SAFETY (all moves): each covers `[0, w)` or `[n − w, n)` with `w ≤ n`.
     unsafe {
@@ -741,5 +570,19 @@ impl Conv2dLoops for Neon {
         scratch: &mut [u8],
     ) {
         unsafe { conv_neon(shape, params, input, out_w, pixels, output, scratch) }
+    }
+
+    #[inline(always)]
+    unsafe fn conv2d_winograd(
+        self,
+        shape: &Conv2dShape,
+        params: &WinogradConv2dParams<'_>,
+        input: &[i8],
+        out_w: usize,
+        pixels: Range<usize>,
+        output: &mut [i8],
+        scratch: &mut [u8],
+    ) {
+        unsafe { winograd::conv_winograd_neon(shape, params, input, out_w, pixels, output, scratch) }
     }
 }

@@ -1,0 +1,458 @@
+//! Arm64 NEON exact Winograd `F(2×2, 3×3)`: the inner loops of
+//! [`Conv2dLoops::conv2d_winograd`](crate::kernels::conv2d::Conv2dLoops::conv2d_winograd) for the
+//! [`Neon`](crate::kernels::aarch64::Neon) token, bit-identical to the direct kernel (the proof is
+//! in [`reference::winograd`](crate::kernels::reference::winograd); these loops compute its
+//! left-hand side in wrapping i32, in another summation order, which the proof allows).
+//!
+//! # Loop structure
+//!
+//! The AVX2 loops' (`x86/winograd.rs`), on the same transformed weights (the `8x4` layout) and
+//! the same scratch ([`winograd_loops_bytes`](crate::kernels::scratch::winograd_loops_bytes)):
+//! a part's output tiles (2×2 pixels; the rows of tiles that hold its pixels, flattened) go in
+//! blocks of [`MR`] = 6 tiles;
+//! 1. **input transform**: `V = Bᵀ x̃ B` of each tile, 8 channels per step in i16 lanes (`sxtl`
+//!    of the codes, then adds and subtracts only; `|V| ≤ 512`), into a panel of 16 positions × 6
+//!    tiles × `k_padded` i16;
+//! 2. for each block of 8 output channels, **16 × 2 GEMMs** of the `3x8` tile below (3 tiles × 8
+//!    channels) against the position's transformed weights, into 16 × 6 sums of 8 channels;
+//! 3. **output transform** `Aᵀ M A` (i32 adds, wrapping as the proof allows), `>> 2`, plus the
+//!    Winograd bias `b̂`, and the direct kernels' requantizing epilogue
+//!    ([`Requant`], two output pixels of 8 channels per call: lanes `j` and `j + 8` hold the same
+//!    channel), storing the pixels of the tile that lie inside the part.
+//!
+//! Only the geometry (the shape, the part, the tile's position) decides a branch: never a code.
+//!
+//! # The `3x8` GEMM tile (32 vector registers)
+//!
+//! Products are i16 × i16 (`|Û| ≤ 1143`, `|V| ≤ 512`, `|Û · V| < 2^20`) widened to i32 by
+//! `smlal`/`smlal2`, which add modulo 2^32 (the ring of the proof). A 64-byte line of the layout
+//! is 8 channels × 4 input channels, channel-major: register `u` of the line holds channels `2u`
+//! (lanes 0-3) and `2u + 1` (lanes 4-7), 4 input channels each. A tile's 4 input channels of `V`
+//! are broadcast as one 64-bit pair (`ld1r {.2d}`), so `smlal` (low half) and `smlal2` (high half)
+//! multiply one channel each against the same 4 `V` values, lane by lane.
+//!
+//! - v0-v23: 24 accumulators, tile `t` in `v(8t)..v(8t + 8)`, register `2u + h` the 4 lane sums of
+//!   channel `2u + h` (one per input channel mod 4);
+//! - v24-v27: the weight line of the group (one post-indexed `ld1` of 64 bytes);
+//! - v28-v30: the 3 tiles' broadcasts (post-indexed `ld1r`).
+//!
+//! Per group of 4 input channels: 1 `ld1`, 3 `ld1r`, 24 `smlal`/`smlal2`, `subs`/`b.ne`: 96
+//! products in 30 instructions, which stand for 216 products of the direct definition (16 instead
+//! of 36 per tile and input channel): 7.2 direct MACs per instruction, against the direct `16x2`
+//! tile's 4.6. The first group uses `smull`/`smull2` (no zeroing); after the last, 6 `addp` per
+//! tile reduce the lane sums to 8 channel sums, stored with 2 `stp`.
+
+use core::arch::aarch64::*;
+use core::arch::asm;
+use core::ops::Range;
+
+use super::{copy_small, BlockConsts, Requant};
+use crate::kernels::reference::winograd::{
+    WinogradConv2dParams, WinogradLayout, WINOGRAD_KR, WINOGRAD_NR, WINOGRAD_POINTS, WINOGRAD_SHIFT,
+};
+use crate::kernels::scratch::WINOGRAD_BLOCK_TILES;
+use crate::kernels::Conv2dShape;
+
+/// Tiles per block (the panel's rows per position).
+const MR: usize = WINOGRAD_BLOCK_TILES;
+/// Tiles of one GEMM tile (its rows); two of them cover a block.
+const TR: usize = 3;
+/// Channels per input-transform step (i16 lanes of a q register).
+const LANES: usize = 8;
+/// i16 entries of one line of the transformed weights (8 channels × 4 input channels).
+const LINE: usize = WINOGRAD_NR * WINOGRAD_KR;
+
+/// The 24 multiplies of one group: tile `t`'s broadcast `v(28 + t)` times the 4 weight
+/// registers, low halves by `$lo` into the even accumulators, high halves by `$hi` into the odd.
+macro_rules! group_macs {
+    ($lo:literal, $hi:literal) => {
+        concat!(
+            group_macs!(@tile $lo, $hi, "v28", "v0", "v1", "v2", "v3", "v4", "v5", "v6", "v7"),
+            group_macs!(@tile $lo, $hi, "v29", "v8", "v9", "v10", "v11", "v12", "v13", "v14", "v15"),
+            group_macs!(@tile $lo, $hi, "v30", "v16", "v17", "v18", "v19", "v20", "v21", "v22", "v23"),
+        )
+    };
+    (@tile $lo:literal, $hi:literal, $x:literal,
+     $a0:literal, $a1:literal, $a2:literal, $a3:literal,
+     $a4:literal, $a5:literal, $a6:literal, $a7:literal) => {
+        concat!(
+            $lo, " ", $a0, ".4s, v24.4h, ", $x, ".4h\n", $hi, " ", $a1, ".4s, v24.8h, ", $x, ".8h\n",
+            $lo, " ", $a2, ".4s, v25.4h, ", $x, ".4h\n", $hi, " ", $a3, ".4s, v25.8h, ", $x, ".8h\n",
+            $lo, " ", $a4, ".4s, v26.4h, ", $x, ".4h\n", $hi, " ", $a5, ".4s, v26.8h, ", $x, ".8h\n",
+            $lo, " ", $a6, ".4s, v27.4h, ", $x, ".4h\n", $hi, " ", $a7, ".4s, v27.8h, ", $x, ".8h\n",
+        )
+    };
+}
+
+/// The loads of one group: the weight line and the 3 tiles' broadcasts.
+macro_rules! group_loads {
+    () => {
+        concat!(
+            "ld1 {{v24.8h, v25.8h, v26.8h, v27.8h}}, [{w}], #64\n",
+            "ld1r {{v28.2d}}, [{a0}], #8\n",
+            "ld1r {{v29.2d}}, [{a1}], #8\n",
+            "ld1r {{v30.2d}}, [{a2}], #8\n",
+        )
+    };
+}
+
+/// The reduction of tile `t`'s 8 lane-sum registers to its 8 channel sums, stored at `off`.
+macro_rules! tile_sums {
+    ($a0:literal, $a1:literal, $a2:literal, $a3:literal, $a4:literal, $a5:literal, $a6:literal,
+     $a7:literal, $q0:literal, $q4:literal, $off:literal) => {
+        concat!(
+            "addp ",
+            $a0,
+            ".4s, ",
+            $a0,
+            ".4s, ",
+            $a1,
+            ".4s\n",
+            "addp ",
+            $a2,
+            ".4s, ",
+            $a2,
+            ".4s, ",
+            $a3,
+            ".4s\n",
+            "addp ",
+            $a4,
+            ".4s, ",
+            $a4,
+            ".4s, ",
+            $a5,
+            ".4s\n",
+            "addp ",
+            $a6,
+            ".4s, ",
+            $a6,
+            ".4s, ",
+            $a7,
+            ".4s\n",
+            "addp ",
+            $a0,
+            ".4s, ",
+            $a0,
+            ".4s, ",
+            $a2,
+            ".4s\n",
+            "addp ",
+            $a4,
+            ".4s, ",
+            $a4,
+            ".4s, ",
+            $a6,
+            ".4s\n",
+            "stp ",
+            $q0,
+            ", ",
+            $q4,
+            ", [{dst}, #",
+            $off,
+            "]\n",
+        )
+    };
+}
+
+/// The `3x8` tile (register use in the module docs): panel rows `a`, `a + kp`, `a + 2 kp` (i16)
+/// times the `kq ≥ 1` lines at `w`; writes the 3 tiles' 8 channel sums (wrapping i32, channel
+/// order) at `out`, `out + 8`, `out + 16`.
+///
+/// # Safety
+/// NEON; `a` valid for `2 · kp + 4 · kq` i16 reads, `w` for `kq` lines, `out` for 24 i32 writes
+/// (16-byte pairs at offsets 0, 32, 64; no alignment needed), `kq ≥ 1`.
+#[target_feature(enable = "neon")]
+unsafe fn gemm_3x8(a: *const i16, kp: usize, w: *const i16, kq: usize, out: *mut i32) {
+    let (a1, a2) = (a.wrapping_add(kp), a.wrapping_add(2 * kp));
+    // SAFETY: the loop reads 4 · kq i16 of each row and kq lines of `w` (the contract), writes
+    // 96 bytes at `out`; n = kq ≥ 1 iterations (the first outside the loop).
+    unsafe {
+        asm!(
+            group_loads!(),
+            group_macs!("smull", "smull2"),
+            "subs {n}, {n}, #1",
+            "b.eq 3f",
+            "2:",
+            group_loads!(),
+            group_macs!("smlal", "smlal2"),
+            "subs {n}, {n}, #1",
+            "b.ne 2b",
+            "3:",
+            tile_sums!("v0", "v1", "v2", "v3", "v4", "v5", "v6", "v7", "q0", "q4", "0"),
+            tile_sums!("v8", "v9", "v10", "v11", "v12", "v13", "v14", "v15", "q8", "q12", "32"),
+            tile_sums!("v16", "v17", "v18", "v19", "v20", "v21", "v22", "v23", "q16", "q20", "64"),
+            a0 = inout(reg) a => _, a1 = inout(reg) a1 => _, a2 = inout(reg) a2 => _,
+            w = inout(reg) w => _, n = inout(reg) kq => _, dst = in(reg) out,
+            out("v0") _, out("v1") _, out("v2") _, out("v3") _, out("v4") _, out("v5") _,
+            out("v6") _, out("v7") _, out("v8") _, out("v9") _, out("v10") _, out("v11") _,
+            out("v12") _, out("v13") _, out("v14") _, out("v15") _, out("v16") _, out("v17") _,
+            out("v18") _, out("v19") _, out("v20") _, out("v21") _, out("v22") _, out("v23") _,
+            out("v24") _, out("v25") _, out("v26") _, out("v27") _, out("v28") _, out("v29") _,
+            out("v30") _,
+            options(nostack)
+        )
+    };
+}
+
+/// `Bᵀ` applied to 4 rows (or columns) of i16 lanes: `[d0 − d2, d1 + d2, d2 − d1, d1 − d3]`.
+#[target_feature(enable = "neon")]
+#[inline]
+fn bt(d: [int16x8_t; 4]) -> [int16x8_t; 4] {
+    [
+        vsubq_s16(d[0], d[2]),
+        vaddq_s16(d[1], d[2]),
+        vsubq_s16(d[2], d[1]),
+        vsubq_s16(d[1], d[3]),
+    ]
+}
+
+/// Channels `c0..c0 + 8` of the input tile at `(ty, tx)` as `d[a][b]` in i16 lanes: the raw
+/// codes, `pad` (the zero point in lanes below `in_c − c0`, 0 above) where the tap is padding,
+/// and 0 in the lanes past `in_c`.
+///
+/// # Safety
+/// NEON; `input` is the checked input of `shape`, `c0 < in_c`.
+#[target_feature(enable = "neon")]
+#[inline]
+unsafe fn load_tile(
+    shape: &Conv2dShape,
+    pad: int16x8_t,
+    input: &[i8],
+    (ty, tx): (usize, usize),
+    c0: usize,
+) -> [[int16x8_t; 4]; 4] {
+    let &Conv2dShape {
+        in_h,
+        in_w,
+        in_c,
+        padding,
+        ..
+    } = shape;
+    let n = (in_c - c0).min(LANES);
+    let mut d = [[pad; 4]; 4];
+    for (a, row) in d.iter_mut().enumerate() {
+        let py = 2 * ty + a;
+        if py < padding.top || py - padding.top >= in_h {
+            continue;
+        }
+        for (b, v) in row.iter_mut().enumerate() {
+            let px = 2 * tx + b;
+            if px < padding.left || px - padding.left >= in_w {
+                continue;
+            }
+            let src = &input[((py - padding.top) * in_w + px - padding.left) * in_c + c0..][..n];
+            *v = if n == LANES {
+                // SAFETY: `src` holds 8 bytes.
+                vmovl_s8(unsafe { vld1_s8(src.as_ptr()) })
+            } else {
+                let mut buf = [0i8; LANES];
+                // SAFETY: n < 8 bytes from `src` into `buf`, then 8 bytes of `buf`.
+                unsafe {
+                    copy_small(src.as_ptr(), buf.as_mut_ptr(), n);
+                    vmovl_s8(vld1_s8(buf.as_ptr()))
+                }
+            };
+        }
+    }
+    d
+}
+
+/// Writes `V = Bᵀ x̃ B` of the tile at `tile` into row `r` of the 16 position panels
+/// (`panel[(p · MR + r) · kp ..][..kp]`), 8 input channels per step.
+///
+/// # Safety
+/// NEON; `panel` valid for `16 · MR · kp` i16, `r < MR`, `kp` = `in_c` rounded up to 4; `input`
+/// the checked input of `shape`.
+#[target_feature(enable = "neon")]
+unsafe fn transform_tile(
+    shape: &Conv2dShape,
+    z: i16,
+    input: &[i8],
+    tile: (usize, usize),
+    panel: *mut i16,
+    r: usize,
+    kp: usize,
+) {
+    let mut c0 = 0;
+    while c0 < kp {
+        // c0 < kp ≤ in_c + 3 and c0 is a multiple of 8 (kp of 4): c0 < in_c.
+        let n = (shape.in_c - c0).min(LANES);
+        let pad = if n == LANES {
+            vdupq_n_s16(z)
+        } else {
+            let mut lanes = [0i16; LANES];
+            lanes[..n].fill(z);
+            // SAFETY: 8 i16 of `lanes`.
+            unsafe { vld1q_s16(lanes.as_ptr()) }
+        };
+        // SAFETY: the contract; c0 < in_c.
+        let d = unsafe { load_tile(shape, pad, input, tile, c0) };
+        // Columns first (Bᵀ d, per column b), then rows ((Bᵀ d) B).
+        let mut rows = [[vdupq_n_s16(0); 4]; 4];
+        for b in 0..4 {
+            let col = bt([d[0][b], d[1][b], d[2][b], d[3][b]]);
+            for i in 0..4 {
+                rows[i][b] = col[i];
+            }
+        }
+        let full = kp - c0 >= LANES; // else 4 channels are left (kp and c0 multiples of 4)
+        for (i, row) in rows.iter().enumerate() {
+            for (j, v) in bt(*row).into_iter().enumerate() {
+                let p = 4 * i + j;
+                // SAFETY: position p, row r: `(p · MR + r) · kp + c0 + (8 or 4) ≤ 16 · MR · kp`.
+                unsafe {
+                    let dst = panel.add((p * MR + r) * kp + c0);
+                    if full {
+                        vst1q_s16(dst, v);
+                    } else {
+                        vst1_s16(dst, vget_low_s16(v));
+                    }
+                }
+            }
+        }
+        c0 += LANES;
+    }
+}
+
+/// `Aᵀ M A` of one tile's 16 sums (8 channels each at `m + p · MR · 8` for position p), shifted
+/// right by 2, plus the bias `offs`: the tile's 4 direct accumulators `[y00, y01, y10, y11]`,
+/// each as 2 registers of 4 channels.
+///
+/// # Safety
+/// NEON; `m` valid for the reads above.
+#[target_feature(enable = "neon")]
+#[inline]
+unsafe fn output_transform(m: *const i32, offs: [int32x4_t; 2]) -> [[int32x4_t; 2]; 4] {
+    // SAFETY: positions 0..16 at stride MR · 8 i32, 8 i32 each.
+    let at = |p: usize, h: usize| unsafe { vld1q_s32(m.add(p * MR * WINOGRAD_NR + 4 * h)) };
+    let mut y = [[vdupq_n_s32(0); 2]; 4];
+    for h in 0..2 {
+        let (mut q0, mut q1) = ([vdupq_n_s32(0); 4], [vdupq_n_s32(0); 4]);
+        for j in 0..4 {
+            let (m0, m1, m2, m3) = (at(j, h), at(4 + j, h), at(8 + j, h), at(12 + j, h));
+            q0[j] = vaddq_s32(vaddq_s32(m0, m1), m2);
+            q1[j] = vsubq_s32(vsubq_s32(m1, m2), m3);
+        }
+        for (k, q) in [q0, q1].into_iter().enumerate() {
+            let e = vaddq_s32(vaddq_s32(q[0], q[1]), q[2]);
+            let o = vsubq_s32(vsubq_s32(q[1], q[2]), q[3]);
+            y[2 * k][h] = vaddq_s32(vshrq_n_s32::<{ WINOGRAD_SHIFT as i32 }>(e), offs[h]);
+            y[2 * k + 1][h] = vaddq_s32(vshrq_n_s32::<{ WINOGRAD_SHIFT as i32 }>(o), offs[h]);
+        }
+    }
+    y
+}
+
+/// Stores the first `width` (1..=8) codes of `v` at `dst`.
+///
+/// # Safety
+/// NEON; `dst` valid for `width` bytes.
+#[target_feature(enable = "neon")]
+#[inline]
+unsafe fn store8(v: int8x8_t, dst: *mut i8, width: usize) {
+    if width >= LANES {
+        // SAFETY: 8 bytes.
+        unsafe { vst1_s8(dst, v) };
+        return;
+    }
+    let mut tmp = [0i8; LANES];
+    // SAFETY: tmp is 8 bytes; width < 8 bytes at dst, read from tmp.
+    unsafe {
+        vst1_s8(tmp.as_mut_ptr(), v);
+        copy_small(tmp.as_ptr(), dst, width);
+    }
+}
+
+/// # Safety
+/// NEON, and every length checked by `check_winograd` with the scratch of
+/// `conv2d_winograd_bytes` (the 3×3 stride-1 shape included).
+#[target_feature(enable = "neon")]
+pub(super) unsafe fn conv_winograd_neon(
+    shape: &Conv2dShape,
+    params: &WinogradConv2dParams<'_>,
+    input: &[i8],
+    out_w: usize,
+    pixels: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [u8],
+) {
+    if pixels.is_empty() {
+        return;
+    }
+    let layout = WinogradLayout::of(shape);
+    let (kp, kq, blocks, out_c) = (layout.k_padded(), layout.k_groups(), layout.blocks(), shape.out_c);
+    let out_h = shape.in_h + shape.padding.top + shape.padding.bottom - 2;
+    // Scratch: the panel (16 · MR · kp i16) and the sums (16 · MR · 8 i32), 16-aligned; the
+    // panel's bytes are a multiple of 16 (kp a multiple of 4).
+    let align = scratch.as_ptr().align_offset(16).min(16);
+    // SAFETY: `winograd_loops_bytes` = 16 · MR · kp · 2 + 16 · MR · 32 + 64 covers both regions.
+    let panel = unsafe { scratch.as_mut_ptr().add(align).cast::<i16>() };
+    // SAFETY: as above.
+    let sums = unsafe { panel.add(WINOGRAD_POINTS * MR * kp).cast::<i32>() };
+    let z = params.direct.input_zero_point as i16;
+    let tiles_w = out_w.div_ceil(2);
+    let ty0 = pixels.start / out_w / 2;
+    let ty1 = (pixels.end - 1) / out_w / 2 + 1;
+    let tiles = (ty1 - ty0) * tiles_w;
+    let obase = output.as_mut_ptr();
+    let mut t0 = 0;
+    while t0 < tiles {
+        let n = MR.min(tiles - t0);
+        // GEMM tiles of TR rows that hold the block's n tiles; the panel rows n.. of the last
+        // one keep stale i16 of the scratch, whose sums are never read.
+        let halves = n.div_ceil(TR);
+        let tile_of = |t: usize| (ty0 + (t0 + t) / tiles_w, (t0 + t) % tiles_w);
+        for r in 0..n {
+            // SAFETY: r < MR rows of the panel; the checked input.
+            unsafe { transform_tile(shape, z, input, tile_of(r), panel, r, kp) };
+        }
+        for g in 0..blocks {
+            let first = g * WINOGRAD_NR;
+            let width = WINOGRAD_NR.min(out_c - first);
+            for p in 0..WINOGRAD_POINTS {
+                // SAFETY: position p, block g: kq lines of 32 i16 inside the checked weights.
+                let w = unsafe { params.weights.as_ptr().add((p * blocks + g) * kq * LINE) };
+                for h in 0..halves {
+                    // SAFETY: panel rows p · MR + TR h .. + TR (TR h + TR ≤ MR), the block's
+                    // lines, and sums[(p · MR + TR h) · 8 ..][..24] inside the scratch; kq ≥ 1.
+                    unsafe {
+                        gemm_3x8(
+                            panel.add((p * MR + TR * h) * kp),
+                            kp,
+                            w,
+                            kq,
+                            sums.add((p * MR + TR * h) * WINOGRAD_NR),
+                        )
+                    };
+                }
+            }
+            // Lanes j and j + 8 requantize channel first + j (two pixels per epilogue call).
+            let c = BlockConsts::of_lanes(&params.direct, |j| {
+                let ch = first + j % WINOGRAD_NR;
+                (ch < out_c).then(|| (ch, params.bias[ch]))
+            });
+            let rq = Requant::load(&c, &params.direct);
+            // SAFETY: 8 i32 of `c.offs`.
+            let offs = unsafe { [vld1q_s32(c.offs.as_ptr()), vld1q_s32(c.offs.as_ptr().add(4))] };
+            for r in 0..n {
+                let (ty, tx) = tile_of(r);
+                // SAFETY: the 16 sums of tile r.
+                let y = unsafe { output_transform(sums.add(r * WINOGRAD_NR), offs) };
+                for (row, pair) in y.chunks_exact(2).enumerate() {
+                    let codes = rq.apply([pair[0][0], pair[0][1], pair[1][0], pair[1][1]]);
+                    let oy = 2 * ty + row;
+                    for (k, half) in [vget_low_s8(codes), vget_high_s8(codes)].into_iter().enumerate() {
+                        let ox = 2 * tx + k;
+                        let pixel = oy * out_w + ox;
+                        if oy >= out_h || ox >= out_w || !pixels.contains(&pixel) {
+                            continue;
+                        }
+                        // SAFETY: pixel in the part: `width` codes of its row inside `output`.
+                        unsafe { store8(half, obase.add((pixel - pixels.start) * out_c + first), width) };
+                    }
+                }
+            }
+        }
+        t0 += n;
+    }
+}
