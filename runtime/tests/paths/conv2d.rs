@@ -16,8 +16,8 @@
 //! (prints the paths tested).
 
 use crate::support::conv2d_cases::{
-    case, check_case, check_winograd_case, plain_case, reference_ohwi, run_path, scratch_need, wide_case,
-    wide_reduction_cases, winograd_case, winograd_items, Case,
+    case, check_case, check_winograd_case, check_winograd_parts, plain_case, reference_ohwi, run_path, scratch_need,
+    wide_case, wide_reduction_cases, winograd_case, winograd_items, Case,
 };
 use crate::support::paths::{all_paths, property};
 use crate::support::rng::Rng;
@@ -30,6 +30,7 @@ use ctadepth_runtime::kernels::reference::{check_packed_weights, PackedConv2dPar
 use ctadepth_runtime::kernels::scratch::conv2d_winograd_bytes;
 use ctadepth_runtime::kernels::{Buffer, Conv2dShape, KernelError, OutputRange, Padding};
 use ctadepth_runtime::quant::Multiplier;
+use proptest::prelude::*;
 
 /// The plain cases: full-range data, `in_c` up to 37, multipliers `from_real` near `2^exp`.
 #[test]
@@ -295,6 +296,17 @@ fn paths_this_cpu_runs() {
 fn conv2d_winograd_cases_match_reference() {
     property((256, 256), winograd_case(), |c, paths| {
         check_winograd_case(c, paths);
+    });
+}
+
+/// Winograd on every path with the output split into 1 to 7 parts at arbitrary pixels (inside a
+/// tile, inside a row of tiles, parts of one pixel, empty parts) on stale scratch: the parts
+/// together give the direct reference's bytes.
+#[test]
+fn conv2d_winograd_parts_match_reference() {
+    let cuts = prop::collection::vec(any::<usize>(), 0..=6);
+    property((96, 96), (winograd_case(), cuts), |(c, cuts), paths| {
+        check_winograd_parts(c, cuts, paths);
     });
 }
 

@@ -14,6 +14,7 @@ use ctadepth_runtime::kernels::{Conv2dShape, KernelError, OutputRange, Padding};
 use ctadepth_runtime::quant::Multiplier;
 use proptest::prelude::*;
 
+use super::paths::check_parts;
 use super::rng::Rng;
 
 /// One random convolution problem.
@@ -493,6 +494,39 @@ pub fn check_winograd_case(c: &Case, paths: &[Kernels]) -> bool {
         conv(&c.shape, &p, &c.input, 0..cut, a, &mut scratch).unwrap();
         conv(&c.shape, &p, &c.input, cut..pixels, b, &mut scratch).unwrap();
         assert_eq!(out, want, "{}", k.name());
+    }
+    true
+}
+
+/// Every path of `paths` on Winograd case `c` split into the parts of `cuts` (any number, empty
+/// ones kept: parts that start and end inside a tile or a tile row, parts smaller than a tile),
+/// one scratch per path filled with `c.fill` and stale between the parts, gives the bytes of the
+/// OHWI reference's full call; `false` where the reference refuses the case.
+pub fn check_winograd_parts(c: &Case, cuts: &[usize], paths: &[Kernels]) -> bool {
+    let want = match reference_ohwi(c) {
+        Ok(v) => v,
+        Err(KernelError::AccumulatorOverflow { .. }) => return false,
+        Err(e) => panic!("{e}"),
+    };
+    let packed = packed(c);
+    let (tw, tb) = winograd_items(c, &packed);
+    let p = WinogradConv2dParams {
+        direct: params(c, &packed),
+        weights: &tw,
+        bias: &tb,
+    };
+    let (oh, ow) = c.shape.output_dims().unwrap();
+    for &k in paths {
+        let need = if k.is_reference() {
+            0
+        } else {
+            conv2d_winograd_bytes(&c.shape)
+        };
+        let mut scratch = vec![c.fill; need];
+        let conv = k.table().conv2d_winograd;
+        check_parts(k.name(), oh * ow, c.shape.out_c, cuts, &want, |part, out| {
+            conv(&c.shape, &p, &c.input, part, out, &mut scratch)
+        });
     }
     true
 }
