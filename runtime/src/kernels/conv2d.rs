@@ -109,3 +109,47 @@ pub(crate) fn conv2d_s8_winograd_rows<L: Conv2dLoops>(
     unsafe { cpu.conv2d_winograd(shape, params, input, out_w, pixels, output, &mut scratch[..need]) };
     Ok(())
 }
+
+/// The output tiles of one part of a Winograd convolution, as the paths' Winograd loops walk
+/// them: the rows of 2×2 tiles that hold the part's pixels, flattened (tile `t` is
+/// `(ty0 + t / tiles_w, t % tiles_w)`), and which of a tile's pixels the part holds.
+pub(crate) struct WinogradTiles {
+    out_h: usize,
+    out_w: usize,
+    tiles_w: usize,
+    ty0: usize,
+    /// Tiles of the part's rows of tiles.
+    pub(crate) count: usize,
+    pixels: Range<usize>,
+}
+
+impl WinogradTiles {
+    /// The tiles of output pixels `pixels` (not empty) of a 3×3 stride-1 `shape` with output
+    /// width `out_w` (`check_winograd` passed).
+    pub(crate) fn of(shape: &Conv2dShape, out_w: usize, pixels: &Range<usize>) -> Self {
+        let tiles_w = out_w.div_ceil(2);
+        let ty0 = pixels.start / out_w / 2;
+        let ty1 = (pixels.end - 1) / out_w / 2 + 1;
+        Self {
+            out_h: shape.in_h + shape.padding.top + shape.padding.bottom - 2,
+            out_w,
+            tiles_w,
+            ty0,
+            count: (ty1 - ty0) * tiles_w,
+            pixels: pixels.clone(),
+        }
+    }
+
+    /// `(ty, tx)` of tile `t`.
+    pub(crate) fn tile(&self, t: usize) -> (usize, usize) {
+        (self.ty0 + t / self.tiles_w, t % self.tiles_w)
+    }
+
+    /// The output row (from the part's first pixel) of pixel `k` (`[y00, y01, y10, y11]`) of
+    /// tile `(ty, tx)`; `None` where it lies outside the map or the part.
+    pub(crate) fn row(&self, (ty, tx): (usize, usize), k: usize) -> Option<usize> {
+        let (oy, ox) = (2 * ty + k / 2, 2 * tx + k % 2);
+        let pixel = oy * self.out_w + ox;
+        (oy < self.out_h && ox < self.out_w && self.pixels.contains(&pixel)).then(|| pixel - self.pixels.start)
+    }
+}

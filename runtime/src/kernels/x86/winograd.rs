@@ -24,6 +24,7 @@ use core::arch::x86_64::*;
 use core::ops::Range;
 
 use super::conv_tile::{narrow8, tile_6x8, Epilogue};
+use crate::kernels::conv2d::WinogradTiles;
 use crate::kernels::reference::winograd::{
     WinogradConv2dParams, WinogradLayout, WINOGRAD_KR, WINOGRAD_NR, WINOGRAD_POINTS, WINOGRAD_SHIFT,
 };
@@ -191,7 +192,6 @@ pub(super) unsafe fn conv_winograd_avx2(
     }
     let layout = WinogradLayout::of(shape);
     let (kp, kq, blocks, out_c) = (layout.k_padded(), layout.k_groups(), layout.blocks(), shape.out_c);
-    let out_h = shape.in_h + shape.padding.top + shape.padding.bottom - 2;
     // Scratch: the panel (16 · MR · kp i16) and the sums (16 · MR ymm), both 32-aligned; the
     // panel's bytes are a multiple of 32 (kp a multiple of 4).
     let align = scratch.as_ptr().align_offset(32).min(32);
@@ -207,15 +207,12 @@ pub(super) unsafe fn conv_winograd_avx2(
     let z_out = _mm256_set1_epi64x(params.direct.output_zero_point as i64);
     let lo = _mm256_set1_epi64x(params.direct.range.lo as i64);
     let hi = _mm256_set1_epi64x(params.direct.range.hi as i64);
-    let tiles_w = out_w.div_ceil(2);
-    let ty0 = pixels.start / out_w / 2;
-    let ty1 = (pixels.end - 1) / out_w / 2 + 1;
-    let tiles = (ty1 - ty0) * tiles_w;
+    let tiles = WinogradTiles::of(shape, out_w, &pixels);
     let line = WINOGRAD_NR * WINOGRAD_KR;
     let mut t0 = 0;
-    while t0 < tiles {
-        let n = MR.min(tiles - t0);
-        let tile_of = |t: usize| (ty0 + (t0 + t) / tiles_w, (t0 + t) % tiles_w);
+    while t0 < tiles.count {
+        let n = MR.min(tiles.count - t0);
+        let tile_of = |r: usize| tiles.tile(t0 + r);
         for r in 0..MR {
             if r < n {
                 // SAFETY: r < MR rows of the panel.
@@ -250,17 +247,15 @@ pub(super) unsafe fn conv_winograd_avx2(
             // SAFETY: AVX2; first < out_c.
             let epi = unsafe { Epilogue::load(&epi_params, first, out_c) };
             for r in 0..n {
-                let (ty, tx) = tile_of(r);
+                let tile = tile_of(r);
                 // SAFETY: the 16 sums of tile r.
                 let y = unsafe { output_transform(sums.add(r)) };
                 for (k, &s) in y.iter().enumerate() {
-                    let (oy, ox) = (2 * ty + k / 2, 2 * tx + k % 2);
-                    let pixel = oy * out_w + ox;
-                    if oy >= out_h || ox >= out_w || !pixels.contains(&pixel) {
+                    let Some(row) = tiles.row(tile, k) else {
                         continue;
-                    }
+                    };
                     let codes = narrow8(epi.apply(s, z_out, lo, hi)).to_le_bytes();
-                    let at = (pixel - pixels.start) * out_c + first;
+                    let at = row * out_c + first;
                     for (o, &c) in output[at..at + width].iter_mut().zip(&codes) {
                         *o = c as i8;
                     }
