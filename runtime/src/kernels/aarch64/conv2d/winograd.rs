@@ -44,9 +44,11 @@
 
 use core::arch::aarch64::*;
 use core::arch::asm;
+use core::mem::MaybeUninit;
 use core::ops::Range;
 
 use super::{copy_small, BlockConsts, Requant};
+use crate::kernels::conv2d::WinogradTiles;
 use crate::kernels::reference::winograd::{
     WinogradConv2dParams, WinogradLayout, WINOGRAD_KR, WINOGRAD_NR, WINOGRAD_POINTS, WINOGRAD_SHIFT,
 };
@@ -59,6 +61,9 @@ const MR: usize = WINOGRAD_BLOCK_TILES;
 const TR: usize = 3;
 /// Channels per input-transform step (i16 lanes of a q register).
 const LANES: usize = 8;
+/// Blocks of 8 output channels whose epilogue constants stay on the stack for a whole call (128
+/// channels, 3.3 KiB); a wider convolution computes them per block of tiles.
+const CACHED_BLOCKS: usize = 16;
 /// i16 entries of one line of the transformed weights (8 channels × 4 input channels).
 const LINE: usize = WINOGRAD_NR * WINOGRAD_KR;
 
@@ -221,13 +226,7 @@ unsafe fn load_tile(
     (ty, tx): (usize, usize),
     c0: usize,
 ) -> [[int16x8_t; 4]; 4] {
-    let &Conv2dShape {
-        in_h,
-        in_w,
-        in_c,
-        padding,
-        ..
-    } = shape;
+    let (in_h, in_w, in_c, padding) = (shape.in_h, shape.in_w, shape.in_c, shape.padding);
     let n = (in_c - c0).min(LANES);
     let mut d = [[pad; 4]; 4];
     for (a, row) in d.iter_mut().enumerate() {
@@ -257,6 +256,18 @@ unsafe fn load_tile(
     d
 }
 
+/// 8 channels of the 16 taps of an interior tile as `d[a][b]` in i16 lanes: tap `(a, b)` at
+/// `src + a · row + b · in_c`.
+///
+/// # Safety
+/// NEON; the 16 taps' 8 bytes are inside one allocation.
+#[target_feature(enable = "neon")]
+#[inline]
+unsafe fn load_interior(src: *const i8, row: usize, in_c: usize) -> [[int16x8_t; 4]; 4] {
+    // SAFETY: the contract.
+    core::array::from_fn(|a| core::array::from_fn(|b| unsafe { vmovl_s8(vld1_s8(src.add(a * row + b * in_c))) }))
+}
+
 /// Writes `V = Bᵀ x̃ B` of the tile at `tile` into row `r` of the 16 position panels
 /// (`panel[(p · MR + r) · kp ..][..kp]`), 8 input channels per step.
 ///
@@ -273,10 +284,23 @@ unsafe fn transform_tile(
     r: usize,
     kp: usize,
 ) {
+    let &Conv2dShape {
+        in_h,
+        in_w,
+        in_c,
+        padding,
+        ..
+    } = shape;
+    let (y, x) = (2 * tile.0, 2 * tile.1);
+    // A tile with no padded tap (most of them): the index of its first tap, read directly.
+    let interior =
+        (y >= padding.top && y + 4 <= padding.top + in_h && x >= padding.left && x + 4 <= padding.left + in_w)
+            .then(|| ((y - padding.top) * in_w + x - padding.left) * in_c);
+    let row = in_w * in_c;
     let mut c0 = 0;
     while c0 < kp {
         // c0 < kp ≤ in_c + 3 and c0 is a multiple of 8 (kp of 4): c0 < in_c.
-        let n = (shape.in_c - c0).min(LANES);
+        let n = (in_c - c0).min(LANES);
         let pad = if n == LANES {
             vdupq_n_s16(z)
         } else {
@@ -285,8 +309,12 @@ unsafe fn transform_tile(
             // SAFETY: 8 i16 of `lanes`.
             unsafe { vld1q_s16(lanes.as_ptr()) }
         };
-        // SAFETY: the contract; c0 < in_c.
-        let d = unsafe { load_tile(shape, pad, input, tile, c0) };
+        let d = match interior {
+            // SAFETY: the tile's 16 taps are inside the input, 8 channels from c0 at each.
+            Some(at) if n == LANES => unsafe { load_interior(input.as_ptr().add(at + c0), row, shape.in_c) },
+            // SAFETY: the contract; c0 < in_c.
+            _ => unsafe { load_tile(shape, pad, input, tile, c0) },
+        };
         // Columns first (Bᵀ d, per column b), then rows ((Bᵀ d) B).
         let mut rows = [[vdupq_n_s16(0); 4]; 4];
         for b in 0..4 {
@@ -296,18 +324,20 @@ unsafe fn transform_tile(
             }
         }
         let full = kp - c0 >= LANES; // else 4 channels are left (kp and c0 multiples of 4)
-        for (i, row) in rows.iter().enumerate() {
-            for (j, v) in bt(*row).into_iter().enumerate() {
-                let p = 4 * i + j;
+                                     // Position p = 4i + j at `dst + p · MR · kp`: one pointer bumped by the positions' stride.
+        let stride = MR * kp;
+        let mut dst = panel.wrapping_add(r * kp + c0);
+        for row in rows {
+            for v in bt(row) {
                 // SAFETY: position p, row r: `(p · MR + r) · kp + c0 + (8 or 4) ≤ 16 · MR · kp`.
                 unsafe {
-                    let dst = panel.add((p * MR + r) * kp + c0);
                     if full {
                         vst1q_s16(dst, v);
                     } else {
                         vst1_s16(dst, vget_low_s16(v));
                     }
                 }
+                dst = dst.wrapping_add(stride);
             }
         }
         c0 += LANES;
@@ -381,7 +411,6 @@ pub(super) unsafe fn conv_winograd_neon(
     }
     let layout = WinogradLayout::of(shape);
     let (kp, kq, blocks, out_c) = (layout.k_padded(), layout.k_groups(), layout.blocks(), shape.out_c);
-    let out_h = shape.in_h + shape.padding.top + shape.padding.bottom - 2;
     // Scratch: the panel (16 · MR · kp i16) and the sums (16 · MR · 8 i32), 16-aligned; the
     // panel's bytes are a multiple of 16 (kp a multiple of 4).
     let align = scratch.as_ptr().align_offset(16).min(16);
@@ -390,18 +419,30 @@ pub(super) unsafe fn conv_winograd_neon(
     // SAFETY: as above.
     let sums = unsafe { panel.add(WINOGRAD_POINTS * MR * kp).cast::<i32>() };
     let z = params.direct.input_zero_point as i16;
-    let tiles_w = out_w.div_ceil(2);
-    let ty0 = pixels.start / out_w / 2;
-    let ty1 = (pixels.end - 1) / out_w / 2 + 1;
-    let tiles = (ty1 - ty0) * tiles_w;
+    let tiles = WinogradTiles::of(shape, out_w, &pixels);
     let obase = output.as_mut_ptr();
+    // The epilogue constants of block g: lanes j and j + 8 requantize channel 8g + j (two pixels
+    // per epilogue call), with the Winograd bias. Kept for the whole call where they fit.
+    let consts = |g: usize| {
+        BlockConsts::of_lanes(&params.direct, |j| {
+            let ch = g * WINOGRAD_NR + j % WINOGRAD_NR;
+            (ch < out_c).then(|| (ch, params.bias[ch]))
+        })
+    };
+    let mut cache = [const { MaybeUninit::<BlockConsts>::uninit() }; CACHED_BLOCKS];
+    let cached = blocks <= CACHED_BLOCKS;
+    if cached {
+        for (g, e) in cache.iter_mut().take(blocks).enumerate() {
+            e.write(consts(g));
+        }
+    }
     let mut t0 = 0;
-    while t0 < tiles {
-        let n = MR.min(tiles - t0);
+    while t0 < tiles.count {
+        let n = MR.min(tiles.count - t0);
         // GEMM tiles of TR rows that hold the block's n tiles; the panel rows n.. of the last
         // one keep stale i16 of the scratch, whose sums are never read.
         let halves = n.div_ceil(TR);
-        let tile_of = |t: usize| (ty0 + (t0 + t) / tiles_w, (t0 + t) % tiles_w);
+        let tile_of = |r: usize| tiles.tile(t0 + r);
         for r in 0..n {
             // SAFETY: r < MR rows of the panel; the checked input.
             unsafe { transform_tile(shape, z, input, tile_of(r), panel, r, kp) };
@@ -426,29 +467,28 @@ pub(super) unsafe fn conv_winograd_neon(
                     };
                 }
             }
-            // Lanes j and j + 8 requantize channel first + j (two pixels per epilogue call).
-            let c = BlockConsts::of_lanes(&params.direct, |j| {
-                let ch = first + j % WINOGRAD_NR;
-                (ch < out_c).then(|| (ch, params.bias[ch]))
-            });
-            let rq = Requant::load(&c, &params.direct);
+            let local;
+            let c = if cached {
+                // SAFETY: entries 0..blocks were written above.
+                unsafe { cache[g].assume_init_ref() }
+            } else {
+                local = consts(g);
+                &local
+            };
+            let rq = Requant::load(c, &params.direct);
             // SAFETY: 8 i32 of `c.offs`.
             let offs = unsafe { [vld1q_s32(c.offs.as_ptr()), vld1q_s32(c.offs.as_ptr().add(4))] };
             for r in 0..n {
-                let (ty, tx) = tile_of(r);
+                let tile = tile_of(r);
                 // SAFETY: the 16 sums of tile r.
                 let y = unsafe { output_transform(sums.add(r * WINOGRAD_NR), offs) };
-                for (row, pair) in y.chunks_exact(2).enumerate() {
+                for (half, pair) in y.chunks_exact(2).enumerate() {
                     let codes = rq.apply([pair[0][0], pair[0][1], pair[1][0], pair[1][1]]);
-                    let oy = 2 * ty + row;
-                    for (k, half) in [vget_low_s8(codes), vget_high_s8(codes)].into_iter().enumerate() {
-                        let ox = 2 * tx + k;
-                        let pixel = oy * out_w + ox;
-                        if oy >= out_h || ox >= out_w || !pixels.contains(&pixel) {
-                            continue;
+                    for (k, v) in [vget_low_s8(codes), vget_high_s8(codes)].into_iter().enumerate() {
+                        if let Some(row) = tiles.row(tile, 2 * half + k) {
+                            // SAFETY: a row of the part: `width` codes inside `output`.
+                            unsafe { store8(v, obase.add(row * out_c + first), width) };
                         }
-                        // SAFETY: pixel in the part: `width` codes of its row inside `output`.
-                        unsafe { store8(half, obase.add((pixel - pixels.start) * out_c + first), width) };
                     }
                 }
             }
