@@ -15,9 +15,10 @@
 use core::ops::Range;
 
 use crate::kernels::reference::conv2d::check_packed;
+use crate::kernels::reference::winograd::WINOGRAD_POINTS;
 use crate::kernels::reference::winograd::{check_winograd, WinogradConv2dParams};
 use crate::kernels::reference::PackedConv2dParams;
-use crate::kernels::scratch::{conv2d_bytes, conv2d_winograd_bytes};
+use crate::kernels::scratch::{conv2d_bytes, conv2d_winograd_bytes, WINOGRAD_BLOCK_TILES};
 use crate::kernels::{Conv2dShape, KernelError};
 
 /// The inner loops of one ISA, with the reference's bytes.
@@ -151,5 +152,25 @@ impl WinogradTiles {
         let (oy, ox) = (2 * ty + k / 2, 2 * tx + k % 2);
         let pixel = oy * self.out_w + ox;
         (oy < self.out_h && ox < self.out_w && self.pixels.contains(&pixel)).then(|| pixel - self.pixels.start)
+    }
+}
+
+/// The Winograd loops' two scratch regions, both 32-aligned: the transformed-input panel
+/// (`16 · WINOGRAD_BLOCK_TILES · kp` i16) and the transform-domain sums of one block of 8
+/// channels (`16 · WINOGRAD_BLOCK_TILES · 8` i32).
+///
+/// # Safety
+/// `scratch` holds at least `winograd_loops_bytes(shape)` bytes and `kp` is the shape's
+/// `k_padded` (checked by the driver).
+pub(crate) unsafe fn winograd_regions(scratch: &mut [u8], kp: usize) -> (*mut i16, *mut i32) {
+    let align = scratch.as_ptr().align_offset(32).min(32);
+    // SAFETY: `winograd_loops_bytes` = 16 · MR · kp · 2 + 16 · MR · 32 + 64 covers both regions
+    // after `align ≤ 32` bytes; the panel's bytes are a multiple of 32 (kp a multiple of 4).
+    unsafe {
+        let panel = scratch.as_mut_ptr().add(align).cast::<i16>();
+        (
+            panel,
+            panel.add(WINOGRAD_POINTS * WINOGRAD_BLOCK_TILES * kp).cast::<i32>(),
+        )
     }
 }

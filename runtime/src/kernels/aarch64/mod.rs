@@ -143,7 +143,8 @@ mod table {
     pub(super) static DOTPROD: PartKernels = PartKernels {
         name: "dotprod",
         conv2d: |s, p, i, r, o, x| conv2d::conv2d_s8_packed_rows(DOT, s, p, i, r, o, x),
-        // Direct `sdot` (4 products per lane and instruction); Winograd on `sdot` is not written.
+        // Direct `sdot` (4 products per lane and instruction) also for the Winograd ops: the NEON
+        // Winograd loops (i16 `smlal`) execute more instructions here (docs/performance.md).
         conv2d_winograd: |s, p, i, r, o, x| conv2d::conv2d_s8_winograd_rows(DOT, s, p, i, r, o, x),
         attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_dotprod(DOT, s, p, q, k, r, o, x),
         ..driven_table!("dotprod", CPU)

@@ -24,7 +24,7 @@ use core::arch::x86_64::*;
 use core::ops::Range;
 
 use super::conv_tile::{narrow8, tile_6x8, Epilogue};
-use crate::kernels::conv2d::WinogradTiles;
+use crate::kernels::conv2d::{winograd_regions, WinogradTiles};
 use crate::kernels::reference::winograd::{
     WinogradConv2dParams, WinogradLayout, WINOGRAD_KR, WINOGRAD_NR, WINOGRAD_POINTS, WINOGRAD_SHIFT,
 };
@@ -192,13 +192,9 @@ pub(super) unsafe fn conv_winograd_avx2(
     }
     let layout = WinogradLayout::of(shape);
     let (kp, kq, blocks, out_c) = (layout.k_padded(), layout.k_groups(), layout.blocks(), shape.out_c);
-    // Scratch: the panel (16 · MR · kp i16) and the sums (16 · MR ymm), both 32-aligned; the
-    // panel's bytes are a multiple of 32 (kp a multiple of 4).
-    let align = scratch.as_ptr().align_offset(32).min(32);
-    // SAFETY: `winograd_loops_bytes` = 16 · MR · kp · 2 + 16 · MR · 32 + 64 covers both regions.
-    let panel = unsafe { scratch.as_mut_ptr().add(align).cast::<i16>() };
-    // SAFETY: as above.
-    let sums = unsafe { panel.add(WINOGRAD_POINTS * MR * kp).cast::<__m256i>() };
+    // SAFETY: the scratch of `conv2d_winograd_bytes` ≥ `winograd_loops_bytes`, kp checked.
+    let (panel, sums) = unsafe { winograd_regions(scratch, kp) };
+    let sums = sums.cast::<__m256i>();
     let epi_params = PackedConv2dParams {
         bias: params.bias,
         ..params.direct

@@ -2,7 +2,8 @@
 //! (16 output channels × 2 output pixels, the reduction in pairs of 4-tap groups), bit-identical
 //! to [`conv2d_s8_packed_rows`](crate::kernels::reference::conv2d_s8_packed_rows). This module
 //! also holds what the dot-product kernel ([`dotprod`]) shares with
-//! it: the scratch plan, the panel, the per-channel constants and the requantizing epilogue.
+//! it: the scratch plan, the panel, the per-channel constants and the requantizing epilogue
+//! ([`epilogue`], which the NEON Winograd loops, [`winograd`], share too).
 //!
 //! # Why it is exact
 //!

@@ -9,7 +9,7 @@
 //! The AVX2 loops' (`x86/winograd.rs`), on the same transformed weights (the `8x4` layout) and
 //! the same scratch ([`winograd_loops_bytes`](crate::kernels::scratch::winograd_loops_bytes)):
 //! a part's output tiles (2×2 pixels; the rows of tiles that hold its pixels, flattened) go in
-//! blocks of [`MR`] = 6 tiles;
+//! blocks of `MR` = 6 tiles;
 //! 1. **input transform**: `V = Bᵀ x̃ B` of each tile, 8 channels per step in i16 lanes (`sxtl`
 //!    of the codes, then adds and subtracts only; `|V| ≤ 512`), into a panel of 16 positions × 6
 //!    tiles × `k_padded` i16;
@@ -20,7 +20,10 @@
 //!    ([`Requant`], two output pixels of 8 channels per call: lanes `j` and `j + 8` hold the same
 //!    channel), storing the pixels of the tile that lie inside the part.
 //!
-//! Only the geometry (the shape, the part, the tile's position) decides a branch: never a code.
+//! A tile with no padded tap loads its 16 taps directly (`load_interior`); a tile at the border
+//! puts the zero point in its padded taps. The epilogue constants of up to `CACHED_BLOCKS` blocks
+//! are computed once per call. Only the geometry (the shape, the part, the tile's position)
+//! decides a branch: never a code.
 //!
 //! # The `3x8` GEMM tile (32 vector registers)
 //!
@@ -40,7 +43,7 @@
 //! products in 30 instructions, which stand for 216 products of the direct definition (16 instead
 //! of 36 per tile and input channel): 7.2 direct MACs per instruction, against the direct `16x2`
 //! tile's 4.6. The first group uses `smull`/`smull2` (no zeroing); after the last, 6 `addp` per
-//! tile reduce the lane sums to 8 channel sums, stored with 2 `stp`.
+//! tile reduce the lane sums to 8 channel sums, stored with one `stp`.
 
 use core::arch::aarch64::*;
 use core::arch::asm;
@@ -48,7 +51,7 @@ use core::mem::MaybeUninit;
 use core::ops::Range;
 
 use super::{copy_small, BlockConsts, Requant};
-use crate::kernels::conv2d::WinogradTiles;
+use crate::kernels::conv2d::{winograd_regions, WinogradTiles};
 use crate::kernels::reference::winograd::{
     WinogradConv2dParams, WinogradLayout, WINOGRAD_KR, WINOGRAD_NR, WINOGRAD_POINTS, WINOGRAD_SHIFT,
 };
@@ -102,59 +105,18 @@ macro_rules! group_loads {
 }
 
 /// The reduction of tile `t`'s 8 lane-sum registers to its 8 channel sums, stored at `off`.
+#[rustfmt::skip]
 macro_rules! tile_sums {
     ($a0:literal, $a1:literal, $a2:literal, $a3:literal, $a4:literal, $a5:literal, $a6:literal,
      $a7:literal, $q0:literal, $q4:literal, $off:literal) => {
         concat!(
-            "addp ",
-            $a0,
-            ".4s, ",
-            $a0,
-            ".4s, ",
-            $a1,
-            ".4s\n",
-            "addp ",
-            $a2,
-            ".4s, ",
-            $a2,
-            ".4s, ",
-            $a3,
-            ".4s\n",
-            "addp ",
-            $a4,
-            ".4s, ",
-            $a4,
-            ".4s, ",
-            $a5,
-            ".4s\n",
-            "addp ",
-            $a6,
-            ".4s, ",
-            $a6,
-            ".4s, ",
-            $a7,
-            ".4s\n",
-            "addp ",
-            $a0,
-            ".4s, ",
-            $a0,
-            ".4s, ",
-            $a2,
-            ".4s\n",
-            "addp ",
-            $a4,
-            ".4s, ",
-            $a4,
-            ".4s, ",
-            $a6,
-            ".4s\n",
-            "stp ",
-            $q0,
-            ", ",
-            $q4,
-            ", [{dst}, #",
-            $off,
-            "]\n",
+            "addp ", $a0, ".4s, ", $a0, ".4s, ", $a1, ".4s\n",
+            "addp ", $a2, ".4s, ", $a2, ".4s, ", $a3, ".4s\n",
+            "addp ", $a4, ".4s, ", $a4, ".4s, ", $a5, ".4s\n",
+            "addp ", $a6, ".4s, ", $a6, ".4s, ", $a7, ".4s\n",
+            "addp ", $a0, ".4s, ", $a0, ".4s, ", $a2, ".4s\n",
+            "addp ", $a4, ".4s, ", $a4, ".4s, ", $a6, ".4s\n",
+            "stp ", $q0, ", ", $q4, ", [{dst}, #", $off, "]\n",
         )
     };
 }
@@ -411,13 +373,8 @@ pub(super) unsafe fn conv_winograd_neon(
     }
     let layout = WinogradLayout::of(shape);
     let (kp, kq, blocks, out_c) = (layout.k_padded(), layout.k_groups(), layout.blocks(), shape.out_c);
-    // Scratch: the panel (16 · MR · kp i16) and the sums (16 · MR · 8 i32), 16-aligned; the
-    // panel's bytes are a multiple of 16 (kp a multiple of 4).
-    let align = scratch.as_ptr().align_offset(16).min(16);
-    // SAFETY: `winograd_loops_bytes` = 16 · MR · kp · 2 + 16 · MR · 32 + 64 covers both regions.
-    let panel = unsafe { scratch.as_mut_ptr().add(align).cast::<i16>() };
-    // SAFETY: as above.
-    let sums = unsafe { panel.add(WINOGRAD_POINTS * MR * kp).cast::<i32>() };
+    // SAFETY: the scratch of `conv2d_winograd_bytes` ≥ `winograd_loops_bytes`, kp checked.
+    let (panel, sums) = unsafe { winograd_regions(scratch, kp) };
     let z = params.direct.input_zero_point as i16;
     let tiles = WinogradTiles::of(shape, out_w, &pixels);
     let obase = output.as_mut_ptr();
