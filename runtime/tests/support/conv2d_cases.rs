@@ -455,11 +455,10 @@ pub fn winograd_items(c: &Case, packed: &[i8]) -> (Vec<i16>, Vec<i32>) {
     (w, b)
 }
 
-/// Every path of `paths` on Winograd case `c` (parts split at `c.split`, the scratch of
-/// `conv2d_winograd_bytes` filled with `c.fill` and stale between the parts), and the scalar
-/// Winograd algorithm, give the bytes of the OHWI reference's full call; `false` where the
-/// reference refuses the case (the accumulator bound).
-pub fn check_winograd_case(c: &Case, paths: &[Kernels]) -> bool {
+/// Runs `check(want, params)` on Winograd case `c`: `want` the OHWI reference's full call,
+/// `params` the case's checked Winograd parameters; `false` (nothing run) where the reference
+/// refuses the case (the accumulator bound).
+fn with_winograd(c: &Case, check: impl FnOnce(&[i8], &WinogradConv2dParams<'_>)) -> bool {
     let want = match reference_ohwi(c) {
         Ok(v) => v,
         Err(KernelError::AccumulatorOverflow { .. }) => return false,
@@ -473,29 +472,44 @@ pub fn check_winograd_case(c: &Case, paths: &[Kernels]) -> bool {
         bias: &tb,
     };
     check_winograd_weights(&c.shape, &p).unwrap();
-    let (oh, ow) = c.shape.output_dims().unwrap();
-    let pixels = oh * ow;
-    let mut scalar = vec![0x33i8; want.len()];
-    conv2d_s8_winograd_scalar(&c.shape, &p, &c.input, 0..pixels, &mut scalar).unwrap();
-    assert_eq!(scalar, want, "the scalar Winograd algorithm");
-    let cut = ((pixels as f64) * c.split) as usize;
-    for &k in paths {
-        let mut out = vec![0x33i8; want.len()];
-        let (a, b) = out.split_at_mut(cut * c.shape.out_c);
-        let mut scratch = vec![
-            c.fill;
-            if k.is_reference() {
-                0
-            } else {
-                conv2d_winograd_bytes(&c.shape)
-            }
-        ];
-        let conv = k.table().conv2d_winograd;
-        conv(&c.shape, &p, &c.input, 0..cut, a, &mut scratch).unwrap();
-        conv(&c.shape, &p, &c.input, cut..pixels, b, &mut scratch).unwrap();
-        assert_eq!(out, want, "{}", k.name());
-    }
+    check(&want, &p);
     true
+}
+
+/// The scratch of path `k` for a Winograd call on `shape`, filled with `fill`.
+fn winograd_scratch(k: Kernels, shape: &Conv2dShape, fill: u8) -> Vec<u8> {
+    vec![
+        fill;
+        if k.is_reference() {
+            0
+        } else {
+            conv2d_winograd_bytes(shape)
+        }
+    ]
+}
+
+/// Every path of `paths` on Winograd case `c` (parts split at `c.split`, the scratch of
+/// `conv2d_winograd_bytes` filled with `c.fill` and stale between the parts), and the scalar
+/// Winograd algorithm, give the bytes of the OHWI reference's full call; `false` where the
+/// reference refuses the case (the accumulator bound).
+pub fn check_winograd_case(c: &Case, paths: &[Kernels]) -> bool {
+    with_winograd(c, |want, p| {
+        let (oh, ow) = c.shape.output_dims().unwrap();
+        let pixels = oh * ow;
+        let mut scalar = vec![0x33i8; want.len()];
+        conv2d_s8_winograd_scalar(&c.shape, p, &c.input, 0..pixels, &mut scalar).unwrap();
+        assert_eq!(scalar, want, "the scalar Winograd algorithm");
+        let cut = ((pixels as f64) * c.split) as usize;
+        for &k in paths {
+            let mut out = vec![0x33i8; want.len()];
+            let (a, b) = out.split_at_mut(cut * c.shape.out_c);
+            let mut scratch = winograd_scratch(k, &c.shape, c.fill);
+            let conv = k.table().conv2d_winograd;
+            conv(&c.shape, p, &c.input, 0..cut, a, &mut scratch).unwrap();
+            conv(&c.shape, p, &c.input, cut..pixels, b, &mut scratch).unwrap();
+            assert_eq!(out, want, "{}", k.name());
+        }
+    })
 }
 
 /// Every path of `paths` on Winograd case `c` split into the parts of `cuts` (any number, empty
@@ -503,30 +517,14 @@ pub fn check_winograd_case(c: &Case, paths: &[Kernels]) -> bool {
 /// one scratch per path filled with `c.fill` and stale between the parts, gives the bytes of the
 /// OHWI reference's full call; `false` where the reference refuses the case.
 pub fn check_winograd_parts(c: &Case, cuts: &[usize], paths: &[Kernels]) -> bool {
-    let want = match reference_ohwi(c) {
-        Ok(v) => v,
-        Err(KernelError::AccumulatorOverflow { .. }) => return false,
-        Err(e) => panic!("{e}"),
-    };
-    let packed = packed(c);
-    let (tw, tb) = winograd_items(c, &packed);
-    let p = WinogradConv2dParams {
-        direct: params(c, &packed),
-        weights: &tw,
-        bias: &tb,
-    };
-    let (oh, ow) = c.shape.output_dims().unwrap();
-    for &k in paths {
-        let need = if k.is_reference() {
-            0
-        } else {
-            conv2d_winograd_bytes(&c.shape)
-        };
-        let mut scratch = vec![c.fill; need];
-        let conv = k.table().conv2d_winograd;
-        check_parts(k.name(), oh * ow, c.shape.out_c, cuts, &want, |part, out| {
-            conv(&c.shape, &p, &c.input, part, out, &mut scratch)
-        });
-    }
-    true
+    with_winograd(c, |want, p| {
+        let (oh, ow) = c.shape.output_dims().unwrap();
+        for &k in paths {
+            let mut scratch = winograd_scratch(k, &c.shape, c.fill);
+            let conv = k.table().conv2d_winograd;
+            check_parts(k.name(), oh * ow, c.shape.out_c, cuts, want, |part, out| {
+                conv(&c.shape, p, &c.input, part, out, &mut scratch)
+            });
+        }
+    })
 }
