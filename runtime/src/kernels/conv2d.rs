@@ -18,7 +18,7 @@ use core::ops::Range;
 use crate::kernels::reference::conv2d::check_packed;
 use crate::kernels::reference::winograd::{check_winograd, WinogradConv2dParams, WinogradVariant};
 use crate::kernels::reference::PackedConv2dParams;
-use crate::kernels::scratch::{conv2d_bytes, conv2d_winograd_bytes};
+use crate::kernels::scratch::{conv2d_bytes, conv2d_winograd_bytes, WINOGRAD_BLOCK_TILES};
 use crate::kernels::{Conv2dShape, KernelError};
 
 /// The inner loops of one ISA, with the reference's bytes.
@@ -155,4 +155,71 @@ pub(crate) fn conv2d_s8_winograd_rows<L: Conv2dLoops>(
         }
     }
     Ok(())
+}
+
+/// The output tiles of one part of a Winograd convolution, as the paths' Winograd loops walk
+/// them: the rows of the variant's `th × tw` tiles that hold the part's pixels, flattened (tile
+/// `t` is `(ty0 + t / tiles_w, t % tiles_w)`), and which of a tile's pixels the part holds.
+pub(crate) struct WinogradTiles {
+    out_h: usize,
+    out_w: usize,
+    tile: (usize, usize),
+    tiles_w: usize,
+    ty0: usize,
+    /// Tiles of the part's rows of tiles.
+    pub(crate) count: usize,
+    pixels: Range<usize>,
+}
+
+impl WinogradTiles {
+    /// The tiles of output pixels `pixels` (not empty) of a Winograd `shape` (`check_winograd`
+    /// passed: stride 1, one of the variants' kernels) with output width `out_w`.
+    pub(crate) fn of(shape: &Conv2dShape, out_w: usize, pixels: &Range<usize>) -> Self {
+        let (th, tw) = WinogradVariant::of(shape).map_or((1, 1), WinogradVariant::tile);
+        let tiles_w = out_w.div_ceil(tw);
+        let ty0 = pixels.start / out_w / th;
+        let ty1 = (pixels.end - 1) / out_w / th + 1;
+        Self {
+            out_h: shape.in_h + shape.padding.top + shape.padding.bottom + 1 - shape.kernel_h,
+            out_w,
+            tile: (th, tw),
+            tiles_w,
+            ty0,
+            count: (ty1 - ty0) * tiles_w,
+            pixels: pixels.clone(),
+        }
+    }
+
+    /// `(ty, tx)` of tile `t`.
+    pub(crate) fn tile(&self, t: usize) -> (usize, usize) {
+        (self.ty0 + t / self.tiles_w, t % self.tiles_w)
+    }
+
+    /// The output row (from the part's first pixel) of pixel `k` (row-major in the tile: `[y00,
+    /// y01, y10, y11]` for 2×2) of tile `(ty, tx)`; `None` where it lies outside the map or the
+    /// part.
+    pub(crate) fn row(&self, (ty, tx): (usize, usize), k: usize) -> Option<usize> {
+        let (th, tw) = self.tile;
+        let (oy, ox) = (th * ty + k / tw, tw * tx + k % tw);
+        let pixel = oy * self.out_w + ox;
+        (oy < self.out_h && ox < self.out_w && self.pixels.contains(&pixel)).then(|| pixel - self.pixels.start)
+    }
+}
+
+/// The Winograd loops' two scratch regions, both 32-aligned: the transformed-input panel
+/// (`points · WINOGRAD_BLOCK_TILES · kp` i16) and the transform-domain sums of one block of 8
+/// channels (`points · WINOGRAD_BLOCK_TILES · 8` i32), `points` the variant's.
+///
+/// # Safety
+/// `scratch` holds at least `winograd_loops_bytes(shape)` bytes, `kp` is the shape's `k_padded`
+/// and `points` its variant's (checked by the driver).
+pub(crate) unsafe fn winograd_regions(scratch: &mut [u8], kp: usize, points: usize) -> (*mut i16, *mut i32) {
+    let align = scratch.as_ptr().align_offset(32).min(32);
+    // SAFETY: `winograd_loops_bytes` = points · MR · kp · 2 + points · MR · 32 + 64 covers both
+    // regions after `align ≤ 32` bytes; the panel's bytes are a multiple of 32 (kp a multiple of
+    // 4).
+    unsafe {
+        let panel = scratch.as_mut_ptr().add(align).cast::<i16>();
+        (panel, panel.add(points * WINOGRAD_BLOCK_TILES * kp).cast::<i32>())
+    }
 }

@@ -30,6 +30,7 @@ use core::arch::x86_64::*;
 use core::ops::Range;
 
 use super::conv_tile::{narrow8, tile_6x8, Epilogue};
+use crate::kernels::conv2d::{winograd_regions, WinogradTiles};
 use crate::kernels::reference::winograd::{
     WinogradConv2dParams, WinogradLayout, WinogradVariant, WINOGRAD_KR, WINOGRAD_MAX_POINTS, WINOGRAD_NR,
     WINOGRAD_SHIFT,
@@ -213,15 +214,10 @@ pub(super) unsafe fn conv_winograd_avx2(
     let layout = WinogradLayout::of(shape);
     let (kp, kq, blocks, out_c) = (layout.k_padded(), layout.k_groups(), layout.blocks(), shape.out_c);
     let points = layout.points;
-    let out_h = shape.in_h + shape.padding.top + shape.padding.bottom + 1 - shape.kernel_h;
-    // Scratch: the panel (points · MR · kp i16) and the sums (points · MR ymm), both 32-aligned;
-    // the panel's bytes are a multiple of 32 (kp a multiple of 4).
-    let align = scratch.as_ptr().align_offset(32).min(32);
-    // SAFETY: `winograd_loops_bytes` = points · MR · kp · 2 + points · MR · 32 + 64 covers both
-    // regions.
-    let panel = unsafe { scratch.as_mut_ptr().add(align).cast::<i16>() };
-    // SAFETY: as above.
-    let sums = unsafe { panel.add(points * MR * kp).cast::<__m256i>() };
+    // SAFETY: the scratch of `conv2d_winograd_bytes` ≥ `winograd_loops_bytes`, kp and the
+    // variant's points checked by the driver.
+    let (panel, sums) = unsafe { winograd_regions(scratch, kp, points) };
+    let sums = sums.cast::<__m256i>();
     let epi_params = PackedConv2dParams {
         bias: params.bias,
         ..params.direct
@@ -230,16 +226,12 @@ pub(super) unsafe fn conv_winograd_avx2(
     let z_out = _mm256_set1_epi64x(params.direct.output_zero_point as i64);
     let lo = _mm256_set1_epi64x(params.direct.range.lo as i64);
     let hi = _mm256_set1_epi64x(params.direct.range.hi as i64);
-    let (th, tw) = variant.tile();
-    let tiles_w = out_w.div_ceil(tw);
-    let ty0 = pixels.start / out_w / th;
-    let ty1 = (pixels.end - 1) / out_w / th + 1;
-    let tiles = (ty1 - ty0) * tiles_w;
+    let tiles = WinogradTiles::of(shape, out_w, &pixels);
     let line = WINOGRAD_NR * WINOGRAD_KR;
     let mut t0 = 0;
-    while t0 < tiles {
-        let n = MR.min(tiles - t0);
-        let tile_of = |t: usize| (ty0 + (t0 + t) / tiles_w, (t0 + t) % tiles_w);
+    while t0 < tiles.count {
+        let n = MR.min(tiles.count - t0);
+        let tile_of = |r: usize| tiles.tile(t0 + r);
         for r in 0..MR {
             if r < n {
                 // SAFETY: r < MR rows of the panel.
@@ -274,7 +266,7 @@ pub(super) unsafe fn conv_winograd_avx2(
             // SAFETY: AVX2; first < out_c.
             let epi = unsafe { Epilogue::load(&epi_params, first, out_c) };
             for r in 0..n {
-                let (ty, tx) = tile_of(r);
+                let tile = tile_of(r);
                 // SAFETY: the `points` sums of tile r.
                 let y = unsafe {
                     match variant {
@@ -283,13 +275,11 @@ pub(super) unsafe fn conv_winograd_avx2(
                     }
                 };
                 for (k, &s) in y.iter().enumerate() {
-                    let (oy, ox) = (th * ty + k / tw, tw * tx + k % tw);
-                    let pixel = oy * out_w + ox;
-                    if oy >= out_h || ox >= out_w || !pixels.contains(&pixel) {
+                    let Some(row) = tiles.row(tile, k) else {
                         continue;
-                    }
+                    };
                     let codes = narrow8(epi.apply(s, z_out, lo, hi)).to_le_bytes();
-                    let at = (pixel - pixels.start) * out_c + first;
+                    let at = row * out_c + first;
                     for (o, &c) in output[at..at + width].iter_mut().zip(&codes) {
                         *o = c as i8;
                     }
