@@ -176,9 +176,21 @@ for rep in $(seq 1 "$REPEATS"); do
         # ctadepth's own counts (NEON and dot-product paths, -cpu cortex-a76); its log beside ours.
         nice -n 10 scripts/arm64_insn_count.sh neon dotprod > "$counts/ctadepth.txt"
     fi
+    if [ "$rep" = 1 ] && [ ! -s "$counts/ctadepth-neon-cortex-a72-2.counts" ]; then
+        # That script counts under cortex-a76 only; its NEON path once more on cortex-a72 (2 runs
+        # - 1 run, as there) shows the count does not depend on the emulated core.
+        bin=${CARGO_TARGET_DIR:-target/arm64}/aarch64-unknown-linux-gnu/release/examples/count_tiny
+        for runs in 1 2; do
+            f=$counts/ctadepth-neon-cortex-a72-$runs.counts
+            nice -n 10 qemu-aarch64 -cpu cortex-a72 -L /usr/aarch64-linux-gnu \
+                -plugin "$base/insn_count.so,out=$f.tmp" "$bin" neon "$runs" > "${f%.counts}.log"
+            mv "$f.tmp" "$f"
+        done
+    fi
 done
 
-# --- the table, from every complete (1 run, 5 runs) pair in the cache.
+# --- the table, from every complete (1 run, 5 runs) pair in the cache. The ratio is the peer's
+# count over ctadepth's on the path that core runs: NEON on cortex-a72, dot product on cortex-a76.
 python3 - "$counts" target/arm64-insn "$ORT_VERSION" <<'PY'
 import glob, json, os, re, statistics, sys
 from collections import defaultdict
@@ -192,7 +204,10 @@ def total(path):
 
 per = defaultdict(list)
 for f in sorted(glob.glob(f"{counts}/*-1.counts")):
-    cpu, prec, rep = re.match(r"(.+)-(fp32|int8)-(\d+)-1\.counts$", os.path.basename(f)).groups()
+    m = re.match(r"(.+)-(fp32|int8)-(\d+)-1\.counts$", os.path.basename(f))
+    if not m:  # ctadepth's cortex-a72 count sits beside
+        continue
+    cpu, prec, rep = m.groups()
     f5 = f[: -len("-1.counts")] + "-5.counts"
     if os.path.exists(f5):
         per[(prec, cpu)].append((total(f5) - total(f)) / 4)  # one inference: (5 runs - 1 run) / 4
@@ -207,4 +222,9 @@ for (prec, cpu), v in sorted(per.items(), key=lambda kv: (kv[0][0] != "int8", kv
           f"{100 * (max(v) - min(v)) / med:.2f} % ({each} G) | {med / ctd[path]:.2f}x {path} |")
 for path in ("dotprod", "neon"):
     print(f"| ctadepth | int8 ({path}) | cortex-a76 | {ctd[path] / 1e9:.3f} G | deterministic | 1 |")
+a72 = [f"{counts}/ctadepth-neon-cortex-a72-{r}.counts" for r in (1, 2)]
+if all(os.path.exists(f) for f in a72):
+    n = total(a72[1]) - total(a72[0])
+    print(f"| ctadepth | int8 (neon) | cortex-a72 | {n / 1e9:.3f} G | deterministic | "
+          f"{n / ctd['neon']:.4f}x neon on cortex-a76 |")
 PY
