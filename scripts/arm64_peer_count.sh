@@ -6,9 +6,11 @@
 # (scripts/insn-count/insn_count.c). The recipe is shared/spec/targets.md, "ONNX Runtime on
 # emulated Arm64". Prints a markdown table with the ratio to ctadepth's own count.
 #
-# A manual script, not run by CI: it downloads Debian arm64 packages and PyPI wheels (cached under
-# target/arm64-peers/, so a re-run is offline and only counts again), needs the host venv with
-# torch for the ONNX export, and takes ~1 hour of emulation on this host.
+# A manual script, not run by CI: it downloads Debian arm64 packages and PyPI wheels, needs the
+# host venv with torch for the ONNX export and what .ci/arm64 installs for ctadepth's count, and
+# takes ~1 hour of emulation on a 2-core host. Everything is cached under target/arm64-peers/
+# (git-ignored): a re-run is offline and counts only what is missing (delete models/ there to
+# export again after a change of peer_models.py).
 #
 #   scripts/arm64_peer_count.sh
 #   env: PY         host python with torch (default ~/ctadepth-venv/bin/python)
