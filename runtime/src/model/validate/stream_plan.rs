@@ -272,8 +272,12 @@ mod tests {
     #[test]
     #[cfg_attr(miri, ignore = "parses the 8 MB tiny blob: minutes per test under Miri")]
     fn features_unlike_the_encoder_frames_are_refused() {
-        let r = check(|p, m| p.frames[1].features = m.header().intrinsics);
-        assert_eq!(r, Err(StreamPlanError::Features { offset: -1 }));
+        let mut offset = 0;
+        let r = check(|p, m| {
+            offset = p.frames[1].offset;
+            p.frames[1].features = m.header().intrinsics;
+        });
+        assert_eq!(r, Err(StreamPlanError::Features { offset }));
     }
 
     #[test]
