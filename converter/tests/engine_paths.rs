@@ -93,6 +93,9 @@ fn every_path_and_worker_count_gives_the_same_bytes() {
     let mut compared = 0;
     for choice in [KernelChoice::Reference, KernelChoice::Avx2] {
         for threads in [1, 2] {
+            if (choice, threads) == (KernelChoice::Reference, 1) {
+                continue; // the oracle itself (`want_*` above)
+            }
             let exec = match HostExec::new(choice, threads) {
                 Ok(e) => e,
                 Err(e) => {
@@ -114,7 +117,7 @@ fn every_path_and_worker_count_gives_the_same_bytes() {
         }
     }
     eprintln!("{compared} path x worker combinations equal the reference byte for byte");
-    assert!(compared >= 2);
+    assert!(compared >= 1);
 }
 
 #[test]

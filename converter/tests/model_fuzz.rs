@@ -114,8 +114,8 @@ fn truncated_blobs_are_refused() {
 /// `count` programs with 1-3 random bit flips each (CRC recomputed, so the program decoder and
 /// the validation see the garbage): parsing never panics, and every corrupted program that still
 /// validates is also run (a whole inference each), up to 10 of them, to bound the test's time:
-/// the first 2 on the reference kernels (about 6 s each), the others on the fastest path of this
-/// CPU (its `unsafe` SIMD code on garbage that passed validation).
+/// the first on the reference kernels (about 6 s), the others on the fastest path of this CPU
+/// (its `unsafe` SIMD code on garbage that passed validation).
 fn bit_flipped_programs_never_panic(seed: u64, count: usize) {
     let good = &fixture().lowered.blob;
     let (prog_start, prog_len) = {
@@ -145,13 +145,13 @@ fn bit_flipped_programs_never_panic(seed: u64, count: usize) {
         if let Ok(model) = Model::parse(b.as_slice()) {
             parsed += 1;
             if parsed <= MAX_RUNS {
-                let kernels = if parsed <= 2 { Kernels::REFERENCE } else { auto };
+                let kernels = if parsed == 1 { Kernels::REFERENCE } else { auto };
                 let _ = runner.run_on(&model, None, all.clone(), k, kernels);
             }
         }
     }
     eprintln!(
-        "{parsed} of {count} bit-flipped programs still validated (the first {MAX_RUNS} ran without panicking: 2 on the reference, the others on {})",
+        "{parsed} of {count} bit-flipped programs still validated (the first {MAX_RUNS} ran without panicking: 1 on the reference, the others on {})",
         auto.name()
     );
 }

@@ -66,15 +66,15 @@ fn every_path_and_worker_count_matches_the_committed_hashes() {
     let expected = std::fs::read_to_string(&hashes_path).unwrap();
     let ops = model.header().op_count;
 
-    // `CTADEPTH_SKIP_REFERENCE=1` leaves the reference path out, for a second emulated CPU that runs
-    // the same binary as a first one which ran it (.ci/arm64: the reference kernels use no
-    // CPU-dependent instruction, and they are the slowest under emulation).
+    // `CTADEPTH_SKIP_REFERENCE=1` leaves the reference path out, for an emulated run (.ci/arm64):
+    // the reference kernels are portable code without a CPU-dependent instruction, which the
+    // native run checks against the same hashes, and they are the slowest under emulation.
     let skip_reference = std::env::var_os("CTADEPTH_SKIP_REFERENCE").is_some();
     let pool = ThreadPool::new(2).unwrap();
     let mut ran = Vec::new();
     for choice in KernelChoice::ALL {
         if skip_reference && choice == KernelChoice::Reference {
-            println!("skipped reference: CTADEPTH_SKIP_REFERENCE (it ran on the other emulated CPU)");
+            println!("skipped reference: CTADEPTH_SKIP_REFERENCE (portable code, checked by the native run)");
             continue;
         }
         let kernels = match Kernels::select(choice) {
