@@ -1,7 +1,7 @@
 //! Whole-network benchmark: one inference of the `tiny` fixture (96×288 input, 4 frames) through
 //! the integer engine, on the reference and AVX2 kernel paths with 1 and 2 worker threads.
 //!
-//! The blob is made in memory the way `converter/tests/common/mod.rs` does (load the fixture
+//! The blob is made in memory the way `converter/tests/suite/common/mod.rs` does (load the fixture
 //! checkpoint, calibrate the float model on the fixture frames, lower); nothing is read but the
 //! fixture files. Throughput is `Elements(1)`: criterion's `elem/s` is inferences per second.
 //! The reference path takes about 2 s per inference, so the defaults are 10 samples; override
@@ -56,7 +56,7 @@ fn intrinsics() -> [f32; 4] {
     [k[0], k[1], k[2], k[3]]
 }
 
-/// The `tiny` fixture as a blob (as `converter/tests/common/mod.rs::convert`).
+/// The `tiny` fixture as a blob (as `converter/tests/suite/common/mod.rs::convert`).
 fn tiny_blob() -> AlignedBytes {
     let ckpt = Checkpoint::from_path(&fixture_dir().join("weights.safetensors")).expect("checkpoint");
     let model = FloatModel::new(graph::build(&ckpt.config), &ckpt).expect("float model");

@@ -447,7 +447,7 @@ fn the_example_streams_the_camera_fixture_with_a_static_arena_sized_by_inspect_c
     let blob = dir.join("tiny.ctd");
     std::fs::write(&blob, f.blob()).unwrap();
     // model.h as `ctadepth inspect BLOB --c-header model.h` writes it (the CLI calls this
-    // function; tests/cli.rs runs the command itself).
+    // function; tests/suite/cli.rs runs the command itself).
     let header = dir.join("model.h");
     let model = ctadepth_runtime::model::Model::parse(f.blob()).unwrap();
     let text = ctadepth_capi::c_header::render(

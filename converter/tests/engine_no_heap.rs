@@ -4,6 +4,7 @@
 //! (In the converter's tests because building the blob needs the converter, and the runtime
 //! cannot dev-depend on it without two copies of its types.)
 
+#[path = "suite/common/mod.rs"]
 mod common;
 
 use ctadepth_converter::blob::AlignedBytes;

@@ -4,7 +4,7 @@
 //! `tiny-sharp` (sharp CTA rows: `export.py --sharp-cta`, f16 weights, `tiny`'s frames), on which
 //! a broken attention fails these checks (`tests/cta_broken_variants.rs`).
 
-mod float_check;
+use crate::float_check;
 
 use ctadepth_converter::checkpoint::DType;
 use ctadepth_converter::Checkpoint;

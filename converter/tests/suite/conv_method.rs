@@ -4,7 +4,7 @@
 //! (per-channel quantization: `Σ|w| ≤ 72 · 5 · 127 = 45 720 < 2^20`), so the refusal is shown
 //! on crafted packed weights at the bound; the converted tiny program shows the choice made.
 
-mod common;
+use crate::common;
 
 use ctadepth_converter::lower::ConvMethod;
 use ctadepth_runtime::kernels::packed::{pack_weights, PackedLayout};

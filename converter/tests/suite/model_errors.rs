@@ -2,7 +2,7 @@
 //! refuse with one specific [`Error`] variant: the program is decoded (header, tensor table,
 //! ops), one field is changed, and the blob is rebuilt around the re-encoded program.
 
-mod common;
+use crate::common;
 
 use ctadepth_converter::blob::{AlignedBytes, BlobWriter};
 use ctadepth_runtime::format::{BlobView, ItemRef};

@@ -11,6 +11,7 @@ use ndarray::{Array3, ArrayD};
 use ndarray_npy::ReadNpyExt;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 pub fn dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/tiny")
@@ -49,12 +50,26 @@ pub struct Fixture {
     pub lowered: Lowered,
 }
 
-pub fn convert() -> Fixture {
+/// The `tiny` fixture converted (once per test process).
+pub fn convert() -> &'static Fixture {
     convert_set("tiny")
 }
 
+/// Fixture set `set` (`tiny` or `tiny-sharp`) converted, once per test process: the conversion
+/// (float calibration on four inputs, lowering) is the same for every test that reads it.
+pub fn convert_set(set: &str) -> &'static Fixture {
+    static TINY: OnceLock<Fixture> = OnceLock::new();
+    static SHARP: OnceLock<Fixture> = OnceLock::new();
+    let cell = match set {
+        "tiny" => &TINY,
+        "tiny-sharp" => &SHARP,
+        _ => panic!("no fixture set {set} in the tests"),
+    };
+    cell.get_or_init(|| convert_uncached(set))
+}
+
 /// Fixture set `set` of `tests/fixtures/` (its weights; the frames and intrinsics are `tiny`'s).
-pub fn convert_set(set: &str) -> Fixture {
+fn convert_uncached(set: &str) -> Fixture {
     let ckpt = Checkpoint::from_path(&dir().join("..").join(set).join("weights.safetensors")).unwrap();
     let model = FloatModel::new(graph::build(&ckpt.config), &ckpt).unwrap();
     let k = intrinsics();

@@ -9,7 +9,7 @@
 //! `reference/export.py --preset paper --seed 1 --height 64 --width 192 --out P.safetensors`,
 //! `ctadepth convert --weights P.safetensors --calib-synthetic 1 --out P.ctd`.
 
-mod common;
+use crate::common;
 
 use ctadepth_converter::blob::AlignedBytes;
 use ctadepth_converter::host::{HostArena, HostExec};

@@ -92,7 +92,7 @@ fn sim_dataset(root: &Path) {
     fs::create_dir_all(root.join("splits")).unwrap();
     fs::write(
         root.join("dataset.json"),
-        r#"{"generator": "tests/eval.rs", "seed": 0, "width": 288, "height": 96, "fps": 10, "sequences": 1, "frames": 5}"#,
+        r#"{"generator": "tests/suite/eval.rs", "seed": 0, "width": 288, "height": 96, "fps": 10, "sequences": 1, "frames": 5}"#,
     )
     .unwrap();
     fs::write(root.join("splits/test.txt"), "seq_0000 2\n").unwrap();

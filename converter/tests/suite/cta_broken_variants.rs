@@ -6,7 +6,7 @@
 //! uniform to 1e-4 and the same mistakes move the outputs by 1e-6 to 1e-4, which is why the sharp
 //! fixture exists (the table printed with `--nocapture` shows both).
 
-mod float_check;
+use crate::float_check;
 
 use std::collections::HashMap;
 

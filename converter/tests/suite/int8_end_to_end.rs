@@ -2,7 +2,7 @@
 //! on the same (camera-grid) frames: `tiny` (near-uniform CTA attention) and `tiny-sharp` (sharp
 //! CTA rows, as after training).
 
-mod common;
+use crate::common;
 
 use ctadepth_converter::blob::AlignedBytes;
 use ctadepth_converter::calibrate::sqnr_db;

@@ -74,7 +74,7 @@ fn the_stream_fixture_is_current() {
     let offsets: Vec<i32> = model.header().frames.iter().map(|f| f.0).collect();
     let (min, max) = (*offsets.iter().min().unwrap(), *offsets.iter().max().unwrap());
     let mut hashes = String::from(
-        "# reference frame: FNV-1a 64 of the full host run's inverse depth, depth and poses (tests/stream_fixture.rs)\n",
+        "# reference frame: FNV-1a 64 of the full host run's inverse depth, depth and poses (tests/suite/stream_fixture.rs)\n",
     );
     let mut arena = HostArena::new(model.arena_bytes());
     for r in (-min) as usize..FRAMES - max as usize {

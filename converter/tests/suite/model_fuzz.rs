@@ -2,7 +2,7 @@
 //! the validation see the garbage) and random programs never make `Model::parse` or
 //! `Engine::run` panic.
 
-mod common;
+use crate::common;
 
 use ctadepth_converter::blob::{AlignedBytes, BlobWriter};
 use ctadepth_converter::host::HostArena;
@@ -11,7 +11,6 @@ use ctadepth_runtime::format::{body_checksum, Header, HEADER_LEN};
 use ctadepth_runtime::kernels::path::{KernelChoice, Kernels};
 use ctadepth_runtime::model::{Error, Model};
 use ctadepth_runtime::workers::SingleCore;
-use std::sync::OnceLock;
 
 fn recrc(bytes: &mut [u8]) {
     let mut h = Header::decode(bytes[..HEADER_LEN].try_into().unwrap());
@@ -29,10 +28,9 @@ impl Rng {
     }
 }
 
-/// The converted fixture, shared by the tests of this file (libtest runs them in parallel).
+/// The converted fixture, shared by the tests (libtest runs them in parallel).
 fn fixture() -> &'static common::Fixture {
-    static FIXTURE: OnceLock<common::Fixture> = OnceLock::new();
-    FIXTURE.get_or_init(common::convert)
+    common::convert()
 }
 
 /// Runs whole inferences of parsed models on the fixture's frames.

@@ -1,0 +1,10 @@
+//! The `ctadepth` package's integration tests (mostly the CLI as a user runs it), one binary: one
+//! link, and one process whose threads run the long tests side by side. Each module is one
+//! concern, named as its file (`cargo test --test suite trained_model::`).
+
+mod cli;
+mod cli_bad_input;
+mod convert_validate;
+mod eval;
+mod stream_fixture;
+mod trained_model;
