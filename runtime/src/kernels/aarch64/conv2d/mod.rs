@@ -55,6 +55,7 @@
 mod dotprod;
 mod epilogue;
 mod winograd;
+mod winograd1d;
 
 use core::arch::aarch64::*;
 use core::ops::Range;
@@ -62,8 +63,9 @@ use core::ops::Range;
 use super::Neon;
 use crate::kernels::conv2d::Conv2dLoops;
 use crate::kernels::packed::{PackedLayout, PACK_KR, PACK_NR};
-use crate::kernels::reference::winograd::WinogradConv2dParams;
+use crate::kernels::reference::winograd::{WinogradConv2dParams, WinogradVariant};
 use crate::kernels::reference::PackedConv2dParams;
+use crate::kernels::scratch::conv2d_bytes;
 use crate::kernels::{Conv2dShape, Padding};
 
 pub(crate) use epilogue::{block_consts, store_codes, BlockConsts, Requant};
@@ -584,6 +586,37 @@ impl Conv2dLoops for Neon {
         output: &mut [i8],
         scratch: &mut [u8],
     ) {
-        unsafe { winograd::conv_winograd_neon(shape, params, input, out_w, pixels, output, scratch) }
+        unsafe { winograd::conv_winograd_neon(winograd::F2x2, shape, params, input, out_w, pixels, output, scratch) }
+    }
+
+    #[inline(always)]
+    unsafe fn conv2d_winograd_1d(
+        self,
+        shape: &Conv2dShape,
+        params: &WinogradConv2dParams<'_>,
+        input: &[i8],
+        out_w: usize,
+        pixels: Range<usize>,
+        output: &mut [i8],
+        scratch: &mut [u8],
+    ) {
+        // The driver calls this for the 1×5 and 5×1 shapes only (`check_winograd` proved the
+        // variant); any other shape would still get the direct loops' bytes.
+        match WinogradVariant::of(shape) {
+            Some(v @ (WinogradVariant::Row | WinogradVariant::Col)) => unsafe {
+                winograd::conv_winograd_neon(winograd1d::F4(v), shape, params, input, out_w, pixels, output, scratch)
+            },
+            _ => unsafe {
+                self.conv2d(
+                    shape,
+                    &params.direct,
+                    input,
+                    out_w,
+                    pixels,
+                    output,
+                    &mut scratch[..conv2d_bytes(shape)],
+                )
+            },
+        }
     }
 }

@@ -1,8 +1,14 @@
-//! Arm64 NEON exact Winograd `F(2×2, 3×3)`: the inner loops of
-//! [`Conv2dLoops::conv2d_winograd`](crate::kernels::conv2d::Conv2dLoops::conv2d_winograd) for the
-//! [`Neon`](crate::kernels::aarch64::Neon) token, bit-identical to the direct kernel (the proof is
-//! in [`reference::winograd`](crate::kernels::reference::winograd); these loops compute its
-//! left-hand side in wrapping i32, in another summation order, which the proof allows).
+//! Arm64 NEON exact Winograd `F(2×2, 3×3)` and, with the transforms of `winograd1d.rs`, `F(4, 5)`:
+//! the inner loops of
+//! [`Conv2dLoops::conv2d_winograd`](crate::kernels::conv2d::Conv2dLoops::conv2d_winograd) and
+//! [`conv2d_winograd_1d`](crate::kernels::conv2d::Conv2dLoops::conv2d_winograd_1d) for the
+//! [`Neon`](crate::kernels::aarch64::Neon) token, bit-identical to the direct kernel (the proofs
+//! are in [`reference::winograd`](crate::kernels::reference::winograd) and
+//! [`reference::winograd1d`](crate::kernels::reference::winograd1d); these loops compute their
+//! left-hand sides in wrapping i32, in another summation order, which the proofs allow). The
+//! loops below are written for `F(2×2, 3×3)`; a [`Transforms`] supplies the tile geometry, the
+//! input transform and the output transform, so `F(4, 5)` runs them with 1 × 8 input taps and 8
+//! positions instead of 4 × 4 and 16.
 //!
 //! # Loop structure
 //!
@@ -53,17 +59,18 @@ use core::ops::Range;
 use super::{copy_small, BlockConsts, Requant};
 use crate::kernels::conv2d::{winograd_regions, WinogradTiles};
 use crate::kernels::reference::winograd::{
-    WinogradConv2dParams, WinogradLayout, WINOGRAD_KR, WINOGRAD_NR, WINOGRAD_POINTS, WINOGRAD_SHIFT,
+    WinogradConv2dParams, WinogradLayout, WinogradVariant, WINOGRAD_KR, WINOGRAD_MAX_POINTS, WINOGRAD_NR,
+    WINOGRAD_POINTS, WINOGRAD_SHIFT,
 };
 use crate::kernels::scratch::WINOGRAD_BLOCK_TILES;
 use crate::kernels::Conv2dShape;
 
 /// Tiles per block (the panel's rows per position).
-const MR: usize = WINOGRAD_BLOCK_TILES;
+pub(super) const MR: usize = WINOGRAD_BLOCK_TILES;
 /// Tiles of one GEMM tile (its rows); two of them cover a block.
 const TR: usize = 3;
 /// Channels per input-transform step (i16 lanes of a q register).
-const LANES: usize = 8;
+pub(super) const LANES: usize = 8;
 /// Blocks of 8 output channels whose epilogue constants stay on the stack for a whole call (128
 /// channels, 3.3 KiB); a wider convolution computes them per block of tiles.
 const CACHED_BLOCKS: usize = 16;
@@ -161,6 +168,47 @@ unsafe fn gemm_3x8(a: *const i16, kp: usize, w: *const i16, kq: usize, out: *mut
     };
 }
 
+/// One algorithm's transforms in i16 / i32 lanes, for the shared loops of this module:
+/// [`F2x2`] here, [`F4`](super::winograd1d::F4) (1×5 and 5×1) in `winograd1d.rs`. The loops see
+/// an input tile as `ROWS × COLS` taps, row-major (`d[a · COLS + b]`), tap `(a, b)` at
+/// `a · step_a + b · step_b` bytes from the first one ([`steps`](Self::steps)).
+pub(super) trait Transforms: Copy {
+    /// Tap rows of an input tile as the loops read it.
+    const ROWS: usize;
+    /// Tap columns of an input tile as the loops read it.
+    const COLS: usize;
+    /// Positions of the transform domain (the panel's and the weights').
+    const POINTS: usize;
+
+    /// The variant (its tile geometry places the tiles and their padding).
+    fn variant(self) -> WinogradVariant;
+
+    /// `(step_a, step_b)`: bytes between tap rows and tap columns of an interior tile.
+    fn steps(self, shape: &Conv2dShape) -> (usize, usize);
+
+    /// The transformed input of one tile's taps (`d[..ROWS · COLS]`, 8 channels in i16 lanes),
+    /// positions `0..POINTS` (exact in i16: the proofs' bounds on `|V|`).
+    ///
+    /// # Safety
+    /// NEON.
+    unsafe fn input(self, d: &[int16x8_t; TAPS]) -> [int16x8_t; WINOGRAD_MAX_POINTS];
+
+    /// One tile's 4 direct accumulators (`S` plus the bias `offs`; row-major in the tile, each as
+    /// 2 registers of 4 channels) from its `POINTS` sums (8 channels each, at
+    /// `m + p · MR · 8` for position p), in wrapping i32 as the proofs allow.
+    ///
+    /// # Safety
+    /// NEON; `m` valid for the reads above.
+    unsafe fn output(self, m: *const i32, offs: [int32x4_t; 2]) -> [[int32x4_t; 2]; 4];
+}
+
+/// Most taps of an input tile (4×4 for `F(2×2, 3×3)`).
+pub(super) const TAPS: usize = 16;
+
+/// `F(2×2, 3×3)` (the transforms of [`reference::winograd`](crate::kernels::reference::winograd)).
+#[derive(Clone, Copy)]
+pub(super) struct F2x2;
+
 /// `Bᵀ` applied to 4 rows (or columns) of i16 lanes: `[d0 − d2, d1 + d2, d2 − d1, d1 − d3]`.
 #[target_feature(enable = "neon")]
 #[inline]
@@ -173,71 +221,144 @@ fn bt(d: [int16x8_t; 4]) -> [int16x8_t; 4] {
     ]
 }
 
-/// Channels `c0..c0 + 8` of the input tile at `(ty, tx)` as `d[a][b]` in i16 lanes: the raw
-/// codes, `pad` (the zero point in lanes below `in_c − c0`, 0 above) where the tap is padding,
-/// and 0 in the lanes past `in_c`.
+impl Transforms for F2x2 {
+    const ROWS: usize = 4;
+    const COLS: usize = 4;
+    const POINTS: usize = WINOGRAD_POINTS;
+
+    fn variant(self) -> WinogradVariant {
+        WinogradVariant::F2x2K3x3
+    }
+
+    fn steps(self, shape: &Conv2dShape) -> (usize, usize) {
+        (shape.in_w * shape.in_c, shape.in_c)
+    }
+
+    /// `V = Bᵀ x̃ B`: adds and subtracts only (`|V| ≤ 512`), positions in row-major order.
+    #[target_feature(enable = "neon")]
+    #[inline]
+    unsafe fn input(self, d: &[int16x8_t; TAPS]) -> [int16x8_t; WINOGRAD_MAX_POINTS] {
+        // Columns first (Bᵀ d, per column b), then rows ((Bᵀ d) B).
+        let mut rows = [[vdupq_n_s16(0); 4]; 4];
+        for b in 0..4 {
+            let col = bt([d[b], d[4 + b], d[8 + b], d[12 + b]]);
+            for i in 0..4 {
+                rows[i][b] = col[i];
+            }
+        }
+        let mut v = [vdupq_n_s16(0); WINOGRAD_MAX_POINTS];
+        for (i, row) in rows.into_iter().enumerate() {
+            v[4 * i..4 * i + 4].copy_from_slice(&bt(row));
+        }
+        v
+    }
+
+    /// `Aᵀ M A`, shifted right by 2, plus `offs`: `[y00, y01, y10, y11]`.
+    #[target_feature(enable = "neon")]
+    #[inline]
+    unsafe fn output(self, m: *const i32, offs: [int32x4_t; 2]) -> [[int32x4_t; 2]; 4] {
+        // SAFETY: positions 0..16 at stride MR · 8 i32, 8 i32 each.
+        let at = |p: usize, h: usize| unsafe { vld1q_s32(m.add(p * MR * WINOGRAD_NR + 4 * h)) };
+        let mut y = [[vdupq_n_s32(0); 2]; 4];
+        for h in 0..2 {
+            let (mut q0, mut q1) = ([vdupq_n_s32(0); 4], [vdupq_n_s32(0); 4]);
+            for j in 0..4 {
+                let (m0, m1, m2, m3) = (at(j, h), at(4 + j, h), at(8 + j, h), at(12 + j, h));
+                q0[j] = vaddq_s32(vaddq_s32(m0, m1), m2);
+                q1[j] = vsubq_s32(vsubq_s32(m1, m2), m3);
+            }
+            for (k, q) in [q0, q1].into_iter().enumerate() {
+                let e = vaddq_s32(vaddq_s32(q[0], q[1]), q[2]);
+                let o = vsubq_s32(vsubq_s32(q[1], q[2]), q[3]);
+                y[2 * k][h] = vaddq_s32(vshrq_n_s32::<{ WINOGRAD_SHIFT as i32 }>(e), offs[h]);
+                y[2 * k + 1][h] = vaddq_s32(vshrq_n_s32::<{ WINOGRAD_SHIFT as i32 }>(o), offs[h]);
+            }
+        }
+        y
+    }
+}
+
+/// Where the taps of the border tile of `variant` at `(ty, tx)` are (its
+/// [`input_tile`](WinogradVariant::input_tile) `(rows, cols)`, row-major): the input index of
+/// each tap's channel 0, `None` where the tap is padding. Computed once per tile, so the channel
+/// steps only load.
+fn border_taps(shape: &Conv2dShape, variant: WinogradVariant, (ty, tx): (usize, usize)) -> [Option<usize>; TAPS] {
+    let (in_h, in_w, in_c, padding) = (shape.in_h, shape.in_w, shape.in_c, shape.padding);
+    let ((th, tw), (rows, cols)) = (variant.tile(), variant.input_tile());
+    core::array::from_fn(|k| {
+        let (py, px) = (th * ty + k / cols, tw * tx + k % cols);
+        let inside = k < rows * cols
+            && py >= padding.top
+            && py - padding.top < in_h
+            && px >= padding.left
+            && px - padding.left < in_w;
+        inside.then(|| ((py - padding.top) * in_w + px - padding.left) * in_c)
+    })
+}
+
+/// Channels `c0..c0 + n` (`n ≤ 8`, the rest of the lanes 0) of a border tile's taps (`taps`, of
+/// [`border_taps`]) in i16 lanes: the raw codes, and `pad` (the zero point in lanes below `n`,
+/// 0 above) where the tap is padding.
 ///
 /// # Safety
-/// NEON; `input` is the checked input of `shape`, `c0 < in_c`.
+/// NEON; `taps` are of the checked input `input`, `c0 + n ≤ in_c`.
 #[target_feature(enable = "neon")]
 #[inline]
-unsafe fn load_tile(
-    shape: &Conv2dShape,
+unsafe fn load_border<T: Transforms>(
+    taps: &[Option<usize>; TAPS],
     pad: int16x8_t,
     input: &[i8],
-    (ty, tx): (usize, usize),
     c0: usize,
-) -> [[int16x8_t; 4]; 4] {
-    let (in_h, in_w, in_c, padding) = (shape.in_h, shape.in_w, shape.in_c, shape.padding);
-    let n = (in_c - c0).min(LANES);
-    let mut d = [[pad; 4]; 4];
-    for (a, row) in d.iter_mut().enumerate() {
-        let py = 2 * ty + a;
-        if py < padding.top || py - padding.top >= in_h {
+    n: usize,
+) -> [int16x8_t; TAPS] {
+    let mut d = [pad; TAPS];
+    for (v, &at) in d.iter_mut().zip(taps).take(T::ROWS * T::COLS) {
+        let Some(at) = at else {
             continue;
-        }
-        for (b, v) in row.iter_mut().enumerate() {
-            let px = 2 * tx + b;
-            if px < padding.left || px - padding.left >= in_w {
-                continue;
+        };
+        // SAFETY: a pixel of the input: `at + c0 + n ≤ at + in_c ≤ input.len()`.
+        let src = unsafe { input.as_ptr().add(at + c0) };
+        *v = if n == LANES {
+            // SAFETY: 8 bytes at `src`.
+            vmovl_s8(unsafe { vld1_s8(src) })
+        } else {
+            let mut buf = [0i8; LANES];
+            // SAFETY: n < 8 bytes from `src` into `buf`, then 8 bytes of `buf`.
+            unsafe {
+                copy_small(src, buf.as_mut_ptr(), n);
+                vmovl_s8(vld1_s8(buf.as_ptr()))
             }
-            let src = &input[((py - padding.top) * in_w + px - padding.left) * in_c + c0..][..n];
-            *v = if n == LANES {
-                // SAFETY: `src` holds 8 bytes.
-                vmovl_s8(unsafe { vld1_s8(src.as_ptr()) })
-            } else {
-                let mut buf = [0i8; LANES];
-                // SAFETY: n < 8 bytes from `src` into `buf`, then 8 bytes of `buf`.
-                unsafe {
-                    copy_small(src.as_ptr(), buf.as_mut_ptr(), n);
-                    vmovl_s8(vld1_s8(buf.as_ptr()))
-                }
-            };
-        }
+        };
     }
     d
 }
 
-/// 8 channels of the 16 taps of an interior tile as `d[a][b]` in i16 lanes: tap `(a, b)` at
-/// `src + a · row + b · in_c`.
+/// 8 channels of the `T::ROWS × T::COLS` taps of an interior tile in i16 lanes: tap `(a, b)` at
+/// `src + a · step_a + b · step_b`.
 ///
 /// # Safety
-/// NEON; the 16 taps' 8 bytes are inside one allocation.
+/// NEON; the taps' 8 bytes are inside one allocation.
 #[target_feature(enable = "neon")]
 #[inline]
-unsafe fn load_interior(src: *const i8, row: usize, in_c: usize) -> [[int16x8_t; 4]; 4] {
-    // SAFETY: the contract.
-    core::array::from_fn(|a| core::array::from_fn(|b| unsafe { vmovl_s8(vld1_s8(src.add(a * row + b * in_c))) }))
+unsafe fn load_interior<T: Transforms>(src: *const i8, (step_a, step_b): (usize, usize)) -> [int16x8_t; TAPS] {
+    let mut d = [vdupq_n_s16(0); TAPS];
+    for (k, v) in d.iter_mut().enumerate().take(T::ROWS * T::COLS) {
+        // SAFETY: the contract.
+        *v = unsafe { vmovl_s8(vld1_s8(src.add(k / T::COLS * step_a + k % T::COLS * step_b))) };
+    }
+    d
 }
 
-/// Writes `V = Bᵀ x̃ B` of the tile at `tile` into row `r` of the 16 position panels
-/// (`panel[(p · MR + r) · kp ..][..kp]`), 8 input channels per step.
+/// Writes the transformed input of the tile at `tile` into row `r` of the `T::POINTS` position
+/// panels (`panel[(p · MR + r) · kp ..][..kp]`), 8 input channels per step.
 ///
 /// # Safety
-/// NEON; `panel` valid for `16 · MR · kp` i16, `r < MR`, `kp` = `in_c` rounded up to 4; `input`
-/// the checked input of `shape`.
+/// NEON; `panel` valid for `T::POINTS · MR · kp` i16, `r < MR`, `kp` = `in_c` rounded up to 4;
+/// `input` the checked input of `shape`, which has `t`'s variant.
 #[target_feature(enable = "neon")]
-unsafe fn transform_tile(
+#[allow(clippy::too_many_arguments)]
+unsafe fn transform_tile<T: Transforms>(
+    t: T,
     shape: &Conv2dShape,
     z: i16,
     input: &[i8],
@@ -253,12 +374,21 @@ unsafe fn transform_tile(
         padding,
         ..
     } = shape;
-    let (y, x) = (2 * tile.0, 2 * tile.1);
+    let variant = t.variant();
+    let ((th, tw), (rows, cols)) = (variant.tile(), variant.input_tile());
+    let (y, x) = (th * tile.0, tw * tile.1);
     // A tile with no padded tap (most of them): the index of its first tap, read directly.
     let interior =
-        (y >= padding.top && y + 4 <= padding.top + in_h && x >= padding.left && x + 4 <= padding.left + in_w)
+        (y >= padding.top && y + rows <= padding.top + in_h && x >= padding.left && x + cols <= padding.left + in_w)
             .then(|| ((y - padding.top) * in_w + x - padding.left) * in_c);
-    let row = in_w * in_c;
+    let steps = t.steps(shape);
+    // The taps for `load_border`: a border tile's, or an interior tile's last channels (fewer
+    // than 8).
+    let taps = if interior.is_none() || in_c % LANES != 0 {
+        border_taps(shape, variant, tile)
+    } else {
+        [None; TAPS]
+    };
     let mut c0 = 0;
     while c0 < kp {
         // c0 < kp ≤ in_c + 3 and c0 is a multiple of 8 (kp of 4): c0 < in_c.
@@ -272,67 +402,30 @@ unsafe fn transform_tile(
             unsafe { vld1q_s16(lanes.as_ptr()) }
         };
         let d = match interior {
-            // SAFETY: the tile's 16 taps are inside the input, 8 channels from c0 at each.
-            Some(at) if n == LANES => unsafe { load_interior(input.as_ptr().add(at + c0), row, shape.in_c) },
-            // SAFETY: the contract; c0 < in_c.
-            _ => unsafe { load_tile(shape, pad, input, tile, c0) },
+            // SAFETY: the tile's taps are inside the input, 8 channels from c0 at each.
+            Some(at) if n == LANES => unsafe { load_interior::<T>(input.as_ptr().add(at + c0), steps) },
+            // SAFETY: the taps of the checked input; c0 + n ≤ in_c.
+            _ => unsafe { load_border::<T>(&taps, pad, input, c0, n) },
         };
-        // Columns first (Bᵀ d, per column b), then rows ((Bᵀ d) B).
-        let mut rows = [[vdupq_n_s16(0); 4]; 4];
-        for b in 0..4 {
-            let col = bt([d[0][b], d[1][b], d[2][b], d[3][b]]);
-            for i in 0..4 {
-                rows[i][b] = col[i];
-            }
-        }
+        // SAFETY: NEON.
+        let v = unsafe { t.input(&d) };
         let full = kp - c0 >= LANES; // else 4 channels are left (kp and c0 multiples of 4)
-                                     // Position p = 4i + j at `dst + p · MR · kp`: one pointer bumped by the positions' stride.
+                                     // Position p at `dst + p · MR · kp`: one pointer bumped by the positions' stride.
         let stride = MR * kp;
         let mut dst = panel.wrapping_add(r * kp + c0);
-        for row in rows {
-            for v in bt(row) {
-                // SAFETY: position p, row r: `(p · MR + r) · kp + c0 + (8 or 4) ≤ 16 · MR · kp`.
-                unsafe {
-                    if full {
-                        vst1q_s16(dst, v);
-                    } else {
-                        vst1_s16(dst, vget_low_s16(v));
-                    }
+        for &v in v.iter().take(T::POINTS) {
+            // SAFETY: position p, row r: `(p · MR + r) · kp + c0 + (8 or 4) ≤ POINTS · MR · kp`.
+            unsafe {
+                if full {
+                    vst1q_s16(dst, v);
+                } else {
+                    vst1_s16(dst, vget_low_s16(v));
                 }
-                dst = dst.wrapping_add(stride);
             }
+            dst = dst.wrapping_add(stride);
         }
         c0 += LANES;
     }
-}
-
-/// `Aᵀ M A` of one tile's 16 sums (8 channels each at `m + p · MR · 8` for position p), shifted
-/// right by 2, plus the bias `offs`: the tile's 4 direct accumulators `[y00, y01, y10, y11]`,
-/// each as 2 registers of 4 channels.
-///
-/// # Safety
-/// NEON; `m` valid for the reads above.
-#[target_feature(enable = "neon")]
-#[inline]
-unsafe fn output_transform(m: *const i32, offs: [int32x4_t; 2]) -> [[int32x4_t; 2]; 4] {
-    // SAFETY: positions 0..16 at stride MR · 8 i32, 8 i32 each.
-    let at = |p: usize, h: usize| unsafe { vld1q_s32(m.add(p * MR * WINOGRAD_NR + 4 * h)) };
-    let mut y = [[vdupq_n_s32(0); 2]; 4];
-    for h in 0..2 {
-        let (mut q0, mut q1) = ([vdupq_n_s32(0); 4], [vdupq_n_s32(0); 4]);
-        for j in 0..4 {
-            let (m0, m1, m2, m3) = (at(j, h), at(4 + j, h), at(8 + j, h), at(12 + j, h));
-            q0[j] = vaddq_s32(vaddq_s32(m0, m1), m2);
-            q1[j] = vsubq_s32(vsubq_s32(m1, m2), m3);
-        }
-        for (k, q) in [q0, q1].into_iter().enumerate() {
-            let e = vaddq_s32(vaddq_s32(q[0], q[1]), q[2]);
-            let o = vsubq_s32(vsubq_s32(q[1], q[2]), q[3]);
-            y[2 * k][h] = vaddq_s32(vshrq_n_s32::<{ WINOGRAD_SHIFT as i32 }>(e), offs[h]);
-            y[2 * k + 1][h] = vaddq_s32(vshrq_n_s32::<{ WINOGRAD_SHIFT as i32 }>(o), offs[h]);
-        }
-    }
-    y
 }
 
 /// Stores the first `width` (1..=8) codes of `v` at `dst`.
@@ -357,9 +450,10 @@ unsafe fn store8(v: int8x8_t, dst: *mut i8, width: usize) {
 
 /// # Safety
 /// NEON, and every length checked by `check_winograd` with the scratch of
-/// `conv2d_winograd_bytes` (the 3×3 stride-1 shape included).
+/// `conv2d_winograd_bytes` (the shape has `t`'s variant).
 #[target_feature(enable = "neon")]
-pub(super) unsafe fn conv_winograd_neon(
+pub(super) unsafe fn conv_winograd_neon<T: Transforms>(
+    t: T,
     shape: &Conv2dShape,
     params: &WinogradConv2dParams<'_>,
     input: &[i8],
@@ -373,8 +467,9 @@ pub(super) unsafe fn conv_winograd_neon(
     }
     let layout = WinogradLayout::of(shape);
     let (kp, kq, blocks, out_c) = (layout.k_padded(), layout.k_groups(), layout.blocks(), shape.out_c);
-    // SAFETY: the scratch of `conv2d_winograd_bytes` ≥ `winograd_loops_bytes`, kp checked.
-    let (panel, sums) = unsafe { winograd_regions(scratch, kp, WINOGRAD_POINTS) };
+    // SAFETY: the scratch of `conv2d_winograd_bytes` ≥ `winograd_loops_bytes`, kp and the
+    // variant's points checked by the driver.
+    let (panel, sums) = unsafe { winograd_regions(scratch, kp, T::POINTS) };
     let z = params.direct.input_zero_point as i16;
     let tiles = WinogradTiles::of(shape, out_w, &pixels);
     let obase = output.as_mut_ptr();
@@ -402,12 +497,12 @@ pub(super) unsafe fn conv_winograd_neon(
         let tile_of = |r: usize| tiles.tile(t0 + r);
         for r in 0..n {
             // SAFETY: r < MR rows of the panel; the checked input.
-            unsafe { transform_tile(shape, z, input, tile_of(r), panel, r, kp) };
+            unsafe { transform_tile(t, shape, z, input, tile_of(r), panel, r, kp) };
         }
         for g in 0..blocks {
             let first = g * WINOGRAD_NR;
             let width = WINOGRAD_NR.min(out_c - first);
-            for p in 0..WINOGRAD_POINTS {
+            for p in 0..T::POINTS {
                 // SAFETY: position p, block g: kq lines of 32 i16 inside the checked weights.
                 let w = unsafe { params.weights.as_ptr().add((p * blocks + g) * kq * LINE) };
                 for h in 0..halves {
@@ -437,8 +532,8 @@ pub(super) unsafe fn conv_winograd_neon(
             let offs = unsafe { [vld1q_s32(c.offs.as_ptr()), vld1q_s32(c.offs.as_ptr().add(4))] };
             for r in 0..n {
                 let tile = tile_of(r);
-                // SAFETY: the 16 sums of tile r.
-                let y = unsafe { output_transform(sums.add(r * WINOGRAD_NR), offs) };
+                // SAFETY: the `T::POINTS` sums of tile r.
+                let y = unsafe { t.output(sums.add(r * WINOGRAD_NR), offs) };
                 for (half, pair) in y.chunks_exact(2).enumerate() {
                     let codes = rq.apply([pair[0][0], pair[0][1], pair[1][0], pair[1][1]]);
                     for (k, v) in [vget_low_s8(codes), vget_high_s8(codes)].into_iter().enumerate() {
