@@ -22,9 +22,9 @@ pub struct ExecArgs {
     #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u16).range(1..=64))]
     pub threads: u16,
     /// Kernel path of the int8 engine: auto (the fastest this CPU has), reference (the scalar
-    /// oracle), avx2 (x86-64), avx512 (not built yet: refused), neon or dotprod (Arm64: NEON, or
-    /// NEON with the ARMv8.2 dot product). A path this CPU lacks is refused. Every path gives the
-    /// same output bytes.
+    /// oracle), avx2 (x86-64), avx512 (x86-64 with AVX-512 VNNI: `vpdpbusd` convolutions), neon
+    /// or dotprod (Arm64: NEON, or NEON with the ARMv8.2 dot product). A path this CPU lacks is
+    /// refused. Every path gives the same output bytes.
     #[arg(long, default_value = "auto", value_parser = ["auto", "reference", "avx2", "avx512", "neon", "dotprod"])]
     pub kernels: String,
 }

@@ -66,8 +66,8 @@ struct EcuArgs {
     #[arg(long, value_name = "W", default_value_t = 2, value_parser = clap::value_parser!(u16).range(1..=64))]
     workers: u16,
     /// Kernel path: auto (the fastest this CPU has), reference (the scalar oracle), avx2, avx512
-    /// (not built: refused), neon or dotprod. A path this CPU lacks is refused. Every path gives
-    /// the same depth bytes.
+    /// (AVX-512 VNNI), neon or dotprod. A path this CPU lacks is refused. Every path gives the
+    /// same depth bytes.
     #[arg(long, default_value = "auto", value_parser = ["auto", "reference", "avx2", "avx512", "neon", "dotprod"])]
     kernels: String,
     /// Run the whole network per reference frame (`Engine::run_with`, every neighbour's encoder

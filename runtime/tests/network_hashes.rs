@@ -79,7 +79,7 @@ fn every_path_and_worker_count_matches_the_committed_hashes() {
         }
         let kernels = match Kernels::select(choice) {
             Ok(k) => k,
-            Err(e @ (PathError::CpuLacks(_) | PathError::NotBuilt(_))) => {
+            Err(e @ PathError::CpuLacks(_)) => {
                 println!("skipped {}: {e}", choice.name());
                 continue;
             }

@@ -5,6 +5,8 @@ use ndarray_npy::ReadNpyExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use crate::FOREIGN_PATH;
+
 fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny")
 }
@@ -313,7 +315,7 @@ fn inspect_prints_a_blobs_arena_and_largest_live_set() {
     );
     for (flag, value, needle) in [
         ("--threads", "3", "scratch for 1 to 2"),
-        ("--kernels", "avx512", "avx512"),
+        ("--kernels", FOREIGN_PATH, FOREIGN_PATH),
     ] {
         let o = ctadepth(&["bench", "--model", blob.to_str().unwrap(), "--runs", "1", flag, value]);
         assert!(!o.status.success());

@@ -13,6 +13,8 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use crate::FOREIGN_PATH;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
@@ -614,7 +616,11 @@ fn run_int8_rejects_bad_input() {
         ),
         ("--threads beyond 64", args(&["--threads", "65"]), "--threads"),
         ("--kernels unknown", args(&["--kernels", "fast"]), "--kernels"),
-        ("--kernels avx512 (not built)", args(&["--kernels", "avx512"]), "avx512"),
+        (
+            "--kernels of the other architecture",
+            args(&["--kernels", FOREIGN_PATH]),
+            FOREIGN_PATH,
+        ),
         ("--dump with --model", args(&["--dump", &s(&e.out("dump"))]), "--dump"),
     ] {
         sw.case(
@@ -926,7 +932,11 @@ fn bench_rejects_bad_input() {
             args(&["--threads", "3"]),
             "scratch for 1 to 2",
         ),
-        ("--kernels avx512", args(&["--kernels", "avx512"]), "avx512"),
+        (
+            "--kernels of the other architecture",
+            args(&["--kernels", FOREIGN_PATH]),
+            FOREIGN_PATH,
+        ),
         ("--peak-gmacs 0", args(&["--peak-gmacs", "0"]), "--peak-gmacs"),
         ("--peak-gmacs negative", args(&["--peak-gmacs", "-5"]), "--peak-gmacs"),
         ("--peak-gmacs NaN", args(&["--peak-gmacs", "NaN"]), "--peak-gmacs"),

@@ -8,3 +8,7 @@ mod convert_validate;
 mod eval;
 mod stream_fixture;
 mod trained_model;
+
+/// A `--kernels` path this build's CPU never has (the other architecture's): the CLI must refuse
+/// it with an error naming it.
+pub const FOREIGN_PATH: &str = if cfg!(target_arch = "x86_64") { "neon" } else { "avx2" };

@@ -156,11 +156,28 @@ fn more_workers_than_scratch_slots_is_an_error() {
 
 #[test]
 fn unavailable_paths_are_refused_with_a_reason() {
+    // A path of the other architecture is always lacking.
+    let foreign = if cfg!(target_arch = "x86_64") {
+        KernelChoice::Neon
+    } else {
+        KernelChoice::Avx2
+    };
+    assert_eq!(Kernels::select(foreign).unwrap_err(), PathError::CpuLacks(foreign));
+    // AVX-512 VNNI: selected exactly where the CPU has it.
+    #[cfg(target_arch = "x86_64")]
+    let vnni = std::is_x86_feature_detected!("avx512f")
+        && std::is_x86_feature_detected!("avx512bw")
+        && std::is_x86_feature_detected!("avx512vnni");
+    #[cfg(not(target_arch = "x86_64"))]
+    let vnni = false;
     match Kernels::select(KernelChoice::Avx512) {
-        Err(PathError::CpuLacks(_)) | Err(PathError::NotBuilt(_)) => {}
-        Ok(k) => panic!("avx512 selected as {}", k.name()),
+        Ok(k) => assert!(vnni && k.name() == "avx512", "avx512 selected as {}", k.name()),
+        Err(e) => assert!(!vnni && e == PathError::CpuLacks(KernelChoice::Avx512), "{e}"),
     }
     let auto = Kernels::select(KernelChoice::Auto).unwrap();
-    assert!(["reference", "avx2"].contains(&auto.name()));
+    assert!(["reference", "avx2", "avx512", "neon", "dotprod"].contains(&auto.name()));
+    if vnni {
+        assert_eq!(auto.name(), "avx512");
+    }
     assert_eq!(Kernels::select(KernelChoice::Reference).unwrap().name(), "reference");
 }

@@ -13,7 +13,7 @@ use super::table::{PartKernels, REFERENCE};
 #[cfg(target_arch = "aarch64")]
 use super::aarch64::{Dotprod, Neon};
 #[cfg(target_arch = "x86_64")]
-use super::x86::Avx2;
+use super::x86::{Avx2, Avx512Vnni};
 
 /// The path a caller asks for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -24,7 +24,8 @@ pub enum KernelChoice {
     Reference,
     /// x86-64 AVX2.
     Avx2,
-    /// x86-64 AVX-512 (VNNI). Not built yet: asking for it is an error that says so.
+    /// x86-64 AVX-512 VNNI (`vpdpbusd` convolutions, the AVX2 loops elsewhere; Intel Ice Lake and
+    /// later, AMD Zen 4 and later).
     Avx512,
     /// Arm64 Advanced SIMD (every Cortex-A with Arm64).
     Neon,
@@ -74,8 +75,6 @@ impl KernelChoice {
 pub enum PathError {
     /// The CPU (or, without `std`, the compile-time target) lacks the instructions of this path.
     CpuLacks(KernelChoice),
-    /// This build has no kernels for the path.
-    NotBuilt(KernelChoice),
 }
 
 impl fmt::Display for PathError {
@@ -84,12 +83,6 @@ impl fmt::Display for PathError {
             Self::CpuLacks(c) => write!(
                 f,
                 "kernel path {} needs instructions this CPU lacks; use `auto` or `reference`",
-                c.name()
-            ),
-            Self::NotBuilt(c) => write!(
-                f,
-                "kernel path {} is not built into this runtime (its kernels do not exist yet); use \
-                 `auto` or `reference`",
                 c.name()
             ),
         }
@@ -117,12 +110,8 @@ impl Kernels {
             KernelChoice::Neon => Neon::detect().ok_or(PathError::CpuLacks(choice))?.part_kernels(),
             #[cfg(target_arch = "aarch64")]
             KernelChoice::Dotprod => Dotprod::detect().ok_or(PathError::CpuLacks(choice))?.part_kernels(),
-            KernelChoice::Avx512 => {
-                if !avx512_detected() {
-                    return Err(PathError::CpuLacks(choice));
-                }
-                return Err(PathError::NotBuilt(choice));
-            }
+            #[cfg(target_arch = "x86_64")]
+            KernelChoice::Avx512 => Avx512Vnni::detect().ok_or(PathError::CpuLacks(choice))?.part_kernels(),
             #[allow(unreachable_patterns)]
             _ => return Err(PathError::CpuLacks(choice)),
         };
@@ -132,9 +121,13 @@ impl Kernels {
     /// Every path this CPU runs, slowest first: the reference, then each SIMD path whose
     /// instructions the CPU has (what `auto` picks is the last). Tests run over all of them.
     pub fn available() -> impl Iterator<Item = Self> {
-        let simd: [Option<&'static PartKernels>; 3] = [
+        let simd: [Option<&'static PartKernels>; 4] = [
             #[cfg(target_arch = "x86_64")]
             Avx2::detect().map(Avx2::part_kernels),
+            #[cfg(not(target_arch = "x86_64"))]
+            None,
+            #[cfg(target_arch = "x86_64")]
+            Avx512Vnni::detect().map(Avx512Vnni::part_kernels),
             #[cfg(not(target_arch = "x86_64"))]
             None,
             #[cfg(target_arch = "aarch64")]
@@ -162,16 +155,5 @@ impl Kernels {
     /// Whether this is the scalar reference path.
     pub fn is_reference(&self) -> bool {
         core::ptr::eq(self.table, &REFERENCE)
-    }
-}
-
-fn avx512_detected() -> bool {
-    #[cfg(all(target_arch = "x86_64", feature = "std"))]
-    {
-        std::is_x86_feature_detected!("avx512bw") && std::is_x86_feature_detected!("avx512vnni")
-    }
-    #[cfg(not(all(target_arch = "x86_64", feature = "std")))]
-    {
-        cfg!(all(target_feature = "avx512bw", target_feature = "avx512vnni"))
     }
 }

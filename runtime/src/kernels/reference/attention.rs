@@ -654,7 +654,12 @@ pub(crate) fn check_attention_apply(
     params.range.check()?;
     let v_max = max_centered(params.v_zero_point) as u64;
     for row in rows.clone() {
-        let sum: u64 = a[row * n..][..n].iter().map(|&p| p as u64).sum();
+        // In u32 per 2^16 entries (≤ 2^16 · 65535 < 2^32), which vectorises (u16 lanes widened
+        // to u32, not u64): every run reads every row of every matrix.
+        let sum: u64 = a[row * n..][..n]
+            .chunks(1 << 16)
+            .map(|c| c.iter().map(|&p| p as u32).sum::<u32>() as u64)
+            .sum();
         if sum.saturating_mul(v_max) > i32::MAX as u64 {
             return Err(KernelError::RowSumOverflow { row });
         }

@@ -59,22 +59,24 @@ unsafe fn widen_centered(src: *const i8, z: i32, dst: *mut i16, n: usize) {
     }
 }
 
-/// Fills `rows` panel rows for pixels `p0..p0 + n` (rows `n..rows` are zero).
+/// Fills `rows` panel rows of `kp` elements for pixels `p0..p0 + n` (rows `n..rows` are zero):
+/// `copy(src, dst, in_c)` writes a valid tap's `in_c` codes, a padded tap is `pad`, and the row
+/// past `K` is zero. Shared by the AVX2 panel (`x − z_in` as i16, padded taps 0) and the VNNI one
+/// (`x + 128` as u8, padded taps `z_in + 128`).
 ///
 /// # Safety
-/// AVX2; `panel` valid for `rows · kp` i16; the shape's input valid (checked lengths).
-#[target_feature(enable = "avx2")]
+/// `panel` valid for `rows · kp` elements, `kp ≥ K`; the shape's input valid (checked lengths);
+/// `copy` writes only its `in_c` elements.
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn fill_panel(
+pub(super) unsafe fn fill_panel_by<T: Copy + Default>(
     shape: &Conv2dShape,
     out_w: usize,
-    z_in: i32,
     input: &[i8],
-    p0: usize,
-    n: usize,
-    rows: usize,
-    kp: usize,
-    panel: *mut i16,
+    (p0, n, rows, kp): (usize, usize, usize, usize),
+    panel: *mut T,
+    pad: T,
+    copy: impl Fn(*const i8, *mut T, usize),
 ) {
     let &Conv2dShape {
         in_h,
@@ -90,12 +92,13 @@ unsafe fn fill_panel(
         ..
     } = shape;
     let k = kernel_h * kernel_w * in_c;
+    // SAFETY: `d` valid for `len` elements (each call below).
+    let fill = |d: *mut T, len: usize, v: T| unsafe { core::slice::from_raw_parts_mut(d, len).fill(v) };
     for r in 0..rows {
-        // SAFETY: row r < rows of kp i16.
+        // SAFETY: row r < rows of kp elements.
         let dst = unsafe { panel.add(r * kp) };
         if r >= n {
-            // SAFETY: as above.
-            unsafe { core::ptr::write_bytes(dst, 0, kp) };
+            fill(dst, kp, T::default());
             continue;
         }
         let p = p0 + r;
@@ -110,16 +113,14 @@ unsafe fn fill_panel(
                 if row_in && px >= padding.left && px - padding.left < in_w {
                     let (iy, ix) = (py - padding.top, px - padding.left);
                     let src = &input[(iy * in_w + ix) * in_c..][..in_c];
-                    // SAFETY: `src` is in_c bytes; d has in_c i16 left in the row.
-                    unsafe { widen_centered(src.as_ptr(), z_in, d, in_c) };
+                    copy(src.as_ptr(), d, in_c);
                 } else {
-                    // SAFETY: as above. A padded tap is real 0: x − z_in = 0.
-                    unsafe { core::ptr::write_bytes(d, 0, in_c) };
+                    fill(d, in_c, pad);
                 }
             }
         }
         // SAFETY: k..kp lie inside row r.
-        unsafe { core::ptr::write_bytes(dst.add(k), 0, kp - k) };
+        fill(unsafe { dst.add(k) }, kp - k, T::default());
     }
 }
 
@@ -153,16 +154,16 @@ unsafe fn conv_avx2(
         let tiles = n.div_ceil(PANEL_MR);
         // SAFETY: tiles · MR ≤ panel_px rows of kp i16 inside the scratch.
         unsafe {
-            fill_panel(
+            fill_panel_by(
                 shape,
                 out_w,
-                params.input_zero_point,
                 input,
-                p0,
-                n,
-                tiles * PANEL_MR,
-                kp,
+                (p0, n, tiles * PANEL_MR, kp),
                 panel,
+                0i16,
+                // SAFETY: AVX2 (this function's), `in_c` codes at `src` and `dst`. A padded tap
+                // is real 0: x − z_in = 0.
+                |src, dst, len| widen_centered(src, params.input_zero_point, dst, len),
             )
         };
         for g in 0..groups {

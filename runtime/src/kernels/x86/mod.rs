@@ -10,8 +10,9 @@
 //! `cfg(target_feature)` without), and the table is only reachable through it
 //! ([`Avx2::part_kernels`]), so holding the table is the proof that its code may run.
 //!
-//! A new x86 path (AVX-512 VNNI, say) is a sibling directory like this one: a token, the family
-//! traits implemented with its instructions, and one table.
+//! The AVX-512 VNNI path ([`Avx512Vnni`]) is the AVX2 table with its own convolution loops
+//! (`vnni.rs`, `vpdpbusd`): a CPU with AVX-512 VNNI has AVX2, so the other families keep the AVX2
+//! loops.
 
 use crate::kernels::table::PartKernels;
 
@@ -31,6 +32,8 @@ mod movement;
 mod norm;
 #[cfg(target_arch = "x86_64")]
 mod upsample;
+#[cfg(target_arch = "x86_64")]
+mod vnni;
 #[cfg(target_arch = "x86_64")]
 mod warp;
 #[cfg(target_arch = "x86_64")]
@@ -81,13 +84,76 @@ impl Avx2 {
     }
 }
 
+/// Proof that this CPU executes AVX-512F, AVX-512BW and AVX-512 VNNI, and AVX2.
+#[derive(Clone, Copy, Debug)]
+pub struct Avx512Vnni(());
+
+impl Avx512Vnni {
+    /// The token, if this CPU has AVX-512 VNNI (with AVX-512F/BW and AVX2): detected at run time
+    /// with `std`, from the compile-time target features without it.
+    pub fn detect() -> Option<Self> {
+        #[cfg(all(target_arch = "x86_64", feature = "std"))]
+        {
+            if std::is_x86_feature_detected!("avx2")
+                && std::is_x86_feature_detected!("avx512f")
+                && std::is_x86_feature_detected!("avx512bw")
+                && std::is_x86_feature_detected!("avx512vnni")
+            {
+                return Some(Self(()));
+            }
+            None
+        }
+        #[cfg(all(target_arch = "x86_64", not(feature = "std")))]
+        {
+            if cfg!(all(
+                target_feature = "avx2",
+                target_feature = "avx512f",
+                target_feature = "avx512bw",
+                target_feature = "avx512vnni"
+            )) {
+                return Some(Self(()));
+            }
+            None
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            None
+        }
+    }
+
+    /// The AVX-512 VNNI path's part kernels (the token proves the CPU runs them).
+    pub fn part_kernels(self) -> &'static PartKernels {
+        #[cfg(target_arch = "x86_64")]
+        {
+            &table::AVX512
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            &crate::kernels::table::REFERENCE // unreachable: no token exists off x86-64
+        }
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod table {
-    use super::Avx2;
+    use super::{Avx2, Avx512Vnni};
     use crate::kernels::table::{driven_table, PartKernels};
 
     /// The token inside the table: the table is only handed out by [`Avx2::part_kernels`].
     const CPU: Avx2 = Avx2(());
+    /// The token inside the AVX-512 table (handed out by [`Avx512Vnni::part_kernels`]).
+    const VNNI: Avx512Vnni = Avx512Vnni(());
 
-    pub(super) static AVX2: PartKernels = driven_table!("avx2", CPU);
+    /// The AVX2 table, as a value the AVX-512 table copies.
+    const AVX2_TABLE: PartKernels = driven_table!("avx2", CPU);
+
+    pub(super) static AVX2: PartKernels = AVX2_TABLE;
+
+    /// The AVX2 loops but for the convolutions (direct and Winograd ops alike: `vnni.rs`).
+    pub(super) static AVX512: PartKernels = PartKernels {
+        name: "avx512",
+        conv2d: |s, p, i, r, o, x| crate::kernels::conv2d::conv2d_s8_packed_rows(VNNI, s, p, i, r, o, x),
+        conv2d_winograd: |s, p, i, r, o, x| crate::kernels::conv2d::conv2d_s8_winograd_rows(VNNI, s, p, i, r, o, x),
+        ..AVX2_TABLE
+    };
 }
