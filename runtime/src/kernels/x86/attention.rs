@@ -64,7 +64,7 @@ use core::ops::Range;
 
 use crate::kernels::scratch::*;
 /// Columns of one micro-kernel tile (two registers of 8 i32 lanes).
-const NR: usize = 16;
+pub(super) const NR: usize = 16;
 use super::Avx2;
 use crate::kernels::attention::{query_bias_and_mask, AttentionLoops, Query, WindowCtx, WindowScratch};
 use crate::kernels::reference::attention::{
@@ -251,6 +251,54 @@ unsafe fn tile_dyn(
         (5, _) => run!(5, 2),
         (6, _) => run!(6, 2),
         _ => {}
+    }
+}
+
+/// The micro-kernel of a path's three products, as [`tile_dyn`] states it: AVX2 `vpmaddwd` +
+/// `vpaddd` ([`Avx2`]), or AVX-512 VNNI `vpdpwssd` (`vnni_attention.rs`), which adds the same
+/// pair products modulo 2^32 in one instruction. The loops around it (`apply_avx2`,
+/// `matrix_avx2`, `window_tile`) are the AVX2 ones on both paths.
+///
+/// A token of this trait proves AVX2 too: the [`AttentionLoops`] of every `PairTile` are the AVX2
+/// loops around its micro-kernel.
+pub(super) trait PairTile: Copy {
+    /// [`tile_dyn`]'s contract and result.
+    ///
+    /// # Safety
+    /// As [`tile_dyn`]; `self` proves the CPU runs the method's instructions.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tile_dyn(
+        self,
+        rows: usize,
+        nb: usize,
+        x: *const i16,
+        x_stride: usize,
+        y: *const i16,
+        y_stride: usize,
+        kp: usize,
+        init: &[i32; NR],
+        out: &mut [i32],
+        out_stride: usize,
+    );
+}
+
+impl PairTile for Avx2 {
+    #[inline(always)]
+    unsafe fn tile_dyn(
+        self,
+        rows: usize,
+        nb: usize,
+        x: *const i16,
+        x_stride: usize,
+        y: *const i16,
+        y_stride: usize,
+        kp: usize,
+        init: &[i32; NR],
+        out: &mut [i32],
+        out_stride: usize,
+    ) {
+        // SAFETY: the contract; `self` proves AVX2.
+        unsafe { tile_dyn(rows, nb, x, x_stride, y, y_stride, kp, init, out, out_stride) }
     }
 }
 
@@ -535,7 +583,8 @@ unsafe fn softmax_avx2(row: &mut [i32], len: usize, out: &mut [u16], xor: u16) {
 /// `2 · kp · c8` i16s packed by [`pack_k_rows`], `corr` `c8` i32s, `xrows` `2 · kp · MR` i16s.
 #[target_feature(enable = "avx2")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn apply_avx2(
+unsafe fn apply_avx2<T: PairTile>(
+    t: T,
     shape: &AttentionShape,
     params: &AttentionApplyParams,
     a: &[u16],
@@ -577,7 +626,7 @@ unsafe fn apply_avx2(
             // SAFETY: rows r < mr ≤ MR of `xrows` have x_stride = 2·kp entries; the packed block
             // at c0·2kp holds kp pairs of bw = 8·nb columns (the packed layout), inside `vpack`.
             unsafe {
-                tile_dyn(
+                t.tile_dyn(
                     mr,
                     bw / 8,
                     xrows.as_ptr(),
@@ -610,7 +659,8 @@ unsafe fn apply_avx2(
 /// i16s packed by [`pack_k_cols`], `xrows` `2 · dp · MR` i16s, `logits` `n8 · MR` i32s.
 #[target_feature(enable = "avx2")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn matrix_avx2(
+unsafe fn matrix_avx2<T: PairTile>(
+    t: T,
     shape: &AttentionShape,
     params: &AttentionMatrixParams,
     q: &[i8],
@@ -645,7 +695,7 @@ unsafe fn matrix_avx2(
             // SAFETY: rows r < mr of `xrows` have 2·dp entries; the packed block at c0·2dp holds dp
             // pairs of bw = 8·nb key columns (the packed layout), inside `kpack`.
             unsafe {
-                tile_dyn(
+                t.tile_dyn(
                     mr,
                     bw / 8,
                     xrows.as_ptr(),
@@ -684,7 +734,8 @@ unsafe fn matrix_avx2(
 /// AVX2 is available; `s` holds the packed operands of this window and head and has the sizes of
 /// `ctx.lay`.
 #[target_feature(enable = "avx2")]
-unsafe fn window_tile(
+unsafe fn window_tile<T: PairTile>(
+    t: T,
     ctx: &WindowCtx<'_, (Scale, Requant)>,
     s: &mut WindowScratch<'_>,
     h: usize,
@@ -712,7 +763,7 @@ unsafe fn window_tile(
         // SAFETY: rows r < mr of `xrows` have 2·hp entries; the packed block at c0·2hp holds hp
         // pairs of bw = 8·nb key columns (the packed layout), inside `kpack`.
         unsafe {
-            tile_dyn(
+            t.tile_dyn(
                 mr,
                 bw / 8,
                 s.xrows.as_ptr(),
@@ -748,7 +799,7 @@ unsafe fn window_tile(
         // SAFETY: rows r < mr of `prows` have 2·np entries; the packed block at c0·2np holds np
         // pairs of bw = 8·nb channel columns (the packed layout), inside `vpack`.
         unsafe {
-            tile_dyn(
+            t.tile_dyn(
                 mr,
                 bw / 8,
                 s.prows.as_ptr().cast::<i16>(),
@@ -782,9 +833,9 @@ unsafe fn avx2_scope<R>(f: impl FnOnce() -> R) -> R {
     f()
 }
 
-// SAFETY (every method): the trait's contract; `self` proves AVX2 for the `#[target_feature]`
-// functions called.
-impl AttentionLoops for Avx2 {
+// SAFETY (every method): the trait's contract; `self` proves AVX2 (every `PairTile` token does)
+// for the `#[target_feature]` functions called, and its micro-kernel's instructions.
+impl<T: PairTile> AttentionLoops for T {
     type WindowConsts = (Scale, Requant);
 
     #[inline(always)]
@@ -832,7 +883,7 @@ impl AttentionLoops for Avx2 {
         xrows: &mut [i16],
         lay: &ApplyLayout,
     ) {
-        unsafe { apply_avx2(shape, params, a, n, rows, out_rows, vpack, corr, xrows, lay) }
+        unsafe { apply_avx2(self, shape, params, a, n, rows, out_rows, vpack, corr, xrows, lay) }
     }
 
     #[inline(always)]
@@ -849,7 +900,7 @@ impl AttentionLoops for Avx2 {
         logits: &mut [i32],
         lay: &MatrixLayout,
     ) {
-        unsafe { matrix_avx2(shape, params, q, n, rows, a_rows, kpack, xrows, logits, lay) }
+        unsafe { matrix_avx2(self, shape, params, q, n, rows, a_rows, kpack, xrows, logits, lay) }
     }
 
     #[inline(always)]
@@ -867,7 +918,7 @@ impl AttentionLoops for Avx2 {
         masked: bool,
         out_rows: &mut [i8],
     ) {
-        unsafe { window_tile(ctx, s, h, queries, masked, out_rows) }
+        unsafe { window_tile(self, ctx, s, h, queries, masked, out_rows) }
     }
 }
 

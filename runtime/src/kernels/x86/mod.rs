@@ -35,6 +35,8 @@ mod upsample;
 #[cfg(target_arch = "x86_64")]
 mod vnni;
 #[cfg(target_arch = "x86_64")]
+mod vnni_attention;
+#[cfg(target_arch = "x86_64")]
 mod warp;
 #[cfg(target_arch = "x86_64")]
 mod winograd;
@@ -84,7 +86,7 @@ impl Avx2 {
     }
 }
 
-/// Proof that this CPU executes AVX-512F, AVX-512BW and AVX-512 VNNI, and AVX2.
+/// Proof that this CPU executes AVX-512F, AVX-512BW, AVX-512VL and AVX-512 VNNI, and AVX2.
 #[derive(Clone, Copy, Debug)]
 pub struct Avx512Vnni(());
 
@@ -97,6 +99,7 @@ impl Avx512Vnni {
             if std::is_x86_feature_detected!("avx2")
                 && std::is_x86_feature_detected!("avx512f")
                 && std::is_x86_feature_detected!("avx512bw")
+                && std::is_x86_feature_detected!("avx512vl")
                 && std::is_x86_feature_detected!("avx512vnni")
             {
                 return Some(Self(()));
@@ -109,6 +112,7 @@ impl Avx512Vnni {
                 target_feature = "avx2",
                 target_feature = "avx512f",
                 target_feature = "avx512bw",
+                target_feature = "avx512vl",
                 target_feature = "avx512vnni"
             )) {
                 return Some(Self(()));
@@ -149,11 +153,21 @@ mod table {
 
     pub(super) static AVX2: PartKernels = AVX2_TABLE;
 
-    /// The AVX2 loops but for the convolutions (direct and Winograd ops alike: `vnni.rs`).
+    /// The AVX2 loops but for the convolutions (direct and Winograd ops alike: `vnni.rs`) and the
+    /// attention products (`vnni_attention.rs`).
     pub(super) static AVX512: PartKernels = PartKernels {
         name: "avx512",
         conv2d: |s, p, i, r, o, x| crate::kernels::conv2d::conv2d_s8_packed_rows(VNNI, s, p, i, r, o, x),
         conv2d_winograd: |s, p, i, r, o, x| crate::kernels::conv2d::conv2d_s8_winograd_rows(VNNI, s, p, i, r, o, x),
+        attention_matrix: |s, p, q, k, r, o, x| {
+            crate::kernels::attention::attention_matrix_s8_rows(VNNI, s, p, q, k, r, o, x)
+        },
+        attention_apply: |s, p, a, v, r, o, x| {
+            crate::kernels::attention::attention_apply_s8_rows(VNNI, s, p, a, v, r, o, x)
+        },
+        window_attention: |s, p, qk, v, r, o, x| {
+            crate::kernels::attention::window_attention_s8_rows(VNNI, s, p, qk, v, r, o, x)
+        },
         ..AVX2_TABLE
     };
 }
