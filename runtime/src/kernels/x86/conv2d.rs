@@ -52,6 +52,14 @@ unsafe fn widen_centered(src: *const i8, z: i32, dst: *mut i16, n: usize) {
         }
         i += 16;
     }
+    if i + 8 <= n {
+        // SAFETY: i + 8 ≤ n, both valid for n elements.
+        unsafe {
+            let x = _mm_cvtepi8_epi16(_mm_loadl_epi64(src.add(i).cast()));
+            _mm_storeu_si128(dst.add(i).cast(), _mm_sub_epi16(x, _mm256_castsi256_si128(zv)));
+        }
+        i += 8;
+    }
     while i < n {
         // SAFETY: i < n.
         unsafe { *dst.add(i) = (*src.add(i) as i32 - z) as i16 };

@@ -51,26 +51,31 @@ const NB_MAX: usize = 4;
 /// convolution computes them per panel.
 const CACHED_BLOCKS: usize = 32;
 
-/// `dst[i] = src[i] + 128` as u8 (the sign bit flipped).
+/// `dst[i] = src[i] + 128` as u8 (the sign bit flipped), 64 bytes per step and the rest under a
+/// byte mask (a tap is often fewer than 64 channels: no scalar tail).
 ///
 /// # Safety
-/// AVX2; `src` and `dst` valid for `n` bytes.
-#[target_feature(enable = "avx2")]
+/// AVX-512BW; `src` and `dst` valid for `n` bytes.
+#[target_feature(enable = "avx512f,avx512bw")]
+#[inline]
 unsafe fn flip_sign(src: *const i8, dst: *mut u8, n: usize) {
-    let flip = _mm256_set1_epi8(i8::MIN);
+    let flip = _mm512_set1_epi8(i8::MIN);
     let mut i = 0;
-    while i + 32 <= n {
-        // SAFETY: i + 32 ≤ n, both valid for n bytes.
+    while i + 64 <= n {
+        // SAFETY: i + 64 ≤ n, both valid for n bytes.
         unsafe {
-            let x = _mm256_loadu_si256(src.add(i).cast());
-            _mm256_storeu_si256(dst.add(i).cast(), _mm256_xor_si256(x, flip));
+            let x = _mm512_loadu_si512(src.add(i).cast());
+            _mm512_storeu_si512(dst.add(i).cast(), _mm512_xor_si512(x, flip));
         }
-        i += 32;
+        i += 64;
     }
-    while i < n {
-        // SAFETY: i < n.
-        unsafe { *dst.add(i) = (*src.add(i) as u8) ^ 0x80 };
-        i += 1;
+    if i < n {
+        let m: __mmask64 = u64::MAX >> (64 - (n - i));
+        // SAFETY: the masked bytes are the n − i < 64 left (masked-off bytes are not accessed).
+        unsafe {
+            let x = _mm512_maskz_loadu_epi8(m, src.add(i));
+            _mm512_mask_storeu_epi8(dst.add(i).cast(), m, _mm512_xor_si512(x, flip));
+        }
     }
 }
 
@@ -309,7 +314,7 @@ unsafe fn conv_vnni(
                 (p0, n, rows, kp),
                 panel,
                 pad,
-                // SAFETY: AVX2 (this function's), `in_c` codes at `src` and `dst`.
+                // SAFETY: AVX-512BW (this function's), `in_c` codes at `src` and `dst`.
                 |src, dst, len| flip_sign(src, dst, len),
             )
         };
