@@ -68,13 +68,14 @@ unsafe fn widen_centered(src: *const i8, z: i32, dst: *mut i16, n: usize) {
 }
 
 /// Fills `rows` panel rows of `kp` elements for pixels `p0..p0 + n` (rows `n..rows` are zero):
-/// `copy(src, dst, in_c)` writes a valid tap's `in_c` codes, a padded tap is `pad`, and the row
+/// `copy(src, dst, len)` writes `len` consecutive codes (a valid tap's `in_c`, or a kernel row's
+/// taps when they are consecutive in the input), a padded tap is `pad`, and the row
 /// past `K` is zero. Shared by the AVX2 panel (`x − z_in` as i16, padded taps 0) and the VNNI one
 /// (`x + 128` as u8, padded taps `z_in + 128`).
 ///
 /// # Safety
 /// `panel` valid for `rows · kp` elements, `kp ≥ K`; the shape's input valid (checked lengths);
-/// `copy` writes only its `in_c` elements.
+/// `copy` writes only its `len` elements.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(super) unsafe fn fill_panel_by<T: Copy + Default>(
@@ -111,11 +112,23 @@ pub(super) unsafe fn fill_panel_by<T: Copy + Default>(
         }
         let p = p0 + r;
         let (oy, ox) = (p / out_w, p % out_w);
+        let x0 = ox * stride_w; // the first tap's x in the padded frame
+                                // With dilation 1 a kernel row whose taps all lie inside the input is `kernel_w · in_c`
+                                // consecutive codes, in the panel as in the input: one copy (a 7x7 stem on 3 channels
+                                // copies 21 codes at once instead of 3 at a time).
+        let run = dilation_w == 1 && x0 >= padding.left && x0 + kernel_w <= padding.left + in_w;
         for ky in 0..kernel_h {
             let py = oy * stride_h + ky * dilation_h;
             let row_in = py >= padding.top && py - padding.top < in_h;
+            if row_in && run {
+                let (iy, ix) = (py - padding.top, x0 - padding.left);
+                let src = &input[(iy * in_w + ix) * in_c..][..kernel_w * in_c];
+                // SAFETY: the row's kernel_w · in_c entries are inside row r (k ≤ kp).
+                copy(src.as_ptr(), unsafe { dst.add(ky * kernel_w * in_c) }, kernel_w * in_c);
+                continue;
+            }
             for kx in 0..kernel_w {
-                let px = ox * stride_w + kx * dilation_w;
+                let px = x0 + kx * dilation_w;
                 // SAFETY: the tap's in_c entries are inside row r (k ≤ kp).
                 let d = unsafe { dst.add((ky * kernel_w + kx) * in_c) };
                 if row_in && px >= padding.left && px - padding.left < in_w {
