@@ -280,6 +280,17 @@ pub(super) trait PairTile: Copy {
         out: &mut [i32],
         out_stride: usize,
     );
+
+    /// [`softmax_avx2`]'s contract and bytes (the softmax of a logit row). Provided: the AVX2
+    /// one.
+    ///
+    /// # Safety
+    /// As [`softmax_avx2`]; `self` proves the CPU runs the method's instructions.
+    #[inline(always)]
+    unsafe fn softmax(self, row: &mut [i32], len: usize, out: &mut [u16], xor: u16) {
+        // SAFETY: every PairTile token proves AVX2.
+        unsafe { softmax_avx2(row, len, out, xor) }
+    }
 }
 
 impl PairTile for Avx2 {
@@ -445,15 +456,15 @@ unsafe fn logits_in_place(buf: &mut [i32], scale: &Scale, bias: Option<&[i32]>, 
 }
 
 /// The mantissas of the softmax's high exp table, as a gather base.
-static EXP_HI_M: [u32; EXP_HI_LEN] = EXP_HI_MANTISSA;
+pub(super) static EXP_HI_M: [u32; EXP_HI_LEN] = EXP_HI_MANTISSA;
 /// The low exp table, as a gather base.
-static EXP_LO_T: [u32; EXP_LO_LEN] = EXP_LO;
+pub(super) static EXP_LO_T: [u32; EXP_LO_LEN] = EXP_LO;
 /// `S[h] = (SHIFT_MUL · h + SHIFT_ADD) >> 10` for every `h < EXP_HI_LEN` (`S[h] = ⌈h · log2(e) / 4⌉`
 /// with an integer rounding), checked against the table at compile time below: the shift is
 /// computed in the lanes instead of gathered.
-const SHIFT_MUL: u32 = 370;
+pub(super) const SHIFT_MUL: u32 = 370;
 /// See [`SHIFT_MUL`].
-const SHIFT_ADD: u32 = 990;
+pub(super) const SHIFT_ADD: u32 = 990;
 const _: () = {
     let mut h = 0;
     while h < EXP_HI_LEN {
@@ -716,7 +727,7 @@ unsafe fn matrix_avx2<T: PairTile>(
             unsafe {
                 logits_in_place(row, &scale, None, None);
                 let at = (r0 - rows.start + r) * n;
-                softmax_avx2(row, n, &mut a_rows[at..at + n], 0);
+                t.softmax(row, n, &mut a_rows[at..at + n], 0);
             }
         }
         r0 += mr;
@@ -787,7 +798,7 @@ unsafe fn window_tile<T: PairTile>(
         unsafe {
             logits_in_place(row, &ctx.consts.0, Some(&*s.bias_row), mask);
             // The bits of p ^ 0x8000, read by the tile as the i16 p − 32768.
-            softmax_avx2(row, n, &mut s.prows[r * 2 * np..][..n], 0x8000);
+            t.softmax(row, n, &mut s.prows[r * 2 * np..][..n], 0x8000);
         }
     }
     // P · V: MR × hd8 channel columns, starting from the column constants.

@@ -15,11 +15,20 @@
 //! load, `rows` (≤ 6) pair broadcasts and `rows` `vpdpwssd` into `rows` zmm accumulators (16
 //! columns each). A block 8 columns wide (the last, when `cols8 % 16 == 8`) uses the ymm form.
 //! 32 products per instruction against AVX2's 16 in two (`vpmaddwd` + `vpaddd`).
+//!
+//! # The softmax in 16 lanes
+//!
+//! `softmax_512` is `attention.rs`'s `softmax_avx2` (the exactness argument is there) with zmm
+//! lanes: the same tables gathered, the same u64 arithmetic per even and odd lane, the per-lane
+//! shift `31 + S[h]` with `vpsrlvq` (AVX-512 has the 64-bit arithmetic and logical shifts
+//! natively, but every value here is non-negative, so logical is exact), the `e_j` summed in
+//! u64 lanes; tails shorter than 16 take the reference's scalar `exp_q31` and formulas.
 
 use core::arch::x86_64::*;
 
-use super::attention::{PairTile, NR};
+use super::attention::{PairTile, EXP_HI_M, EXP_LO_T, NR, SHIFT_ADD, SHIFT_MUL};
 use super::Avx512Vnni;
+use crate::kernels::reference::softmax::{exp_q31, EXP_LO_LEN, EXP_RANGE, PROB_ONE, RECIP_SHIFT};
 
 /// `R` rows × 16 columns: `acc[r] = init + Σ_{p < kp} dpwssd(broadcast(x_r[2p], x_r[2p+1]), y[p])`.
 ///
@@ -140,7 +149,114 @@ unsafe fn tile_dyn_vnni(
     }
 }
 
+/// `exp_q31(d)` of 16 u32 lanes (each `< 2^32`), exactly as the scalar function: `attention.rs`'s
+/// `exp8` in zmm.
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn exp16(d: __m512i) -> __m512i {
+    let dc = _mm512_min_epu32(d, _mm512_set1_epi32((EXP_RANGE - 1) as i32));
+    // d < EXP_RANGE ⇔ min(d, EXP_RANGE − 1) == d.
+    let valid = _mm512_cmpeq_epi32_mask(dc, d);
+    // h ≤ (EXP_RANGE − 1) >> 8 = 88 and l ≤ 255.
+    let h = _mm512_srli_epi32::<8>(dc);
+    let l = _mm512_and_si512(dc, _mm512_set1_epi32(EXP_LO_LEN as i32 - 1));
+    // SAFETY: every index is in bounds of its table (h < EXP_HI_LEN = 89, l < 256), scale 4 bytes.
+    let (m, lo) = unsafe {
+        (
+            _mm512_i32gather_epi32::<4>(h, EXP_HI_M.as_ptr().cast()),
+            _mm512_i32gather_epi32::<4>(l, EXP_LO_T.as_ptr().cast()),
+        )
+    };
+    // t = 31 + S[h] = 31 + (SHIFT_MUL · h + SHIFT_ADD) >> 10 (checked in `attention.rs`).
+    let sh = _mm512_mullo_epi32(h, _mm512_set1_epi32(SHIFT_MUL as i32));
+    let sh = _mm512_srli_epi32::<10>(_mm512_add_epi32(sh, _mm512_set1_epi32(SHIFT_ADD as i32)));
+    let t = _mm512_add_epi32(sh, _mm512_set1_epi32(31));
+    let low32 = _mm512_set1_epi64(0xffff_ffff);
+    let one = _mm512_set1_epi64(1);
+    // (M · LO + 2^(t−1)) >> t in u64 lanes: M · LO < 2^63, 2^(t−1) ≤ 2^62, t ≤ 63.
+    let e64 = |m: __m512i, lo: __m512i, t: __m512i| {
+        let prod = _mm512_mul_epu32(m, lo);
+        let round = _mm512_sllv_epi64(one, _mm512_sub_epi64(t, one));
+        _mm512_srlv_epi64(_mm512_add_epi64(prod, round), t)
+    };
+    let even = e64(m, lo, _mm512_and_si512(t, low32));
+    let odd = e64(
+        _mm512_srli_epi64::<32>(m),
+        _mm512_srli_epi64::<32>(lo),
+        _mm512_srli_epi64::<32>(t),
+    );
+    // Each result is ≤ 2^31: it fits the low 32 bits of its lane.
+    _mm512_maskz_mov_epi32(valid, _mm512_or_si512(even, _mm512_slli_epi64::<32>(odd)))
+}
+
+/// `softmax_avx2` (the softmax of `row[..len]` as `softmax_row_by`, written as `p ^ xor` to
+/// `out[..len]`, `row` overwritten with the `e_j`) in 16 lanes. `1 ≤ len < 2^32`.
+///
+/// # Safety
+/// AVX-512F/BW.
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn softmax_512(row: &mut [i32], len: usize, out: &mut [u16], xor: u16) {
+    let row = &mut row[..len];
+    let out = &mut out[..len];
+    let full = len / 16 * 16;
+    let load = |s: &[i32], at: usize| {
+        // SAFETY: `at + 16 ≤ s.len()` (checked by the slice index).
+        unsafe { _mm512_loadu_si512(s[at..at + 16].as_ptr().cast()) }
+    };
+    // 1. m = max_j l_j.
+    let mut vmax = _mm512_set1_epi32(i32::MIN);
+    for at in (0..full).step_by(16) {
+        vmax = _mm512_max_epi32(vmax, load(row, at));
+    }
+    let m = row[full..].iter().fold(_mm512_reduce_max_epi32(vmax), |a, &b| a.max(b));
+    // 2. e_j = exp_q31(m − l_j), S = Σ e_j (S ≤ len · 2^31 < 2^63).
+    let vm = _mm512_set1_epi32(m);
+    let low32 = _mm512_set1_epi64(0xffff_ffff);
+    let mut vsum = _mm512_setzero_si512();
+    for at in (0..full).step_by(16) {
+        // m − l in [0, 2^32): the wrapping i32 difference is its u32 bits.
+        let e = exp16(_mm512_sub_epi32(vm, load(row, at)));
+        vsum = _mm512_add_epi64(vsum, _mm512_and_si512(e, low32));
+        vsum = _mm512_add_epi64(vsum, _mm512_srli_epi64::<32>(e));
+        // SAFETY: `at + 16 ≤ row.len()`.
+        unsafe { _mm512_storeu_si512(row[at..at + 16].as_mut_ptr().cast(), e) };
+    }
+    let mut sum = _mm512_reduce_add_epi64(vsum) as u64;
+    for l in &mut row[full..] {
+        let e = exp_q31((m as i64 - *l as i64) as u32);
+        sum += e as u64;
+        *l = e as i32;
+    }
+    // 3. The reference's reciprocal: sum ≥ exp_q31(0) = 2^31 > 0.
+    let r = ((PROB_ONE as u64) << RECIP_SHIFT) / sum;
+    // 4. p_j = (e_j · R + 2^45) >> 46 (≤ 65535), then ^ xor.
+    let vr = _mm512_set1_epi64(r as i64);
+    let half = _mm512_set1_epi64(1i64 << (RECIP_SHIFT - 1));
+    let vx = _mm256_set1_epi16(xor as i16);
+    for at in (0..full).step_by(16) {
+        let e = load(row, at);
+        let pe = _mm512_srli_epi64::<46>(_mm512_add_epi64(_mm512_mul_epu32(e, vr), half));
+        let po = _mm512_srli_epi64::<46>(_mm512_add_epi64(_mm512_mul_epu32(_mm512_srli_epi64::<32>(e), vr), half));
+        // 16 × u32 ≤ 65535.
+        let p = _mm512_or_si512(pe, _mm512_slli_epi64::<32>(po));
+        // Truncating to 16 bits keeps every p (≤ 65535) in lane order.
+        let w = _mm256_xor_si256(_mm512_cvtepi32_epi16(p), vx);
+        // SAFETY: `at + 16 ≤ out.len()`.
+        unsafe { _mm256_storeu_si256(out[at..at + 16].as_mut_ptr().cast(), w) };
+    }
+    for (o, &e) in out[full..].iter_mut().zip(&row[full..]) {
+        let p = ((e as u32 as u64 * r + (1u64 << (RECIP_SHIFT - 1))) >> RECIP_SHIFT) as u16;
+        *o = p ^ xor;
+    }
+}
+
 impl PairTile for Avx512Vnni {
+    #[inline(always)]
+    unsafe fn softmax(self, row: &mut [i32], len: usize, out: &mut [u16], xor: u16) {
+        // SAFETY: `self` proves AVX-512F/BW.
+        unsafe { softmax_512(row, len, out, xor) }
+    }
+
     #[inline(always)]
     unsafe fn tile_dyn(
         self,
