@@ -28,16 +28,26 @@ if [ -f "$PAPER" ] && [ ! -f "$OUT/paper.ctd" ]; then
     $BIN convert --weights "$PAPER" --calib-synthetic 1 --out "$OUT/paper.ctd" >/dev/null
 fi
 
-for k in reference avx2; do
+# The x86 SIMD paths this CPU runs: AVX2 always, AVX-512 VNNI where the CPU has it (`auto`
+# picks the last; the peers are compared with that one).
+paths=(avx2)
+if grep -qw avx512_vnni /proc/cpuinfo && grep -qw avx512vl /proc/cpuinfo && grep -qw avx512bw /proc/cpuinfo; then
+    paths+=(avx512)
+fi
+FAST=${paths[-1]}
+
+for k in reference "${paths[@]}"; do
     for t in 1 2; do
         $BIN bench --model "$OUT/tiny.ctd" --kernels "$k" --threads "$t" --runs "$RUNS" \
             --json "$OUT/tiny-$k-$t.json" | tee "$OUT/tiny-$k-$t.txt" | head -2
     done
 done
 if [ -f "$OUT/paper.ctd" ]; then
-    for t in 1 2; do
-        $BIN bench --model "$OUT/paper.ctd" --kernels avx2 --threads "$t" --runs "$PAPER_RUNS" \
-            --json "$OUT/paper-avx2-$t.json" | tee "$OUT/paper-avx2-$t.txt" | head -2
+    for k in "${paths[@]}"; do
+        for t in 1 2; do
+            $BIN bench --model "$OUT/paper.ctd" --kernels "$k" --threads "$t" --runs "$PAPER_RUNS" \
+                --json "$OUT/paper-$k-$t.json" | tee "$OUT/paper-$k-$t.txt" | head -2
+        done
     done
     if [ -n "${PAPER_REFERENCE:-}" ]; then # minutes per run: opt in
         $BIN bench --model "$OUT/paper.ctd" --kernels reference --threads 2 --runs 1 \
@@ -47,10 +57,10 @@ fi
 
 if [ -n "${PY:-}" ]; then
     "$PY" reference/bench_peers.py --weights models/tiny-causal-sim.safetensors --threads 2 --runs "$RUNS" \
-        --ctadepth-json "$OUT/tiny-avx2-2.json" --json "$OUT/peers-tiny.json" | tee "$OUT/peers-tiny.txt"
+        --ctadepth-json "$OUT/tiny-$FAST-2.json" --json "$OUT/peers-tiny.json" | tee "$OUT/peers-tiny.txt"
     if [ -f "$OUT/paper.ctd" ]; then
         "$PY" reference/bench_peers.py --weights "$PAPER" --threads 2 --runs "$PAPER_RUNS" \
-            --ctadepth-json "$OUT/paper-avx2-2.json" --json "$OUT/peers-paper.json" | tee "$OUT/peers-paper.txt"
+            --ctadepth-json "$OUT/paper-$FAST-2.json" --json "$OUT/peers-paper.json" | tee "$OUT/peers-paper.txt"
     fi
 fi
 echo "results in $OUT"
