@@ -19,7 +19,11 @@
 //! # The softmax in 16 lanes
 //!
 //! `softmax_512` is `attention.rs`'s `softmax_avx2` (the exactness argument is there) with zmm
-//! lanes: the same tables gathered, the same u64 arithmetic per even and odd lane, the per-lane
+//! lanes: the same tables, read without gathers (the 89-entry high table as 3 and the 256-entry
+//! low table as 8 two-register permutes of 32 entries, `vpermt2d`, then a select by the index's
+//! upper bits: the same entries, no data-dependent address, ~3-4 % of a tiny run faster than two
+//! `vpgatherdd` per 16 lanes; `exp16_is_exp_q31_on_its_whole_domain` checks every argument), the
+//! same u64 arithmetic per even and odd lane, the per-lane
 //! shift `31 + S[h]` with `vpsrlvq` (AVX-512 has the 64-bit arithmetic and logical shifts
 //! natively, but every value here is non-negative, so logical is exact), the `e_j` summed in
 //! u64 lanes; tails shorter than 16 take the reference's scalar `exp_q31` and formulas.
@@ -149,8 +153,19 @@ unsafe fn tile_dyn_vnni(
     }
 }
 
+/// The high exp table padded to 96 entries (6 zmm), for the permutes of [`exp16`].
+static EXP_HI_PADDED: [u32; 96] = {
+    let mut t = [0u32; 96];
+    let mut i = 0;
+    while i < EXP_HI_M.len() {
+        t[i] = EXP_HI_M[i];
+        i += 1;
+    }
+    t
+};
+
 /// `exp_q31(d)` of 16 u32 lanes (each `< 2^32`), exactly as the scalar function: `attention.rs`'s
-/// `exp8` in zmm.
+/// `exp8` in zmm, its table lookups as register permutes.
 #[target_feature(enable = "avx512f")]
 #[inline]
 fn exp16(d: __m512i) -> __m512i {
@@ -160,12 +175,26 @@ fn exp16(d: __m512i) -> __m512i {
     // h ≤ (EXP_RANGE − 1) >> 8 = 88 and l ≤ 255.
     let h = _mm512_srli_epi32::<8>(dc);
     let l = _mm512_and_si512(dc, _mm512_set1_epi32(EXP_LO_LEN as i32 - 1));
-    // SAFETY: every index is in bounds of its table (h < EXP_HI_LEN = 89, l < 256), scale 4 bytes.
+    // Both tables from registers: 3 two-register permutes of 32 entries for the high one (picked
+    // by h ≥ 32, h ≥ 64), 8 for the low one (picked by bits 5-7 of l).
+    // SAFETY: 6 · 16 entries of `EXP_HI_PADDED` and 16 · 16 of `EXP_LO_T`, unaligned loads.
     let (m, lo) = unsafe {
-        (
-            _mm512_i32gather_epi32::<4>(h, EXP_HI_M.as_ptr().cast()),
-            _mm512_i32gather_epi32::<4>(l, EXP_LO_T.as_ptr().cast()),
-        )
+        let t = |i: usize| _mm512_loadu_si512(EXP_HI_PADDED.as_ptr().add(16 * i).cast());
+        let m0 = _mm512_permutex2var_epi32(t(0), h, t(1));
+        let m1 = _mm512_permutex2var_epi32(t(2), h, t(3));
+        let m2 = _mm512_permutex2var_epi32(t(4), h, t(5));
+        let m = _mm512_mask_blend_epi32(_mm512_cmpge_epu32_mask(h, _mm512_set1_epi32(32)), m0, m1);
+        let m = _mm512_mask_blend_epi32(_mm512_cmpge_epu32_mask(h, _mm512_set1_epi32(64)), m, m2);
+        // The low table likewise: 8 permutes of 32 entries, a 3-level select by bits 5-7 of l.
+        let u = |i: usize| _mm512_loadu_si512(EXP_LO_T.as_ptr().add(16 * i).cast());
+        let r: [__m512i; 8] = core::array::from_fn(|i| _mm512_permutex2var_epi32(u(2 * i), l, u(2 * i + 1)));
+        let k5 = _mm512_test_epi32_mask(l, _mm512_set1_epi32(32));
+        let k6 = _mm512_test_epi32_mask(l, _mm512_set1_epi32(64));
+        let k7 = _mm512_test_epi32_mask(l, _mm512_set1_epi32(128));
+        let a: [__m512i; 4] = core::array::from_fn(|i| _mm512_mask_blend_epi32(k5, r[2 * i], r[2 * i + 1]));
+        let b0 = _mm512_mask_blend_epi32(k6, a[0], a[1]);
+        let b1 = _mm512_mask_blend_epi32(k6, a[2], a[3]);
+        (m, _mm512_mask_blend_epi32(k7, b0, b1))
     };
     // t = 31 + S[h] = 31 + (SHIFT_MUL · h + SHIFT_ADD) >> 10 (checked in `attention.rs`).
     let sh = _mm512_mullo_epi32(h, _mm512_set1_epi32(SHIFT_MUL as i32));
@@ -273,5 +302,35 @@ impl PairTile for Avx512Vnni {
     ) {
         // SAFETY: the contract; `self` proves AVX-512F/VL/VNNI (`Avx512Vnni::detect`).
         unsafe { tile_dyn_vnni(rows, nb, x, x_stride, y, y_stride, kp, init, out, out_stride) }
+    }
+}
+
+#[cfg(all(test, feature = "std"))]
+mod tests {
+    use super::*;
+
+    /// `exp16` equals the scalar `exp_q31` on every argument below `EXP_RANGE` (every entry of
+    /// both tables, every permute segment and select) and on arguments past it (0).
+    #[test]
+    fn exp16_is_exp_q31_on_its_whole_domain() {
+        if Avx512Vnni::detect().is_none() {
+            std::eprintln!("skipped: this CPU lacks AVX-512 VNNI");
+            return;
+        }
+        let past = [EXP_RANGE, EXP_RANGE + 1, 1 << 20, u32::MAX >> 1, u32::MAX - 1, u32::MAX];
+        let args: std::vec::Vec<u32> = (0..EXP_RANGE + 16).chain(past).collect();
+        for chunk in args.chunks(16) {
+            let mut d = [0u32; 16];
+            d[..chunk.len()].copy_from_slice(chunk);
+            let mut e = [0u32; 16];
+            // SAFETY: AVX-512F (detected above); 16 u32s each way.
+            unsafe {
+                let v = exp16(_mm512_loadu_si512(d.as_ptr().cast()));
+                _mm512_storeu_si512(e.as_mut_ptr().cast(), v);
+            }
+            for (&x, &y) in d.iter().zip(&e).take(chunk.len()) {
+                assert_eq!(y, crate::kernels::reference::softmax::exp_q31(x), "d = {x}");
+            }
+        }
     }
 }
