@@ -83,7 +83,7 @@ pub(crate) trait Conv2dLoops: Copy {
 /// # Safety
 /// The contract of [`Conv2dLoops::conv2d_winograd`].
 #[allow(clippy::too_many_arguments)]
-unsafe fn direct_on_winograd<L: Conv2dLoops>(
+pub(crate) unsafe fn direct_on_winograd<L: Conv2dLoops>(
     cpu: L,
     shape: &Conv2dShape,
     params: &WinogradConv2dParams<'_>,

@@ -237,22 +237,33 @@ unsafe fn tile_dyn(
             }
         }};
     }
-    match (rows, nb) {
-        (1, 1) => run!(1, 1),
-        (2, 1) => run!(2, 1),
-        (3, 1) => run!(3, 1),
-        (4, 1) => run!(4, 1),
-        (5, 1) => run!(5, 1),
-        (6, 1) => run!(6, 1),
-        (1, _) => run!(1, 2),
-        (2, _) => run!(2, 2),
-        (3, _) => run!(3, 2),
-        (4, _) => run!(4, 2),
-        (5, _) => run!(5, 2),
-        (6, _) => run!(6, 2),
-        _ => {}
-    }
+    tile_shapes!(rows, nb, run);
 }
+
+/// Calls `$run!(R, NB)` with the literals of a tile of `$rows ∈ 1..=MR` rows and `$nb` registers
+/// of 8 columns (1, or 2 for any other value); other row counts run nothing (no caller passes
+/// them). The const generics of the tiles need literals: every [`PairTile::tile_dyn`] dispatches
+/// through this one table.
+macro_rules! tile_shapes {
+    ($rows:expr, $nb:expr, $run:ident) => {
+        match ($rows, $nb) {
+            (1, 1) => $run!(1, 1),
+            (2, 1) => $run!(2, 1),
+            (3, 1) => $run!(3, 1),
+            (4, 1) => $run!(4, 1),
+            (5, 1) => $run!(5, 1),
+            (6, 1) => $run!(6, 1),
+            (1, _) => $run!(1, 2),
+            (2, _) => $run!(2, 2),
+            (3, _) => $run!(3, 2),
+            (4, _) => $run!(4, 2),
+            (5, _) => $run!(5, 2),
+            (6, _) => $run!(6, 2),
+            _ => {}
+        }
+    };
+}
+pub(super) use tile_shapes;
 
 /// The micro-kernel of a path's three products, as [`tile_dyn`] states it: AVX2 `vpmaddwd` +
 /// `vpaddd` ([`Avx2`]), or AVX-512 VNNI `vpdpwssd` (`vnni_attention.rs`), which adds the same

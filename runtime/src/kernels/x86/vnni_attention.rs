@@ -30,70 +30,55 @@
 
 use core::arch::x86_64::*;
 
-use super::attention::{PairTile, EXP_HI_M, EXP_LO_T, NR, SHIFT_ADD, SHIFT_MUL};
+use super::attention::{tile_shapes, PairTile, EXP_HI_M, EXP_LO_T, NR, SHIFT_ADD, SHIFT_MUL};
 use super::Avx512Vnni;
 use crate::kernels::reference::softmax::{exp_q31, EXP_LO_LEN, EXP_RANGE, PROB_ONE, RECIP_SHIFT};
 
-/// `R` rows × 16 columns: `acc[r] = init + Σ_{p < kp} dpwssd(broadcast(x_r[2p], x_r[2p+1]), y[p])`.
-///
-/// # Safety
-/// AVX-512 VNNI; `x + r · x_stride + 2p + 1` readable for `r < R`, `p < kp`, and
-/// `y + p · y_stride + 31` for `p < kp`.
-#[target_feature(enable = "avx512f,avx512vnni")]
-#[inline]
-unsafe fn tile16<const R: usize>(
-    x: *const i16,
-    x_stride: usize,
-    y: *const i16,
-    y_stride: usize,
-    kp: usize,
-    init: __m512i,
-) -> [__m512i; R] {
-    let mut acc = [init; R];
-    let (mut xp, mut yp) = (x, y);
-    for _ in 0..kp {
-        // SAFETY: `yp = y + p · y_stride`, 32 i16 (the contract); unaligned.
-        let yv = unsafe { _mm512_loadu_si512(yp.cast()) };
-        for (r, a) in acc.iter_mut().enumerate() {
-            // SAFETY: `xp = x + 2p`, row r (the contract); unaligned 4 bytes.
-            let pair = unsafe { xp.wrapping_add(r * x_stride).cast::<i32>().read_unaligned() };
-            *a = _mm512_dpwssd_epi32(*a, _mm512_set1_epi32(pair), yv);
+/// One `vpdpwssd` tile function per register width: `R` rows × the register's columns,
+/// `acc[r] = init + Σ_{p < kp} dpwssd(broadcast(x_r[2p], x_r[2p+1]), y[p])`.
+macro_rules! pair_tile {
+    ($(#[$doc:meta])* $name:ident, $v:ty, $load:ident, $set1:ident, $dp:ident, $features:literal) => {
+        $(#[$doc])*
+        ///
+        /// # Safety
+        /// AVX-512F/VL/VNNI; `x + r · x_stride + 2p + 1` readable for `r < R`, `p < kp`, and a
+        /// whole register at `y + p · y_stride` for `p < kp`.
+        #[target_feature(enable = $features)]
+        #[inline]
+        unsafe fn $name<const R: usize>(
+            x: *const i16,
+            x_stride: usize,
+            y: *const i16,
+            y_stride: usize,
+            kp: usize,
+            init: $v,
+        ) -> [$v; R] {
+            let mut acc = [init; R];
+            let (mut xp, mut yp) = (x, y);
+            for _ in 0..kp {
+                // SAFETY: `yp = y + p · y_stride`, one register (the contract); unaligned.
+                let yv = unsafe { $load(yp.cast()) };
+                for (r, a) in acc.iter_mut().enumerate() {
+                    // SAFETY: `xp = x + 2p`, row r (the contract); unaligned 4 bytes.
+                    let pair = unsafe { xp.wrapping_add(r * x_stride).cast::<i32>().read_unaligned() };
+                    *a = $dp(*a, $set1(pair), yv);
+                }
+                xp = xp.wrapping_add(2);
+                yp = yp.wrapping_add(y_stride);
+            }
+            acc
         }
-        xp = xp.wrapping_add(2);
-        yp = yp.wrapping_add(y_stride);
-    }
-    acc
+    };
 }
 
-/// `R` rows × 8 columns (a block 8 wide): [`tile16`] in ymm.
-///
-/// # Safety
-/// As [`tile16`] with `y + p · y_stride + 15` readable; AVX-512VL too.
-#[target_feature(enable = "avx512f,avx512vl,avx512vnni")]
-#[inline]
-unsafe fn tile8<const R: usize>(
-    x: *const i16,
-    x_stride: usize,
-    y: *const i16,
-    y_stride: usize,
-    kp: usize,
-    init: __m256i,
-) -> [__m256i; R] {
-    let mut acc = [init; R];
-    let (mut xp, mut yp) = (x, y);
-    for _ in 0..kp {
-        // SAFETY: `yp = y + p · y_stride`, 16 i16 (the contract); unaligned.
-        let yv = unsafe { _mm256_loadu_si256(yp.cast()) };
-        for (r, a) in acc.iter_mut().enumerate() {
-            // SAFETY: `xp = x + 2p`, row r (the contract); unaligned 4 bytes.
-            let pair = unsafe { xp.wrapping_add(r * x_stride).cast::<i32>().read_unaligned() };
-            *a = _mm256_dpwssd_epi32(*a, _mm256_set1_epi32(pair), yv);
-        }
-        xp = xp.wrapping_add(2);
-        yp = yp.wrapping_add(y_stride);
-    }
-    acc
-}
+pair_tile!(
+    /// 16 columns (a packed line of a full block) in zmm.
+    tile16, __m512i, _mm512_loadu_si512, _mm512_set1_epi32, _mm512_dpwssd_epi32, "avx512f,avx512vl,avx512vnni"
+);
+pair_tile!(
+    /// 8 columns (the last block, when 8 wide) in ymm.
+    tile8, __m256i, _mm256_loadu_si256, _mm256_set1_epi32, _mm256_dpwssd_epi32, "avx512f,avx512vl,avx512vnni"
+);
 
 /// [`PairTile::tile_dyn`] in `vpdpwssd`: rows `r < rows` of the tile stored to
 /// `out[r · out_stride..][..8 · nb]`.
@@ -114,43 +99,24 @@ unsafe fn tile_dyn_vnni(
     out: &mut [i32],
     out_stride: usize,
 ) {
-    macro_rules! run16 {
-        ($r:literal) => {{
+    macro_rules! run {
+        ($r:literal, 1) => {
+            run!($r, tile8, _mm256_loadu_si256, _mm256_storeu_si256, 8)
+        };
+        ($r:literal, 2) => {
+            run!($r, tile16, _mm512_loadu_si512, _mm512_storeu_si512, 16)
+        };
+        ($r:literal, $tile:ident, $load:ident, $store:ident, $cols:literal) => {{
             // SAFETY: `init` holds 16 i32s; the tile's contract is the caller's.
-            let acc = unsafe { tile16::<$r>(x, x_stride, y, y_stride, kp, _mm512_loadu_si512(init.as_ptr().cast())) };
+            let acc = unsafe { $tile::<$r>(x, x_stride, y, y_stride, kp, $load(init.as_ptr().cast())) };
             for (r, a) in acc.iter().enumerate() {
-                let o = &mut out[r * out_stride..][..16];
-                // SAFETY: `o` holds 16 i32s.
-                unsafe { _mm512_storeu_si512(o.as_mut_ptr().cast(), *a) };
+                let o = &mut out[r * out_stride..][..$cols];
+                // SAFETY: `o` holds one register of i32s.
+                unsafe { $store(o.as_mut_ptr().cast(), *a) };
             }
         }};
     }
-    macro_rules! run8 {
-        ($r:literal) => {{
-            // SAFETY: `init` holds 8 i32s and more; the tile's contract is the caller's.
-            let acc = unsafe { tile8::<$r>(x, x_stride, y, y_stride, kp, _mm256_loadu_si256(init.as_ptr().cast())) };
-            for (r, a) in acc.iter().enumerate() {
-                let o = &mut out[r * out_stride..][..8];
-                // SAFETY: `o` holds 8 i32s.
-                unsafe { _mm256_storeu_si256(o.as_mut_ptr().cast(), *a) };
-            }
-        }};
-    }
-    match (rows, nb) {
-        (1, 1) => run8!(1),
-        (2, 1) => run8!(2),
-        (3, 1) => run8!(3),
-        (4, 1) => run8!(4),
-        (5, 1) => run8!(5),
-        (6, 1) => run8!(6),
-        (1, _) => run16!(1),
-        (2, _) => run16!(2),
-        (3, _) => run16!(3),
-        (4, _) => run16!(4),
-        (5, _) => run16!(5),
-        (6, _) => run16!(6),
-        _ => {}
-    }
+    tile_shapes!(rows, nb, run);
 }
 
 /// The high exp table padded to 96 entries (6 zmm), for the permutes of [`exp16`].

@@ -61,11 +61,10 @@ use core::arch::aarch64::*;
 use core::ops::Range;
 
 use super::Neon;
-use crate::kernels::conv2d::Conv2dLoops;
+use crate::kernels::conv2d::{direct_on_winograd, Conv2dLoops};
 use crate::kernels::packed::{PackedLayout, PACK_KR, PACK_NR};
 use crate::kernels::reference::winograd::{WinogradConv2dParams, WinogradVariant};
 use crate::kernels::reference::PackedConv2dParams;
-use crate::kernels::scratch::conv2d_bytes;
 use crate::kernels::{Conv2dShape, Padding};
 
 pub(crate) use epilogue::{block_consts, store_codes, BlockConsts, Requant};
@@ -606,17 +605,7 @@ impl Conv2dLoops for Neon {
             Some(v @ (WinogradVariant::Row | WinogradVariant::Col)) => unsafe {
                 winograd::conv_winograd_neon(winograd1d::F4(v), shape, params, input, out_w, pixels, output, scratch)
             },
-            _ => unsafe {
-                self.conv2d(
-                    shape,
-                    &params.direct,
-                    input,
-                    out_w,
-                    pixels,
-                    output,
-                    &mut scratch[..conv2d_bytes(shape)],
-                )
-            },
+            _ => unsafe { direct_on_winograd(self, shape, params, input, out_w, pixels, output, scratch) },
         }
     }
 }
