@@ -147,15 +147,24 @@ pub(crate) unsafe fn copy_small(src: *const i8, dst: *mut i8, n: usize) {
     use core::ptr::{read_unaligned as rd, write_unaligned as wr};
     // SAFETY (all moves): each covers `[0, w)` or `[n − w, n)` with `w ≤ n`.
     unsafe {
-        if n >= 16 {
+        if n >= 32 {
+            // 64 bytes per step (one 4-register `ld1`/`st1` pair), then at most two 32-byte
+            // moves: `[i, i + 32)` if more than 32 are left, and the last 32 bytes `[n − 32, n)`
+            // (which reach back over bytes already copied when fewer are left).
             let mut i = 0;
-            while i + 16 <= n {
-                vst1q_s8(dst.add(i), vld1q_s8(src.add(i)));
-                i += 16;
+            while i + 64 <= n {
+                vst1q_s8_x4(dst.add(i), vld1q_s8_x4(src.add(i)));
+                i += 64;
+            }
+            if n - i > 32 {
+                vst1q_s8_x2(dst.add(i), vld1q_s8_x2(src.add(i)));
             }
             if i < n {
-                vst1q_s8(dst.add(n - 16), vld1q_s8(src.add(n - 16)));
+                vst1q_s8_x2(dst.add(n - 32), vld1q_s8_x2(src.add(n - 32)));
             }
+        } else if n >= 16 {
+            vst1q_s8(dst, vld1q_s8(src));
+            vst1q_s8(dst.add(n - 16), vld1q_s8(src.add(n - 16)));
         } else if n >= 8 {
             wr(dst.cast::<u64>(), rd(src.cast::<u64>()));
             wr(dst.add(n - 8).cast::<u64>(), rd(src.add(n - 8).cast::<u64>()));
@@ -258,69 +267,148 @@ pub(crate) unsafe fn fill_panel(
         }
         return;
     }
-    let end = padding.left + in_w; // first padded x on the right (padded frame)
     let span = (kernel_w - 1) * dilation_w; // x of the last tap relative to the first
+    let span_h = (kernel_h - 1) * dilation_h; // y of the last tap row relative to the first
+                                              // Output columns `ox_lo..ox_hi` have every tap column inside the input (`ox · stride_w ≥
+                                              // left` and `ox · stride_w + span < left + in_w`); with dilation_w > 1 none take the fast path.
+    let ox_lo = padding.left.div_ceil(stride_w);
+    let ox_hi = if dilation_w == 1 && padding.left + in_w > span {
+        ((padding.left + in_w - 1 - span) / stride_w + 1).min(out_w)
+    } else {
+        0
+    };
+    let row_step = dilation_h * in_w * in_c; // input bytes from one tap row to the next
+    let src_step = stride_w * in_c; // input bytes from one output column's window to the next
+                                    // Input bytes from a window's first tap to its last (a pixel whose taps are all inside).
+    let window = span_h * in_w * in_c + run;
     let (mut oy, mut ox) = (p0 / out_w, p0 % out_w);
-    for r in 0..n {
+    let mut r = 0;
+    while r < n {
         // SAFETY: row r < n of rs bytes.
         let dst = unsafe { panel.add(r * rs) };
-        // Padded-frame x of tap kx: bx + kx · dilation_w; valid for kx in kx0..kx1.
-        let bx = ox * stride_w;
-        let (kx0, kx1) = if bx >= padding.left && bx + span < end {
-            (0, kernel_w) // every column inside (no division)
+        let by = oy * stride_h;
+        let inside_y = by >= padding.top && by + span_h < padding.top + in_h;
+        // Pixels of this output row from ox on whose taps are all inside (0 at a border).
+        let m = if inside_y && ox >= ox_lo && ox < ox_hi {
+            (ox_hi - ox).min(n - r)
         } else {
-            let kx0 = if bx >= padding.left {
-                0
-            } else {
-                (padding.left - bx).div_ceil(dilation_w).min(kernel_w)
-            };
-            let kx1 = if bx >= end {
-                0
-            } else {
-                ((end - 1 - bx) / dilation_w + 1).min(kernel_w)
-            };
-            (kx0, kx1.max(kx0))
+            0
         };
-        for ky in 0..kernel_h {
-            // SAFETY: the tap row ky lies in `[0, K)` of the row.
-            let d = unsafe { dst.add(ky * run) };
-            let py = oy * stride_h + ky * dilation_h;
-            if py < padding.top || py - padding.top >= in_h || kx0 == kx1 {
-                // SAFETY: run bytes of the row.
-                unsafe { fill_small(d, z, run) };
-                continue;
-            }
-            let iy = py - padding.top;
-            // SAFETY (fills): taps 0..kx0 and kx1..kernel_w of this tap row.
-            unsafe {
-                if kx0 > 0 {
-                    fill_small(d, z, kx0 * in_c);
-                }
-                if kx1 < kernel_w {
-                    fill_small(d.add(kx1 * in_c), z, (kernel_w - kx1) * in_c);
-                }
-            }
-            let x0 = bx + kx0 * dilation_w - padding.left;
-            if dilation_w == 1 {
-                let src = &input[(iy * in_w + x0) * in_c..][..(kx1 - kx0) * in_c];
-                // SAFETY: `src` is inside the input; taps kx0..kx1 are inside the tap row.
-                unsafe { copy_small(src.as_ptr(), d.add(kx0 * in_c), src.len()) };
-            } else {
-                for (i, kx) in (kx0..kx1).enumerate() {
-                    let src = &input[(iy * in_w + x0 + i * dilation_w) * in_c..][..in_c];
-                    // SAFETY: as above, for tap kx.
-                    unsafe { copy_small(src.as_ptr(), d.add(kx * in_c), in_c) };
-                }
-            }
+        if m > 0 {
+            // Every tap inside (most pixels): each tap row is `run` consecutive input bytes, the
+            // rows `row_step` apart, the next pixel's window `src_step` on. One bounds check for
+            // the m windows.
+            let first = ((by - padding.top) * in_w + ox * stride_w - padding.left) * in_c;
+            let src = &input[first..][..(m - 1) * src_step + window];
+            // SAFETY: window i < m starts at i · src_step of `src` and spans `window` bytes; its
+            // panel row r + i < n.
+            unsafe { copy_windows(src.as_ptr(), src_step, dst, rs, m, kernel_h, row_step, run) };
+        } else {
+            // SAFETY: the caller's contract (a border pixel: some taps padded).
+            unsafe { fill_border_row(shape, z, input, ox * stride_w, by, dst) };
         }
+        let done = m.max(1);
         if rs > k {
-            // SAFETY: K..rs lie inside row r.
-            unsafe { fill_small(dst.add(k), 0, rs - k) };
+            for i in 0..done {
+                // SAFETY: K..rs lie inside row r + i < n.
+                unsafe { fill_small(dst.add(i * rs + k), 0, rs - k) };
+            }
         }
-        ox += 1;
+        r += done;
+        ox += done;
         if ox == out_w {
             ox = 0;
             oy += 1;
+        }
+    }
+}
+
+/// Copies the `kernel_h` tap rows (`run` bytes each, `row_step` apart) of `m` windows
+/// (`src_step` apart) into panel rows `0..m` (`rs` apart) at `dst`.
+///
+/// # Safety
+/// NEON; `src` valid for `(m − 1) · src_step + (kernel_h − 1) · row_step + run` reads, `dst`
+/// for `m` rows of `rs ≥ kernel_h · run` bytes.
+#[target_feature(enable = "neon")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn copy_windows(
+    src: *const i8,
+    src_step: usize,
+    dst: *mut i8,
+    rs: usize,
+    m: usize,
+    kernel_h: usize,
+    row_step: usize,
+    run: usize,
+) {
+    for i in 0..m {
+        // SAFETY: window i and panel row i, as the contract says.
+        let (s, d) = unsafe { (src.add(i * src_step), dst.add(i * rs)) };
+        for ky in 0..kernel_h {
+            // SAFETY: tap row ky of window i.
+            unsafe { copy_small(s.add(ky * row_step), d.add(ky * run), run) };
+        }
+    }
+}
+
+/// The `K` taps of one panel row for the pixel whose first tap is at `(by, bx)` of the padded
+/// frame, some taps in the padding: raw codes inside, `z` (the code of real 0) outside.
+///
+/// # Safety
+/// NEON; `dst` valid for `K` writes; the shape checked against `input`.
+#[target_feature(enable = "neon")]
+unsafe fn fill_border_row(shape: &Conv2dShape, z: i8, input: &[i8], bx: usize, by: usize, dst: *mut i8) {
+    let (in_h, in_w, in_c, padding) = (shape.in_h, shape.in_w, shape.in_c, shape.padding);
+    let (kernel_h, kernel_w) = (shape.kernel_h, shape.kernel_w);
+    let (dilation_h, dilation_w) = (shape.dilation_h, shape.dilation_w);
+    let run = kernel_w * in_c;
+    let end = padding.left + in_w;
+    let span = (kernel_w - 1) * dilation_w;
+    let (kx0, kx1) = if bx >= padding.left && bx + span < end {
+        (0, kernel_w) // every column inside (no division)
+    } else {
+        let kx0 = if bx >= padding.left {
+            0
+        } else {
+            (padding.left - bx).div_ceil(dilation_w).min(kernel_w)
+        };
+        let kx1 = if bx >= end {
+            0
+        } else {
+            ((end - 1 - bx) / dilation_w + 1).min(kernel_w)
+        };
+        (kx0, kx1.max(kx0))
+    };
+    for ky in 0..kernel_h {
+        // SAFETY: the tap row ky lies in `[0, K)` of the row.
+        let d = unsafe { dst.add(ky * run) };
+        let py = by + ky * dilation_h;
+        if py < padding.top || py - padding.top >= in_h || kx0 == kx1 {
+            // SAFETY: run bytes of the row.
+            unsafe { fill_small(d, z, run) };
+            continue;
+        }
+        let iy = py - padding.top;
+        // SAFETY (fills): taps 0..kx0 and kx1..kernel_w of this tap row.
+        unsafe {
+            if kx0 > 0 {
+                fill_small(d, z, kx0 * in_c);
+            }
+            if kx1 < kernel_w {
+                fill_small(d.add(kx1 * in_c), z, (kernel_w - kx1) * in_c);
+            }
+        }
+        let x0 = bx + kx0 * dilation_w - padding.left;
+        if dilation_w == 1 {
+            let src = &input[(iy * in_w + x0) * in_c..][..(kx1 - kx0) * in_c];
+            // SAFETY: `src` is inside the input; taps kx0..kx1 are inside the tap row.
+            unsafe { copy_small(src.as_ptr(), d.add(kx0 * in_c), src.len()) };
+        } else {
+            for (i, kx) in (kx0..kx1).enumerate() {
+                let src = &input[(iy * in_w + x0 + i * dilation_w) * in_c..][..in_c];
+                // SAFETY: as above, for tap kx.
+                unsafe { copy_small(src.as_ptr(), d.add(kx * in_c), in_c) };
+            }
         }
     }
 }
