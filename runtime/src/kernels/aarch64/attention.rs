@@ -1,4 +1,5 @@
-//! Arm64 attention kernels (NEON, and QKᵀ on the ARMv8.2 dot product), bit-identical to the
+//! Arm64 attention kernels (NEON; the dot-product path's `Q Kᵀ` and `A · V` are in
+//! [`super::attention_dotprod`]), bit-identical to the
 //! row-range reference kernels
 //! [`window_attention_s8_rows`](crate::kernels::reference::attention::window_attention_s8_rows),
 //! [`attention_matrix_s8_rows`](crate::kernels::reference::attention::attention_matrix_s8_rows) and
@@ -17,18 +18,6 @@
 //! `smlal2` (columns 4–7) by the lane `k % 8` of the row's `X` register: 12 instructions for 48
 //! MACs; with the `X` loads (6 per 8 `k`) 110 instructions per 384 MACs, 3.5 MACs per instruction.
 //! Products of i16 widened to i32 are exact.
-//!
-//! # QKᵀ on `sdot` ([`attention_matrix_s8_rows_dotprod`])
-//!
-//! The raw int8 codes are multiplied (`sdot`, 4 int8 products summed into each i32 lane):
-//! `Σ_c (q_c − z_q)(k_c − z_k) = Σ q_c k_c − z_k Σ q_c − z_q Σ k_c + d z_q z_k`, the three
-//! correction terms folded into the accumulators' initial values (per key column
-//! `d z_q z_k − z_q Σ_c k_c`, per query row `− z_k Σ_c q_c`). All in wrapping i32: the result is the
-//! exact sum mod 2^32, and the exact sum lies in the i32 range (`d · 255² ≤ i32::MAX`), so it is
-//! the exact sum. `K` is packed as `[col block of 8][k / 4][8 cols][4]` int8 words (zero-padded
-//! `k`, which adds 0 to the raw sums); a tile is 6 rows × 8 columns: 12 accumulators, 6 `X`
-//! registers (16 `k` each) and 2 `Y` registers; per 4 `k`, 2 `Y` loads and 12 `sdot` by element:
-//! 62 instructions per 768 MACs (12.4 MACs per instruction).
 //!
 //! # Why the sums are the reference's sums
 //!
@@ -65,23 +54,21 @@
 //! way; each packed operand here needs at most the bytes of its AVX2 region. Nothing allocates.
 
 use core::arch::aarch64::*;
-use core::arch::asm;
 use core::ops::Range;
 
-use super::{Dotprod, Neon};
+use super::Neon;
 use crate::kernels::attention::{query_bias_and_mask, AttentionLoops, Query, WindowCtx, WindowScratch};
 use crate::kernels::reference::attention::{
-    check_attention_matrix, sat_i32, AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams,
+    sat_i32, AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams,
 };
 use crate::kernels::reference::softmax::{
     exp_q31, EXP_HI_LEN, EXP_HI_MANTISSA, EXP_HI_SHIFT, EXP_LO, EXP_LO_LEN, EXP_RANGE, PROB_ONE, RECIP_SHIFT,
 };
-use crate::kernels::scratch::{attention_matrix_packed_bytes, ApplyLayout, Carver, MatrixLayout, MR};
-use crate::kernels::KernelError;
+use crate::kernels::scratch::{ApplyLayout, MatrixLayout, MR};
 use crate::quant::{scale_rounded, Multiplier};
 
 /// Columns of one tile (two `int32x4` accumulators per row).
-const NR: usize = 8;
+pub(super) const NR: usize = 8;
 
 // ---------------------------------------------------------------------------------------------
 // Packing and the i16 micro-kernel
@@ -246,7 +233,7 @@ pub(crate) struct Scale {
 
 impl Scale {
     #[target_feature(enable = "neon")]
-    fn new(m: Multiplier) -> Self {
+    pub(super) fn new(m: Multiplier) -> Self {
         // The reference's t (in [1, 62] for a valid multiplier, checked).
         let t = (31 - m.shift).clamp(1, 62);
         Self {
@@ -278,7 +265,7 @@ pub(crate) struct Requant {
 
 impl Requant {
     #[target_feature(enable = "neon")]
-    fn new(m: Multiplier, z_out: i32, lo: i32, hi: i32) -> Self {
+    pub(super) fn new(m: Multiplier, z_out: i32, lo: i32, hi: i32) -> Self {
         Self {
             scale: Scale::new(m),
             z_out: vdupq_n_s32(z_out),
@@ -300,7 +287,7 @@ impl Requant {
 
     /// Requantizes `acc[..out.len()]` (`out.len() ≤ 8 = acc.len()`) into `out`.
     #[target_feature(enable = "neon")]
-    fn store(&self, acc: &[i32], out: &mut [i8]) {
+    pub(super) fn store(&self, acc: &[i32], out: &mut [i8]) {
         let acc = &acc[..NR];
         // SAFETY: `acc` holds 8 i32s.
         let (a, b) = unsafe { (vld1q_s32(acc.as_ptr()), vld1q_s32(acc.as_ptr().add(4))) };
@@ -323,7 +310,14 @@ impl Requant {
 /// with the sum in i64 (the reference's logit), `bias` and `mask` added only when given (at least
 /// `len` entries); returns the maximum of the `len` logits (`len ≥ 1`).
 #[target_feature(enable = "neon")]
-fn logits_max(row: &mut [i32], len: usize, scale: &Scale, bias: Option<&[i32]>, mask: Option<&[i32]>) -> i32 {
+#[inline]
+pub(super) fn logits_max(
+    row: &mut [i32],
+    len: usize,
+    scale: &Scale,
+    bias: Option<&[i32]>,
+    mask: Option<&[i32]>,
+) -> i32 {
     let row = &mut row[..len];
     let full = len / 4 * 4;
     let load = |s: &[i32], at: usize| {
@@ -423,7 +417,7 @@ fn exp4(d: uint32x4_t) -> uint32x4_t {
 /// `p ^ xor` (u16 bits) to `out[..len]`. `row` is overwritten with the `e_j` (u32 bits).
 /// `1 ≤ len < 2^32`.
 #[target_feature(enable = "neon")]
-fn softmax_neon(row: &mut [i32], len: usize, m: i32, out: &mut [u16], xor: u16) {
+pub(super) fn softmax_neon(row: &mut [i32], len: usize, m: i32, out: &mut [u16], xor: u16) {
     let row = &mut row[..len];
     let out = &mut out[..len];
     let full = len / 4 * 4;
@@ -591,240 +585,6 @@ unsafe fn matrix_neon(
                     n8,
                 )
             };
-        }
-        for r in 0..mr {
-            let row = &mut logits[r * n8..][..n8];
-            let m = logits_max(row, n, &scale, None, None);
-            let at = (r0 - rows.start + r) * n;
-            softmax_neon(row, n, m, &mut a_rows[at..at + n], 0);
-        }
-        r0 += mr;
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
-// CTA attention matrix on the dot product
-
-/// `acc += Σ_{i<4} a[4·lane + i] · b[4·lane' + i]` per 32-bit lane (`sdot` by element `$l` of `b`).
-macro_rules! sdot_lane {
-    ($acc:expr, $a:expr, $b:expr, $l:literal) => {{
-        let mut acc: int32x4_t = $acc;
-        // SAFETY: `sdot` only reads and writes these registers; the enclosing function enables
-        // `dotprod`, and holding a `Dotprod` token proves the CPU has it.
-        unsafe {
-            asm!(
-                concat!("sdot {acc:v}.4s, {a:v}.16b, {b:v}.4b[", stringify!($l), "]"),
-                acc = inout(vreg) acc,
-                a = in(vreg) $a,
-                b = in(vreg) $b,
-                options(pure, nomem, nostack)
-            )
-        };
-        acc
-    }};
-}
-
-/// One dot-product tile: `acc[r] = init[r] + Σ_{g < groups} sdot(y[g][0..8], x_r[g])` for `r < R`
-/// (`x`, `y` int8 words of 4 `k`; `y` packed `[g][8 cols]`).
-///
-/// # Safety
-///
-/// NEON and the dot product are available; `x + r · x_stride + g` (words) is readable for `r < R`,
-/// `g < groups`, and `y + 8g + 7` for `g < groups`.
-#[target_feature(enable = "neon,dotprod")]
-#[inline]
-unsafe fn dot_tile<const R: usize>(
-    x: *const i32,
-    x_stride: usize,
-    y: *const i32,
-    groups: usize,
-    init: [[int32x4_t; 2]; R],
-) -> [[int32x4_t; 2]; R] {
-    let mut acc = init;
-    let mut yp = y;
-    let mut g = 0;
-    while g + 4 <= groups {
-        let mut xs = [vdupq_n_s32(0); R];
-        for (r, xr) in xs.iter_mut().enumerate() {
-            // SAFETY: x_r[g .. g + 4] is readable by the contract.
-            *xr = unsafe { vld1q_s32(x.add(r * x_stride + g)) };
-        }
-        macro_rules! step {
-            ($l:literal) => {{
-                // SAFETY: y[g + $l][0..8] is readable by the contract.
-                let (y0, y1) = unsafe { (vld1q_s32(yp.add(8 * $l)), vld1q_s32(yp.add(8 * $l + 4))) };
-                for (a, &xr) in acc.iter_mut().zip(&xs) {
-                    a[0] = sdot_lane!(a[0], y0, xr, $l);
-                    a[1] = sdot_lane!(a[1], y1, xr, $l);
-                }
-            }};
-        }
-        step!(0);
-        step!(1);
-        step!(2);
-        step!(3);
-        yp = yp.wrapping_add(32);
-        g += 4;
-    }
-    while g < groups {
-        // SAFETY: y[g][0..8] and x_r[g] are readable by the contract.
-        let (y0, y1) = unsafe { (vld1q_s32(yp), vld1q_s32(yp.add(4))) };
-        for (r, a) in acc.iter_mut().enumerate() {
-            // SAFETY: as above.
-            let xr = vdupq_n_s32(unsafe { *x.add(r * x_stride + g) });
-            a[0] = sdot_lane!(a[0], y0, xr, 0);
-            a[1] = sdot_lane!(a[1], y1, xr, 0);
-        }
-        yp = yp.wrapping_add(8);
-        g += 1;
-    }
-    acc
-}
-
-/// Four int8 codes (zero past the end of `s`) as one little-endian word.
-fn word(s: &[i8], g: usize) -> i32 {
-    let b = |i: usize| s.get(4 * g + i).map_or(0, |&x| x as u8);
-    i32::from_le_bytes([b(0), b(1), b(2), b(3)])
-}
-
-/// [`attention_matrix_s8_rows_neon`] with `Q Kᵀ` on `sdot` (raw int8 products plus zero-point
-/// corrections, see the [module documentation](self)): the same checks, errors, scratch and bytes.
-/// Channel counts below 3 run the NEON kernel.
-#[allow(clippy::too_many_arguments)]
-pub fn attention_matrix_s8_rows_dotprod(
-    cpu: Dotprod,
-    shape: &AttentionShape,
-    params: &AttentionMatrixParams,
-    q: &[i8],
-    k: &[i8],
-    rows: Range<usize>,
-    a_rows: &mut [u16],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    let d = shape.channels;
-    if d < 3 {
-        return crate::kernels::attention::attention_matrix_s8_rows(
-            cpu.neon(),
-            shape,
-            params,
-            q,
-            k,
-            rows,
-            a_rows,
-            scratch,
-        );
-    }
-    let need = attention_matrix_packed_bytes(shape);
-    let actual = scratch.len();
-    let n = check_attention_matrix(shape, params, q, k, &rows, a_rows.len(), (need, actual))?;
-    if rows.is_empty() {
-        return Ok(());
-    }
-    let lay = MatrixLayout::of(shape);
-    let n8 = lay.n8;
-    let mut carver = Carver::new(scratch);
-    let too_small = KernelError::ScratchTooSmall { required: need, actual };
-    // The AVX2 regions, in words: the K region (dp · n8 words) holds the column corrections (n8)
-    // and the packed K (dw · n8 ≤ (dp − 1) · n8 words for d ≥ 3); the X region (dp · MR words)
-    // MR rows of dw ≤ dp words.
-    let kregion = carver.take::<i32>(lay.dp * n8).ok_or(too_small)?;
-    let xw = carver.take::<i32>(lay.dp * MR).ok_or(too_small)?;
-    let logits = carver.take::<i32>(n8 * MR).ok_or(too_small)?;
-    let dw = d.div_ceil(4);
-    let (colc, kw) = kregion.split_at_mut(n8);
-    let kw = kw.get_mut(..dw * n8).ok_or(too_small)?;
-    let (zq, zk) = (params.q_zero_point, params.k_zero_point);
-    // colc[j] = d·zq·zk − zq·Σ_c K[j][c] (wrapping); K words `[j block][g][8]`.
-    let base = (d as i32).wrapping_mul(zq).wrapping_mul(zk);
-    for j in 0..n8 {
-        let block = &mut kw[(j / NR) * NR * dw..][..NR * dw];
-        let lines = block[j % NR..].iter_mut().step_by(NR);
-        if j < n {
-            let kj = &k[j * d..][..d];
-            let s: i32 = kj.iter().map(|&x| x as i32).sum();
-            colc[j] = base.wrapping_sub(zq.wrapping_mul(s));
-            for (g, o) in lines.enumerate() {
-                *o = word(kj, g);
-            }
-        } else {
-            colc[j] = 0;
-            lines.for_each(|o| *o = 0);
-        }
-    }
-    // SAFETY: `cpu` proves NEON and the dot product; the regions have the sizes the kernel
-    // indexes by; `check_attention_matrix` proved the lengths of `q` and `a_rows` and `N < 2^32`.
-    unsafe { matrix_dotprod(shape, params, q, n, rows, a_rows, kw, colc, xw, logits, dw, n8) };
-    Ok(())
-}
-
-/// # Safety
-///
-/// NEON and the dot product are available; the arguments passed `check_attention_matrix`; `kw`
-/// holds `dw · n8` packed words, `colc` `n8` column corrections, `xw` `dw · MR` words, `logits`
-/// `n8 · MR` i32s.
-#[target_feature(enable = "neon,dotprod")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn matrix_dotprod(
-    shape: &AttentionShape,
-    params: &AttentionMatrixParams,
-    q: &[i8],
-    n: usize,
-    rows: Range<usize>,
-    a_rows: &mut [u16],
-    kw: &[i32],
-    colc: &[i32],
-    xw: &mut [i32],
-    logits: &mut [i32],
-    dw: usize,
-    n8: usize,
-) {
-    let d = shape.channels;
-    let zk = params.k_zero_point;
-    let scale = Scale::new(params.logit_multiplier);
-    let kw = &kw[..dw * n8];
-    let mut rowc = [0i32; MR];
-    let mut r0 = rows.start;
-    while r0 < rows.end {
-        let mr = MR.min(rows.end - r0);
-        for r in 0..mr {
-            let src = &q[(r0 + r) * d..][..d];
-            let s: i32 = src.iter().map(|&x| x as i32).sum();
-            rowc[r] = zk.wrapping_mul(s);
-            for (g, o) in xw[r * dw..][..dw].iter_mut().enumerate() {
-                *o = word(src, g);
-            }
-        }
-        for b in 0..n8 / NR {
-            let cc = &colc[NR * b..NR * b + NR];
-            // SAFETY: `cc` holds 8 i32s.
-            let cc = unsafe { [vld1q_s32(cc.as_ptr()), vld1q_s32(cc.as_ptr().add(4))] };
-            let y = &kw[b * NR * dw..][..NR * dw];
-            macro_rules! run {
-                ($r:literal) => {{
-                    let init: [[int32x4_t; 2]; $r] = core::array::from_fn(|r| {
-                        let rc = vdupq_n_s32(rowc[r]);
-                        [vsubq_s32(cc[0], rc), vsubq_s32(cc[1], rc)]
-                    });
-                    // SAFETY: rows r < mr of `xw` have dw words at r · dw; `y` the dw × 8 block.
-                    let acc = unsafe { dot_tile::<$r>(xw.as_ptr(), dw, y.as_ptr(), dw, init) };
-                    for (r, a) in acc.iter().enumerate() {
-                        let o = &mut logits[r * n8 + NR * b..][..NR];
-                        // SAFETY: `o` holds 8 i32s.
-                        unsafe {
-                            vst1q_s32(o.as_mut_ptr(), a[0]);
-                            vst1q_s32(o.as_mut_ptr().add(4), a[1]);
-                        }
-                    }
-                }};
-            }
-            match mr {
-                1 => run!(1),
-                2 => run!(2),
-                3 => run!(3),
-                4 => run!(4),
-                5 => run!(5),
-                _ => run!(6),
-            }
         }
         for r in 0..mr {
             let row = &mut logits[r * n8..][..n8];

@@ -10,7 +10,8 @@
 //! A token can only be made where the CPU has the instructions (asked at run time with `std`,
 //! from the compile-time target features without it), and a table is only reachable through its
 //! token, so holding the table is the proof that its code may run. The dot-product table is the
-//! NEON table with the convolution GEMM (`conv2d/dotprod.rs`) and the attention QKᵀ on `sdot`.
+//! NEON table with the convolution GEMM (`conv2d/dotprod.rs`) and the CTA attention's `Q Kᵀ` and
+//! `A · V` on `sdot` (`attention_dotprod.rs`).
 //!
 //! `sdot` is reached through stable inline assembly inside `#[target_feature(enable =
 //! "dotprod")]` functions (`vdotq_s32` is not stable yet).
@@ -19,6 +20,8 @@ use crate::kernels::table::PartKernels;
 
 #[cfg(target_arch = "aarch64")]
 mod attention;
+#[cfg(target_arch = "aarch64")]
+mod attention_dotprod;
 #[cfg(target_arch = "aarch64")]
 mod conv2d;
 #[cfg(target_arch = "aarch64")]
@@ -113,8 +116,8 @@ impl Neon {
 }
 
 impl Dotprod {
-    /// The dot-product path's part kernels: NEON's, with the convolution GEMM and the attention
-    /// QKᵀ on `sdot`.
+    /// The dot-product path's part kernels: NEON's, with the convolution GEMM and the CTA
+    /// attention's `Q Kᵀ` and `A · V` on `sdot`.
     pub fn part_kernels(self) -> &'static PartKernels {
         #[cfg(target_arch = "aarch64")]
         {
@@ -129,7 +132,7 @@ impl Dotprod {
 
 #[cfg(target_arch = "aarch64")]
 mod table {
-    use super::{attention, Dotprod, Neon};
+    use super::{attention_dotprod, Dotprod, Neon};
     use crate::kernels::conv2d;
     use crate::kernels::table::{driven_table, PartKernels};
 
@@ -146,7 +149,12 @@ mod table {
         // Direct `sdot` (4 products per lane and instruction) also for the Winograd ops: the NEON
         // Winograd loops (i16 `smlal`) execute more instructions here (docs/performance.md).
         conv2d_winograd: |s, p, i, r, o, x| conv2d::conv2d_s8_winograd_rows(DOT, s, p, i, r, o, x),
-        attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows_dotprod(DOT, s, p, q, k, r, o, x),
+        attention_matrix: |s, p, q, k, r, o, x| {
+            attention_dotprod::attention_matrix_s8_rows_dotprod(DOT, s, p, q, k, r, o, x)
+        },
+        attention_apply: |s, p, a, v, r, o, x| {
+            attention_dotprod::attention_apply_s8_rows_dotprod(DOT, s, p, a, v, r, o, x)
+        },
         ..driven_table!("dotprod", CPU)
     };
 }
