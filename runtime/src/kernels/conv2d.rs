@@ -223,3 +223,113 @@ pub(crate) unsafe fn winograd_regions(scratch: &mut [u8], kp: usize, points: usi
         (panel, panel.add(points * WINOGRAD_BLOCK_TILES * kp).cast::<i32>())
     }
 }
+
+/// Where the im2col panel of a convolution can copy whole windows: the pixels whose taps all lie
+/// inside the input (most of them), for which a kernel row is `kernel_w · in_c` consecutive input
+/// codes,
+/// the kernel rows `row_step` apart and the next output column's window `src_step` on. Shared
+/// by every path's panel fill (the border pixels keep their per-tap loops).
+pub(crate) struct PanelWindows {
+    /// Input codes from one kernel row to the next.
+    pub(crate) row_step: usize,
+    /// Input codes from one output column's window to the next.
+    pub(crate) src_step: usize,
+    /// Input codes from a window's first tap to its last, plus one.
+    pub(crate) window: usize,
+    /// Output columns `ox_lo..ox_hi` have every tap column inside the input (none with a
+    /// dilated width).
+    ox_lo: usize,
+    ox_hi: usize,
+    /// y of the last kernel row relative to the first (padded frame).
+    span_h: usize,
+    in_h: usize,
+    in_w: usize,
+    in_c: usize,
+    stride_h: usize,
+    stride_w: usize,
+    top: usize,
+    left: usize,
+}
+
+impl PanelWindows {
+    /// The windows of `shape` (checked) with `out_w` output columns.
+    pub(crate) fn of(shape: &Conv2dShape, out_w: usize) -> Self {
+        let span = (shape.kernel_w - 1) * shape.dilation_w;
+        let (left, in_w, in_c) = (shape.padding.left, shape.in_w, shape.in_c);
+        let span_h = (shape.kernel_h - 1) * shape.dilation_h;
+        let run = shape.kernel_w * in_c;
+        // ox · stride_w ≥ left and ox · stride_w + span < left + in_w.
+        let ox_hi = if shape.dilation_w == 1 && left + in_w > span {
+            ((left + in_w - 1 - span) / shape.stride_w + 1).min(out_w)
+        } else {
+            0
+        };
+        Self {
+            row_step: shape.dilation_h * in_w * in_c,
+            src_step: shape.stride_w * in_c,
+            window: span_h * in_w * in_c + run,
+            ox_lo: left.div_ceil(shape.stride_w),
+            ox_hi,
+            span_h,
+            in_h: shape.in_h,
+            in_w,
+            in_c,
+            stride_h: shape.stride_h,
+            stride_w: shape.stride_w,
+            top: shape.padding.top,
+            left,
+        }
+    }
+
+    /// Walks output pixels `p0..p0 + n` (panel rows `0..n`): each run of `m ≥ 1` pixels of one
+    /// output row whose taps are all inside goes to `inside(r, m, src)` (`r` its first panel row,
+    /// `src` the input codes of its `m` windows: window `i` from `i · src_step`, kernel row `ky` of
+    /// it from `ky · row_step`), each other pixel to `border(r, oy, ox)`.
+    #[inline(always)]
+    pub(crate) fn walk(
+        &self,
+        input: &[i8],
+        out_w: usize,
+        (p0, n): (usize, usize),
+        mut inside: impl FnMut(usize, usize, &[i8]),
+        mut border: impl FnMut(usize, usize, usize),
+    ) {
+        if n == 0 || out_w == 0 {
+            return;
+        }
+        let (mut oy, mut ox) = (p0 / out_w, p0 % out_w);
+        let mut r = 0;
+        while r < n {
+            let done = match self.inside(oy, ox, n - r) {
+                Some((m, first)) => {
+                    inside(r, m, &input[first..][..(m - 1) * self.src_step + self.window]);
+                    m
+                }
+                None => {
+                    border(r, oy, ox);
+                    1
+                }
+            };
+            r += done;
+            ox += done;
+            if ox == out_w {
+                ox = 0;
+                oy += 1;
+            }
+        }
+    }
+
+    /// How many pixels from output pixel `(oy, ox)` on (at most `left_over ≥ 1`, all in output
+    /// row `oy`) have every tap inside, and the input offset of the first one's first tap; `None`
+    /// when `(oy, ox)` itself has a padded tap.
+    #[inline(always)]
+    fn inside(&self, oy: usize, ox: usize, left_over: usize) -> Option<(usize, usize)> {
+        let y0 = oy * self.stride_h;
+        if y0 < self.top || y0 + self.span_h >= self.top + self.in_h || ox < self.ox_lo || ox >= self.ox_hi {
+            return None;
+        }
+        let m = (self.ox_hi - ox).min(left_over);
+        let first = ((y0 - self.top) * self.in_w + ox * self.stride_w - self.left) * self.in_c;
+        Some((m, first))
+    }
+}

@@ -30,7 +30,7 @@ use core::ops::Range;
 
 use super::conv_tile::{narrow8, tile_6x8, Epilogue, NR};
 use super::Avx2;
-use crate::kernels::conv2d::Conv2dLoops;
+use crate::kernels::conv2d::{Conv2dLoops, PanelWindows};
 use crate::kernels::packed::{panel_pixels, PackedLayout, PACK_KR, PACK_NR, PANEL_MR};
 use crate::kernels::reference::winograd::WinogradConv2dParams;
 use crate::kernels::reference::PackedConv2dParams;
@@ -100,48 +100,76 @@ pub(super) unsafe fn fill_panel_by<T: Copy + Default>(
         padding,
         ..
     } = shape;
-    let k = kernel_h * kernel_w * in_c;
+    let run = kernel_w * in_c;
+    let k = kernel_h * run;
     // SAFETY: `d` valid for `len` elements (each call below).
     let fill = |d: *mut T, len: usize, v: T| unsafe { core::slice::from_raw_parts_mut(d, len).fill(v) };
-    for r in 0..rows {
-        // SAFETY: row r < rows of kp elements.
-        let dst = unsafe { panel.add(r * kp) };
-        if r >= n {
-            fill(dst, kp, T::default());
-            continue;
+    let windows = PanelWindows::of(shape, out_w);
+    let (row_step, src_step) = (windows.row_step, windows.src_step);
+    // The row past K is zero.
+    let tail = |r: usize| {
+        if kp > k {
+            // SAFETY: k..kp lie inside row r < n.
+            fill(unsafe { panel.add(r * kp + k) }, kp - k, T::default());
         }
-        let p = p0 + r;
-        let (oy, ox) = (p / out_w, p % out_w);
-        let x0 = ox * stride_w; // the first tap's x in the padded frame
-                                // With dilation 1 a kernel row whose taps all lie inside the input is `kernel_w · in_c`
-                                // consecutive codes, in the panel as in the input: one copy (a 7x7 stem on 3 channels
-                                // copies 21 codes at once instead of 3 at a time).
-        let run = dilation_w == 1 && x0 >= padding.left && x0 + kernel_w <= padding.left + in_w;
-        for ky in 0..kernel_h {
-            let py = oy * stride_h + ky * dilation_h;
-            let row_in = py >= padding.top && py - padding.top < in_h;
-            if row_in && run {
-                let (iy, ix) = (py - padding.top, x0 - padding.left);
-                let src = &input[(iy * in_w + ix) * in_c..][..kernel_w * in_c];
-                // SAFETY: the row's kernel_w · in_c entries are inside row r (k ≤ kp).
-                copy(src.as_ptr(), unsafe { dst.add(ky * kernel_w * in_c) }, kernel_w * in_c);
-                continue;
+    };
+    windows.walk(
+        input,
+        out_w,
+        (p0, n),
+        |r, m, src| {
+            // Every tap inside (most pixels): a kernel row is `run` consecutive codes, in the
+            // panel as in the input (a 7x7 stem on 3 channels copies 21 codes at once).
+            for i in 0..m {
+                for ky in 0..kernel_h {
+                    // SAFETY: kernel row ky of window i lies inside `src`; panel row r + i < n,
+                    // its kernel row ky inside `[0, K)`.
+                    unsafe {
+                        copy(
+                            src.as_ptr().add(i * src_step + ky * row_step),
+                            panel.add((r + i) * kp + ky * run),
+                            run,
+                        )
+                    };
+                }
+                tail(r + i);
             }
-            for kx in 0..kernel_w {
-                let px = x0 + kx * dilation_w;
-                // SAFETY: the tap's in_c entries are inside row r (k ≤ kp).
-                let d = unsafe { dst.add((ky * kernel_w + kx) * in_c) };
-                if row_in && px >= padding.left && px - padding.left < in_w {
-                    let (iy, ix) = (py - padding.top, px - padding.left);
-                    let src = &input[(iy * in_w + ix) * in_c..][..in_c];
-                    copy(src.as_ptr(), d, in_c);
-                } else {
-                    fill(d, in_c, pad);
+        },
+        |r, oy, ox| {
+            // A border pixel: each tap on its own, `pad` where it falls in the padding.
+            // SAFETY: row r < n ≤ rows of kp elements.
+            let dst = unsafe { panel.add(r * kp) };
+            let (x0, y0) = (ox * stride_w, oy * stride_h); // the first tap in the padded frame
+            let whole = dilation_w == 1 && x0 >= padding.left && x0 + kernel_w <= padding.left + in_w;
+            for ky in 0..kernel_h {
+                let py = y0 + ky * dilation_h;
+                let row_in = py >= padding.top && py - padding.top < in_h;
+                if row_in && whole {
+                    let (iy, ix) = (py - padding.top, x0 - padding.left);
+                    let src = &input[(iy * in_w + ix) * in_c..][..run];
+                    // SAFETY: the row's run entries are inside row r (k ≤ kp).
+                    copy(src.as_ptr(), unsafe { dst.add(ky * run) }, run);
+                    continue;
+                }
+                for kx in 0..kernel_w {
+                    let px = x0 + kx * dilation_w;
+                    // SAFETY: the tap's in_c entries are inside row r (k ≤ kp).
+                    let d = unsafe { dst.add((ky * kernel_w + kx) * in_c) };
+                    if row_in && px >= padding.left && px - padding.left < in_w {
+                        let (iy, ix) = (py - padding.top, px - padding.left);
+                        let src = &input[(iy * in_w + ix) * in_c..][..in_c];
+                        copy(src.as_ptr(), d, in_c);
+                    } else {
+                        fill(d, in_c, pad);
+                    }
                 }
             }
-        }
-        // SAFETY: k..kp lie inside row r.
-        fill(unsafe { dst.add(k) }, kp - k, T::default());
+            tail(r);
+        },
+    );
+    for r in n..rows {
+        // SAFETY: row r < rows of kp elements.
+        fill(unsafe { panel.add(r * kp) }, kp, T::default());
     }
 }
 

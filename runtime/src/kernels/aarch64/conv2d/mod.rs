@@ -61,7 +61,7 @@ use core::arch::aarch64::*;
 use core::ops::Range;
 
 use super::Neon;
-use crate::kernels::conv2d::{direct_on_winograd, Conv2dLoops};
+use crate::kernels::conv2d::{direct_on_winograd, Conv2dLoops, PanelWindows};
 use crate::kernels::packed::{PackedLayout, PACK_KR, PACK_NR};
 use crate::kernels::reference::winograd::{WinogradConv2dParams, WinogradVariant};
 use crate::kernels::reference::PackedConv2dParams;
@@ -234,19 +234,8 @@ pub(crate) unsafe fn fill_panel(
     rs: usize,
     panel: *mut i8,
 ) {
-    let &Conv2dShape {
-        in_h,
-        in_w,
-        in_c,
-        kernel_h,
-        kernel_w,
-        stride_h,
-        stride_w,
-        dilation_h,
-        dilation_w,
-        padding,
-        ..
-    } = shape;
+    let (in_c, kernel_h, kernel_w) = (shape.in_c, shape.kernel_h, shape.kernel_w);
+    let (stride_h, stride_w, padding) = (shape.stride_h, shape.stride_w, shape.padding);
     let z = z_in as i8;
     let run = kernel_w * in_c;
     let k = kernel_h * run;
@@ -267,60 +256,43 @@ pub(crate) unsafe fn fill_panel(
         }
         return;
     }
-    let span = (kernel_w - 1) * dilation_w; // x of the last tap relative to the first
-    let span_h = (kernel_h - 1) * dilation_h; // y of the last tap row relative to the first
-                                              // Output columns `ox_lo..ox_hi` have every tap column inside the input (`ox · stride_w ≥
-                                              // left` and `ox · stride_w + span < left + in_w`); with dilation_w > 1 none take the fast path.
-    let ox_lo = padding.left.div_ceil(stride_w);
-    let ox_hi = if dilation_w == 1 && padding.left + in_w > span {
-        ((padding.left + in_w - 1 - span) / stride_w + 1).min(out_w)
-    } else {
-        0
+    let windows = PanelWindows::of(shape, out_w);
+    let (row_step, src_step) = (windows.row_step, windows.src_step);
+    // The row past K is zero.
+    let tail = |r: usize| {
+        if rs > k {
+            // SAFETY: K..rs lie inside row r < n.
+            unsafe { fill_small(panel.add(r * rs + k), 0, rs - k) };
+        }
     };
-    let row_step = dilation_h * in_w * in_c; // input bytes from one tap row to the next
-    let src_step = stride_w * in_c; // input bytes from one output column's window to the next
-                                    // Input bytes from a window's first tap to its last (a pixel whose taps are all inside).
-    let window = span_h * in_w * in_c + run;
-    let (mut oy, mut ox) = (p0 / out_w, p0 % out_w);
-    let mut r = 0;
-    while r < n {
-        // SAFETY: row r < n of rs bytes.
-        let dst = unsafe { panel.add(r * rs) };
-        let by = oy * stride_h;
-        let inside_y = by >= padding.top && by + span_h < padding.top + in_h;
-        // Pixels of this output row from ox on whose taps are all inside (0 at a border).
-        let m = if inside_y && ox >= ox_lo && ox < ox_hi {
-            (ox_hi - ox).min(n - r)
-        } else {
-            0
-        };
-        if m > 0 {
-            // Every tap inside (most pixels): each tap row is `run` consecutive input bytes, the
-            // rows `row_step` apart, the next pixel's window `src_step` on. One bounds check for
-            // the m windows.
-            let first = ((by - padding.top) * in_w + ox * stride_w - padding.left) * in_c;
-            let src = &input[first..][..(m - 1) * src_step + window];
+    windows.walk(
+        input,
+        out_w,
+        (p0, n),
+        |r, m, src| {
+            // Every tap inside (most pixels): each kernel row is `run` consecutive input bytes.
             // SAFETY: window i < m starts at i · src_step of `src` and spans `window` bytes; its
             // panel row r + i < n.
-            unsafe { copy_windows(src.as_ptr(), src_step, dst, rs, m, kernel_h, row_step, run) };
-        } else {
-            // SAFETY: the caller's contract (a border pixel: some taps padded).
-            unsafe { fill_border_row(shape, z, input, ox * stride_w, by, dst) };
-        }
-        let done = m.max(1);
-        if rs > k {
-            for i in 0..done {
-                // SAFETY: K..rs lie inside row r + i < n.
-                unsafe { fill_small(dst.add(i * rs + k), 0, rs - k) };
-            }
-        }
-        r += done;
-        ox += done;
-        if ox == out_w {
-            ox = 0;
-            oy += 1;
-        }
-    }
+            unsafe {
+                copy_windows(
+                    src.as_ptr(),
+                    src_step,
+                    panel.add(r * rs),
+                    rs,
+                    m,
+                    kernel_h,
+                    row_step,
+                    run,
+                )
+            };
+            (r..r + m).for_each(tail);
+        },
+        |r, oy, ox| {
+            // SAFETY: the caller's contract (a border pixel: some taps padded), row r < n.
+            unsafe { fill_border_row(shape, z, input, ox * stride_w, oy * stride_h, panel.add(r * rs)) };
+            tail(r);
+        },
+    );
 }
 
 /// Copies the `kernel_h` tap rows (`run` bytes each, `row_step` apart) of `m` windows
