@@ -292,6 +292,17 @@ pub(super) trait PairTile: Copy {
         out_stride: usize,
     );
 
+    /// [`logits_in_place`]'s contract and bytes (a logit row scaled, biased, masked and
+    /// saturated). Provided: the AVX2 one.
+    ///
+    /// # Safety
+    /// As [`logits_in_place`]; `self` proves the CPU runs the method's instructions.
+    #[inline(always)]
+    unsafe fn logits(self, buf: &mut [i32], scale: &Scale, bias: Option<&[i32]>, mask: Option<&[i32]>) {
+        // SAFETY: every PairTile token proves AVX2.
+        unsafe { logits_in_place(buf, scale, bias, mask) }
+    }
+
     /// [`softmax_avx2`]'s contract and bytes (the softmax of a logit row). Provided: the AVX2
     /// one.
     ///
@@ -330,10 +341,10 @@ impl PairTile for Avx2 {
 /// The constants of `sra(acc · M + 2^(t−1), t)` for one multiplier.
 #[derive(Clone, Copy)]
 pub(crate) struct Scale {
-    mantissa: __m256i,
-    round: __m256i,
+    pub(super) mantissa: __m256i,
+    pub(super) round: __m256i,
     /// `t` as a shift count.
-    t: __m128i,
+    pub(super) t: __m128i,
     /// `2^(63−t)`.
     corr: __m256i,
 }
@@ -438,7 +449,7 @@ impl Requant {
 ///
 /// AVX2 is available.
 #[target_feature(enable = "avx2")]
-unsafe fn logits_in_place(buf: &mut [i32], scale: &Scale, bias: Option<&[i32]>, mask: Option<&[i32]>) {
+pub(super) unsafe fn logits_in_place(buf: &mut [i32], scale: &Scale, bias: Option<&[i32]>, mask: Option<&[i32]>) {
     let (min, max) = (_mm256_set1_epi64x(i32::MIN as i64), _mm256_set1_epi64x(i32::MAX as i64));
     let load4 = |s: &[i32], at: usize| {
         // SAFETY: `at + 4 ≤ s.len()` (checked by the slice index).
@@ -736,7 +747,7 @@ unsafe fn matrix_avx2<T: PairTile>(
             let row = &mut logits[r * n8..][..n8];
             // SAFETY: AVX2 is available.
             unsafe {
-                logits_in_place(row, &scale, None, None);
+                t.logits(row, &scale, None, None);
                 let at = (r0 - rows.start + r) * n;
                 t.softmax(row, n, &mut a_rows[at..at + n], 0);
             }
@@ -807,7 +818,7 @@ unsafe fn window_tile<T: PairTile>(
         let mask = if masked { Some(&*s.mask_row) } else { None };
         // SAFETY: AVX2 is available.
         unsafe {
-            logits_in_place(row, &ctx.consts.0, Some(&*s.bias_row), mask);
+            t.logits(row, &ctx.consts.0, Some(&*s.bias_row), mask);
             // The bits of p ^ 0x8000, read by the tile as the i16 p − 32768.
             t.softmax(row, n, &mut s.prows[r * 2 * np..][..n], 0x8000);
         }

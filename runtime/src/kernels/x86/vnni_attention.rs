@@ -30,7 +30,7 @@
 
 use core::arch::x86_64::*;
 
-use super::attention::{tile_shapes, PairTile, EXP_HI_M, EXP_LO_T, NR, SHIFT_ADD, SHIFT_MUL};
+use super::attention::{logits_in_place, tile_shapes, PairTile, Scale, EXP_HI_M, EXP_LO_T, NR, SHIFT_ADD, SHIFT_MUL};
 use super::Avx512Vnni;
 use crate::kernels::reference::softmax::{exp_q31, EXP_LO_LEN, EXP_RANGE, PROB_ONE, RECIP_SHIFT};
 
@@ -245,7 +245,59 @@ unsafe fn softmax_512(row: &mut [i32], len: usize, out: &mut [u16], xor: u16) {
     }
 }
 
+/// [`logits_in_place`] (`buf[j] = sat_i32(scale_rounded(buf[j], m) + bias[j] + mask[j])`, the
+/// sum in i64) 16 logits at a time: AVX-512 has the 64-bit arithmetic shift (`vpsraq`) and the
+/// 64-bit min / max that AVX2 emulates, so `scale_rounded` is `vpmuldq`, `vpaddq` of `2^(t−1)`
+/// and `vpsraq` by `t`, exactly the reference's `(x · M + 2^(t−1)) >> t` (`|x · M| < 2^62`, no
+/// overflow). A last 8 entries (`buf.len()` is a multiple of 8) go through the AVX2 loop.
+///
+/// # Safety
+/// AVX-512F; `bias` and `mask` at least as long as `buf`.
+#[target_feature(enable = "avx512f")]
+unsafe fn logits_512(buf: &mut [i32], scale: &Scale, bias: Option<&[i32]>, mask: Option<&[i32]>) {
+    let mantissa = _mm512_broadcast_i64x4(scale.mantissa);
+    let round = _mm512_broadcast_i64x4(scale.round);
+    let (min, max) = (_mm512_set1_epi64(i32::MIN as i64), _mm512_set1_epi64(i32::MAX as i64));
+    let load8 = |s: &[i32], at: usize| {
+        // SAFETY: `at + 8 ≤ s.len()` (checked by the slice index).
+        _mm512_cvtepi32_epi64(unsafe { _mm256_loadu_si256(s[at..at + 8].as_ptr().cast()) })
+    };
+    let full = buf.len() / 16 * 16;
+    let mut at = 0;
+    while at < full {
+        let half = [at, at + 8].map(|o| {
+            let prod = _mm512_add_epi64(_mm512_mul_epi32(load8(buf, o), mantissa), round);
+            let mut y = _mm512_sra_epi64(prod, scale.t);
+            if let Some(b) = bias {
+                y = _mm512_add_epi64(y, load8(b, o));
+            }
+            if let Some(m) = mask {
+                y = _mm512_add_epi64(y, load8(m, o));
+            }
+            _mm512_min_epi64(_mm512_max_epi64(y, min), max)
+        });
+        let v = _mm512_inserti64x4::<1>(
+            _mm512_castsi256_si512(_mm512_cvtepi64_epi32(half[0])),
+            _mm512_cvtepi64_epi32(half[1]),
+        );
+        // SAFETY: `at + 16 ≤ buf.len()`.
+        unsafe { _mm512_storeu_si512(buf[at..at + 16].as_mut_ptr().cast(), v) };
+        at += 16;
+    }
+    if at < buf.len() {
+        // SAFETY: AVX-512F implies AVX2 (and `Avx512Vnni::detect` asks for both); the tails keep
+        // the contract's lengths.
+        unsafe { logits_in_place(&mut buf[at..], scale, bias.map(|b| &b[at..]), mask.map(|m| &m[at..])) };
+    }
+}
+
 impl PairTile for Avx512Vnni {
+    #[inline(always)]
+    unsafe fn logits(self, buf: &mut [i32], scale: &Scale, bias: Option<&[i32]>, mask: Option<&[i32]>) {
+        // SAFETY: `self` proves AVX-512F (and AVX2).
+        unsafe { logits_512(buf, scale, bias, mask) }
+    }
+
     #[inline(always)]
     unsafe fn softmax(self, row: &mut [i32], len: usize, out: &mut [u16], xor: u16) {
         // SAFETY: `self` proves AVX-512F/BW.
