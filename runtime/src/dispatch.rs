@@ -360,8 +360,8 @@ use crate::kernels::reference::gru::AddS16Params;
 use crate::kernels::reference::upsample::{ConvexUpsampleParams, ConvexUpsampleShape};
 use crate::kernels::reference::warp::{SquaredDiffMeanParams, WarpParams, WarpShape};
 use crate::kernels::reference::{
-    AddParams, ConcatInput, ConcatShape, LayerNormShape, NormParams, PixelShuffleShape, RequantS16S8Params,
-    RequantS8Params, ResampleShape, SliceShape,
+    AddParams, ConcatInput, ConcatShape, LayerNormShape, MaxPoolShape, NormParams, PixelShuffleShape,
+    RequantS16S8Params, RequantS8Params, ResampleShape, SliceShape,
 };
 use crate::kernels::{ElementwiseShape, LUT_S8_LEN};
 
@@ -624,6 +624,24 @@ impl Memory<'_> {
             rows.saturating_mul(row).saturating_mul(ELEMENT_WORK),
         );
         let part = self.kernels.table().pixel_shuffle_s8;
+        split(self.workers, self.scratch, c, out, &|r, o, s| part(shape, x, r, o, s))
+    }
+
+    /// A max pool, split by output rows (its work: one max per window tap and output code).
+    pub(crate) fn max_pool(&self, shape: &MaxPoolShape, x: &[i8], out: &mut [i8]) -> Result<(), KernelError> {
+        let (out_h, out_w) = shape.output_dims()?;
+        let row = out_w.saturating_mul(shape.channels);
+        let taps = shape.kernel_h.saturating_mul(shape.kernel_w);
+        let c = cut(
+            self.workers,
+            out_h,
+            row,
+            out_h
+                .saturating_mul(row)
+                .saturating_mul(taps)
+                .saturating_mul(ELEMENT_WORK),
+        );
+        let part = self.kernels.table().max_pool_s8;
         split(self.workers, self.scratch, c, out, &|r, o, s| part(shape, x, r, o, s))
     }
 

@@ -20,9 +20,9 @@ use crate::kernels::reference::warp::{SquaredDiffMeanParams, WarpParams, WarpSha
 use crate::kernels::reference::winograd::WinogradConv2dParams;
 use crate::kernels::reference::PackedConv2dParams;
 use crate::kernels::reference::{
-    adaptive_avg_pool_s8, crop_s8, group_norm_s8, max_pool_s8, pad_bottom_right_s8, AddParams, ConcatInput,
-    ConcatShape, CropShape, GroupNormShape, LayerNormShape, MaxPoolShape, NormChannel, NormParams, PadShape,
-    PixelShuffleShape, RequantS16S8Params, RequantS8Params, ResampleShape, SliceShape,
+    adaptive_avg_pool_s8, crop_s8, group_norm_s8, pad_bottom_right_s8, AddParams, ConcatInput, ConcatShape, CropShape,
+    GroupNormShape, LayerNormShape, MaxPoolShape, NormChannel, NormParams, PadShape, PixelShuffleShape,
+    RequantS16S8Params, RequantS8Params, ResampleShape, SliceShape,
 };
 use crate::kernels::{ElementwiseShape, KernelError, OutputRange, Padding};
 use crate::model::{Error, Model};
@@ -568,7 +568,7 @@ impl Engine {
                     stride_w: *stride as usize,
                     padding: Padding::symmetric(*pad as usize),
                 };
-                max_pool_s8(&shape, inp(&i), out8(&y), scratch).map_err(kerr)?;
+                mem.max_pool(&shape, inp(&i), out8(&y)).map_err(kerr)?;
             }
             Op::AdaptiveAvgPool { input, output } | Op::ResizeBilinear { input, output } => {
                 let (i, y) = (desc(*input)?, desc(*output)?);

@@ -1,5 +1,5 @@
 //! The movement family's driver, shared by every SIMD path: channel concatenation and channel
-//! slice (each optionally requantized), bilinear resize and pixel shuffle.
+//! slice (each optionally requantized), bilinear resize, pixel shuffle and max pool.
 //!
 //! A part kernel here checks its arguments with the reference's own `check_*` function (the same
 //! checks in the same order, so the same errors), cuts out what the part reads and hands it to
@@ -12,6 +12,7 @@ use crate::kernels::reference::movement::{
     scratch_bytes as movement_scratch_bytes, ConcatInput, ConcatShape, PixelShuffleShape, RequantS8Params,
     ResampleShape, SliceShape,
 };
+use crate::kernels::reference::pool::{check_max_pool, scratch_bytes as pool_scratch_bytes, MaxPoolShape};
 use crate::kernels::KernelError;
 
 /// The inner loops of one ISA, with the reference's bytes.
@@ -41,6 +42,9 @@ pub(crate) trait MovementLoops: Copy {
         out_c: usize,
         out: &mut [i8],
     );
+    /// Output rows `rows` of the max pool (output width `out_w`) into `out`; the arguments
+    /// passed `check_max_pool`.
+    unsafe fn max_pool(self, shape: &MaxPoolShape, input: &[i8], rows: Range<usize>, out_w: usize, out: &mut [i8]);
 }
 
 /// [`concat_channels_s8_part`](crate::kernels::reference::movement::concat_channels_s8_part) on
@@ -116,5 +120,21 @@ pub(crate) fn pixel_shuffle_s8_part<L: MovementLoops>(
     let (_, out_w, out_c) = check_pixel_shuffle(shape, input.len(), &rows, out_part.len(), scratch)?;
     // SAFETY: every length was checked.
     unsafe { cpu.pixel_shuffle(shape, input, rows, out_w, out_c, out_part) };
+    Ok(())
+}
+
+/// [`max_pool_s8_part`](crate::kernels::reference::max_pool_s8_part) on `cpu`'s inner loop.
+pub(crate) fn max_pool_s8_part<L: MovementLoops>(
+    cpu: L,
+    shape: &MaxPoolShape,
+    input: &[i8],
+    rows: Range<usize>,
+    out_part: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<(), KernelError> {
+    let scratch = (pool_scratch_bytes(shape), scratch.len());
+    let (_, out_w) = check_max_pool(shape, input.len(), &rows, out_part.len(), scratch)?;
+    // SAFETY: every length was checked.
+    unsafe { cpu.max_pool(shape, input, rows, out_w, out_part) };
     Ok(())
 }

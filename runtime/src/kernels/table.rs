@@ -21,8 +21,8 @@ use crate::kernels::reference::upsample::{ConvexUpsampleParams, ConvexUpsampleSh
 use crate::kernels::reference::warp::{SquaredDiffMeanParams, WarpParams, WarpShape};
 use crate::kernels::reference::winograd::WinogradConv2dParams;
 use crate::kernels::reference::{
-    AddParams, ConcatInput, ConcatShape, LayerNormShape, NormParams, PackedConv2dParams, PixelShuffleShape,
-    RequantS16S8Params, RequantS8Params, ResampleShape, SliceShape,
+    AddParams, ConcatInput, ConcatShape, LayerNormShape, MaxPoolShape, NormParams, PackedConv2dParams,
+    PixelShuffleShape, RequantS16S8Params, RequantS8Params, ResampleShape, SliceShape,
 };
 use crate::kernels::{Conv2dShape, ElementwiseShape, KernelError, LUT_S8_LEN};
 
@@ -90,6 +90,8 @@ pub type SquaredDiffMeanPart =
 pub type ResizeBilinearPart = fn(&ResampleShape, &[i8], Range<usize>, &mut [i8], &mut [u8]) -> PartResult;
 /// Pixel shuffle: output rows `range`.
 pub type PixelShufflePart = fn(&PixelShuffleShape, &[i8], Range<usize>, &mut [i8], &mut [u8]) -> PartResult;
+/// Max pool: output rows `range`.
+pub type MaxPoolPart = fn(&MaxPoolShape, &[i8], Range<usize>, &mut [i8], &mut [u8]) -> PartResult;
 /// Convex upsampling of the inverse depth: output rows `range`.
 pub type ConvexUpsamplePart = fn(
     &ConvexUpsampleShape,
@@ -146,6 +148,8 @@ pub struct PartKernels {
     pub resize_bilinear_s8: ResizeBilinearPart,
     /// Pixel shuffle.
     pub pixel_shuffle_s8: PixelShufflePart,
+    /// Max pool.
+    pub max_pool_s8: MaxPoolPart,
     /// Convex upsampling.
     pub convex_upsample_s16: ConvexUpsamplePart,
 }
@@ -160,7 +164,7 @@ impl core::fmt::Debug for PartKernels {
 
 /// The scalar reference kernels (the oracle; every target).
 pub static REFERENCE: PartKernels = {
-    use crate::kernels::reference::{add, attention, conv2d, gru, lut, movement, norm, upsample, warp, winograd};
+    use crate::kernels::reference::{add, attention, conv2d, gru, lut, movement, norm, pool, upsample, warp, winograd};
     PartKernels {
         name: "reference",
         conv2d: conv2d::conv2d_s8_packed_rows,
@@ -183,6 +187,7 @@ pub static REFERENCE: PartKernels = {
         squared_diff_mean_s8: warp::squared_diff_mean_s8_part,
         resize_bilinear_s8: movement::resize_bilinear_s8_part,
         pixel_shuffle_s8: movement::pixel_shuffle_s8_part,
+        max_pool_s8: pool::max_pool_s8_part,
         convex_upsample_s16: upsample::convex_upsample_s16_part,
     }
 };
@@ -233,6 +238,7 @@ macro_rules! driven_table {
             },
             resize_bilinear_s8: |s, i, r, o, x| $crate::kernels::movement::resize_bilinear_s8_part($cpu, s, i, r, o, x),
             pixel_shuffle_s8: |s, i, r, o, x| $crate::kernels::movement::pixel_shuffle_s8_part($cpu, s, i, r, o, x),
+            max_pool_s8: |s, i, r, o, x| $crate::kernels::movement::max_pool_s8_part($cpu, s, i, r, o, x),
             convex_upsample_s16: |s, p, m, d, r, o, x| {
                 $crate::kernels::upsample::convex_upsample_s16_part($cpu, s, p, m, d, r, o, x)
             },

@@ -1,5 +1,5 @@
 //! The channel-movement part kernels (`concat_channels_s8`, `slice_channels_s8`,
-//! `resize_bilinear_s8`, `pixel_shuffle_s8`) of every path this CPU runs (`Kernels::available()`:
+//! `resize_bilinear_s8`, `pixel_shuffle_s8`, `max_pool_s8`) of every path this CPU runs (`Kernels::available()`:
 //! AVX2, NEON, the dot product) against the scalar reference's full call, byte for byte, over
 //! parts split at arbitrary points (and, for concat and slice, over the whole range): pixel parts
 //! of maps down to 1 pixel, channel counts of every copy width class, inputs copied and
@@ -59,4 +59,15 @@ fn pixel_shuffle_matches_reference() {
 #[test]
 fn resize_and_shuffle_errors_match_reference() {
     check_resize_and_shuffle_errors(&all_paths());
+}
+
+#[test]
+fn max_pool_matches_reference() {
+    property((1500, 1500), pool_case(), check_pool);
+}
+
+/// Max pool: the exact error of a bad call, and the output untouched.
+#[test]
+fn max_pool_errors_match_reference() {
+    check_pool_errors(&all_paths());
 }

@@ -1,5 +1,5 @@
 //! The cases of `tests/paths/movement.rs` (the `concat_channels_s8`, `slice_channels_s8`,
-//! `resize_bilinear_s8` and `pixel_shuffle_s8` part kernels): the cases, their strategies, and
+//! `resize_bilinear_s8`, `pixel_shuffle_s8` and `max_pool_s8` part kernels): the cases, their strategies, and
 //! the checks of every path's parts against the reference's full call, byte for byte, and of the
 //! errors of bad calls.
 
@@ -8,7 +8,8 @@ use ctadepth_runtime::kernels::reference::movement::{
     concat_channels_s8, pixel_shuffle_s8, resize_bilinear_s8, slice_channels_s8, ConcatInput, ConcatShape,
     PixelShuffleShape, RequantS8Params, ResampleShape, SliceShape,
 };
-use ctadepth_runtime::kernels::{Buffer, Dim, KernelError};
+use ctadepth_runtime::kernels::reference::{max_pool_s8, MaxPoolShape};
+use ctadepth_runtime::kernels::{Buffer, Dim, KernelError, Padding};
 use ctadepth_runtime::quant::Multiplier;
 use proptest::prelude::*;
 
@@ -434,6 +435,99 @@ pub fn check_resize_and_shuffle_errors(paths: &[Kernels]) {
     for (s, x, r, n, want) in shuffle_cases {
         refuses("pixel_shuffle", paths, want, (n, 0x33i8), |k, o| {
             (k.table().pixel_shuffle_s8)(&s, x, r.clone(), o, &mut [])
+        });
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Max pool
+
+#[derive(Clone, Debug)]
+pub struct PoolCase {
+    pub shape: MaxPoolShape,
+    pub input: Vec<i8>,
+    pub cuts: Vec<usize>,
+}
+
+/// Windows 1..=4 on each axis, strides 1..=3, padding on each side below the window (so border
+/// windows are clipped and never empty), maps down to 1 pixel, channels of every SIMD width
+/// class; codes uniform or mostly negative (a border window of negative codes must give their
+/// largest, not 0).
+pub fn pool_case() -> impl Strategy<Value = PoolCase> {
+    (
+        (1usize..=9, 1usize..=9, 1usize..=4, 1usize..=4, 1usize..=3, 1usize..=3),
+        (
+            (0usize..4, 0usize..4, 0usize..4, 0usize..4),
+            channels(),
+            any::<u64>(),
+            any::<bool>(),
+        ),
+        cuts(),
+    )
+        .prop_map(
+            |((in_h, in_w, kh, kw, sh, sw), ((t, b, l, r), c, seed, negative), cuts)| {
+                let mut rng = Rng::new(seed);
+                let shape = MaxPoolShape {
+                    in_h,
+                    in_w,
+                    channels: c,
+                    kernel_h: kh,
+                    kernel_w: kw,
+                    stride_h: sh,
+                    stride_w: sw,
+                    padding: Padding {
+                        top: t % kh,
+                        bottom: b % kh,
+                        left: l % kw,
+                        right: r % kw,
+                    },
+                };
+                let n = in_h * in_w * c;
+                let input = if negative {
+                    rng.codes_in(n, -128, -100)
+                } else {
+                    rng.codes(n)
+                };
+                PoolCase { shape, input, cuts }
+            },
+        )
+}
+
+pub fn check_pool(case: &PoolCase, paths: &[Kernels]) {
+    let s = &case.shape;
+    let Ok((out_h, out_w)) = s.output_dims() else {
+        return; // a window larger than the padded input: refused alike (see the errors test)
+    };
+    let row = out_w * s.channels;
+    let mut full = vec![0i8; out_h * row];
+    max_pool_s8(s, &case.input, &mut full, &mut []).unwrap();
+    check_paths("max_pool", paths, (out_h, row), &[&case.cuts], &full, |k, r, o| {
+        (k.table().max_pool_s8)(s, &case.input, r, o, &mut [])
+    });
+}
+
+/// Every path's max-pool part gives the reference's error for a bad call and writes nothing.
+pub fn check_pool_errors(paths: &[Kernels]) {
+    let s = MaxPoolShape::new(4, 6, 3, 3, 2, 1); // out 2 x 3
+    let x = [0i8; 72];
+    let cases = [
+        (
+            MaxPoolShape {
+                padding: Padding::symmetric(3),
+                ..s
+            },
+            &x[..],
+            0..1,
+            9,
+            KernelError::PaddingNotSmallerThanWindow(Dim::KernelHeight),
+        ),
+        (s, &x[..71], 0..2, 18, buffer_len(Buffer::Input, 72, 71)),
+        (s, &x[..], 1..3, 9, part_range(1, 3, 2)),
+        (s, &x[..], 1..2, 8, buffer_len(Buffer::Output, 9, 8)),
+    ];
+    for (sh, x, r, n, want) in cases {
+        refuses("max_pool", paths, want, (n, 0x33i8), |k, o| {
+            (k.table().max_pool_s8)(&sh, x, r.clone(), o, &mut [])
         });
     }
 }

@@ -51,6 +51,7 @@ use core::ops::Range;
 
 use super::Neon;
 use crate::kernels::reference::movement::{resize_tap, PixelShuffleShape, ResampleShape, ResizeTap};
+use crate::kernels::reference::pool::{each_window, MaxPoolShape};
 
 use super::elementwise::requantize_s8_s8_neon;
 use crate::kernels::movement::MovementLoops;
@@ -430,6 +431,39 @@ unsafe fn pixel_shuffle_neon(
     }
 }
 
+/// Output rows `rows` of the max pool: per output pixel, the channels in 16- and 8-lane `smax`
+/// steps over the window's taps (scalar for the last < 8), starting from −128 (the reference's
+/// `i8::MIN`; padded taps are skipped, as there).
+///
+/// # Safety
+/// NEON; the arguments passed `check_max_pool`, which returned `(_, out_w)`.
+#[target_feature(enable = "neon")]
+unsafe fn max_pool_neon(shape: &MaxPoolShape, input: &[i8], rows: Range<usize>, out_w: usize, out: &mut [i8]) {
+    let c = shape.channels;
+    each_window(shape, rows, out_w, out, |o, w| {
+        let mut at = 0;
+        while at + 16 <= c {
+            let mut m = vdupq_n_s8(i8::MIN);
+            // SAFETY: `at + 16 ≤ c` codes of every tap and of `o`.
+            w.taps(input, &mut |x: &[i8]| {
+                m = vmaxq_s8(m, unsafe { vld1q_s8(x[at..].as_ptr()) })
+            });
+            unsafe { vst1q_s8(o[at..at + 16].as_mut_ptr(), m) };
+            at += 16;
+        }
+        if at + 8 <= c {
+            let mut m = vdup_n_s8(i8::MIN);
+            // SAFETY: `at + 8 ≤ c`, as above.
+            w.taps(input, &mut |x: &[i8]| {
+                m = vmax_s8(m, unsafe { vld1_s8(x[at..].as_ptr()) })
+            });
+            unsafe { vst1_s8(o[at..at + 8].as_mut_ptr(), m) };
+            at += 8;
+        }
+        w.max_tail(input, o, at);
+    });
+}
+
 // SAFETY (every method): the trait's contract; `self` proves NEON.
 impl MovementLoops for Neon {
     #[inline(always)]
@@ -461,5 +495,9 @@ impl MovementLoops for Neon {
         out: &mut [i8],
     ) {
         unsafe { pixel_shuffle_neon(shape, input, rows, out_w, out_c, out) }
+    }
+    #[inline(always)]
+    unsafe fn max_pool(self, shape: &MaxPoolShape, input: &[i8], rows: Range<usize>, out_w: usize, out: &mut [i8]) {
+        unsafe { max_pool_neon(shape, input, rows, out_w, out) }
     }
 }

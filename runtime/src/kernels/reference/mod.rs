@@ -50,4 +50,4 @@ pub use norm::{
     group_norm_s8, layer_norm_s8, GroupNormParams, GroupNormShape, LayerNormParams, LayerNormShape, NormBuildError,
     NormChannel, NormParams,
 };
-pub use pool::{max_pool_s8, MaxPoolShape};
+pub use pool::{max_pool_s8, max_pool_s8_part, MaxPoolShape};

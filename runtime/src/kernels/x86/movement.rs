@@ -31,6 +31,7 @@ use core::ops::Range;
 use super::lanes::*;
 use super::Avx2;
 use crate::kernels::reference::movement::{resize_tap, PixelShuffleShape, ResampleShape, ResizeTap};
+use crate::kernels::reference::pool::{each_window, MaxPoolShape};
 
 use super::elementwise::RequantS8Vec;
 use crate::kernels::movement::MovementLoops;
@@ -346,6 +347,48 @@ unsafe fn pixel_shuffle_avx2(
     }
 }
 
+/// Output rows `rows` of the max pool: per output pixel, the channels in 32-, 16- and 8-lane
+/// `vpmaxsb` steps over the window's taps (scalar for the last < 8), starting from −128 (the
+/// reference's `i8::MIN`; padded taps are skipped, as there).
+///
+/// # Safety
+/// AVX2; the arguments passed `check_max_pool`, which returned `(_, out_w)`.
+#[target_feature(enable = "avx2")]
+unsafe fn max_pool_avx2(shape: &MaxPoolShape, input: &[i8], rows: Range<usize>, out_w: usize, out: &mut [i8]) {
+    let c = shape.channels;
+    each_window(shape, rows, out_w, out, |o, w| {
+        let mut at = 0;
+        while at + 32 <= c {
+            let mut m = _mm256_set1_epi8(i8::MIN);
+            // SAFETY: `at + 32 ≤ c` codes of every tap and of `o`.
+            w.taps(input, &mut |x: &[i8]| {
+                m = _mm256_max_epi8(m, unsafe { _mm256_loadu_si256(x[at..].as_ptr().cast()) })
+            });
+            unsafe { _mm256_storeu_si256(o[at..at + 32].as_mut_ptr().cast(), m) };
+            at += 32;
+        }
+        if at + 16 <= c {
+            let mut m = _mm_set1_epi8(i8::MIN);
+            // SAFETY: `at + 16 ≤ c`, as above.
+            w.taps(input, &mut |x: &[i8]| {
+                m = _mm_max_epi8(m, unsafe { _mm_loadu_si128(x[at..].as_ptr().cast()) })
+            });
+            unsafe { _mm_storeu_si128(o[at..at + 16].as_mut_ptr().cast(), m) };
+            at += 16;
+        }
+        if at + 8 <= c {
+            let mut m = _mm_set1_epi8(i8::MIN);
+            // SAFETY: `at + 8 ≤ c`, as above (8-byte loads and store).
+            w.taps(input, &mut |x: &[i8]| {
+                m = _mm_max_epi8(m, unsafe { _mm_loadl_epi64(x[at..].as_ptr().cast()) })
+            });
+            unsafe { _mm_storel_epi64(o[at..at + 8].as_mut_ptr().cast(), m) };
+            at += 8;
+        }
+        w.max_tail(input, o, at);
+    });
+}
+
 // SAFETY (every method): the trait's contract; `self` proves AVX2.
 impl MovementLoops for Avx2 {
     #[inline(always)]
@@ -371,5 +414,9 @@ impl MovementLoops for Avx2 {
         out: &mut [i8],
     ) {
         unsafe { pixel_shuffle_avx2(shape, input, rows, out_w, out_c, out) }
+    }
+    #[inline(always)]
+    unsafe fn max_pool(self, shape: &MaxPoolShape, input: &[i8], rows: Range<usize>, out_w: usize, out: &mut [i8]) {
+        unsafe { max_pool_avx2(shape, input, rows, out_w, out) }
     }
 }

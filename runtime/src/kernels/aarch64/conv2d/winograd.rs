@@ -452,6 +452,7 @@ unsafe fn store8(v: int8x8_t, dst: *mut i8, width: usize) {
 /// NEON, and every length checked by `check_winograd` with the scratch of
 /// `conv2d_winograd_bytes` (the shape has `t`'s variant).
 #[target_feature(enable = "neon")]
+#[inline]
 pub(super) unsafe fn conv_winograd_neon<T: Transforms>(
     t: T,
     shape: &Conv2dShape,
