@@ -250,7 +250,7 @@ pub(crate) fn conv(
 
 /// A Winograd convolution on the selected path, split into whole rows of output tiles (pairs of
 /// output rows for `F(2×2, 3×3)`, single rows for 1×5, four rows for 5×1: a tile never straddles
-/// two parts).
+/// two parts) where the path computes it by tiles, else like a direct convolution.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn conv_winograd(
     kernels: &Kernels,
@@ -264,9 +264,14 @@ pub(crate) fn conv_winograd(
     let (oh, ow) = shape.output_dims()?;
     let pixels = oh * ow;
     check_winograd(shape, params, input, &(0..pixels), output, (0, 0))?;
-    let tile_rows = WinogradVariant::of(shape).map_or(1, |v| v.tile().0);
-    let cut = conv_cut(workers, shape, pixels, tile_rows * ow);
-    let part = kernels.table().conv2d_winograd;
+    let table = kernels.table();
+    let unit = if table.winograd_in_tiles {
+        WinogradVariant::of(shape).map_or(1, |v| v.tile().0) * ow
+    } else {
+        PANEL_MR
+    };
+    let cut = conv_cut(workers, shape, pixels, unit);
+    let part = table.conv2d_winograd;
     split(workers, scratch, cut, output, &|r, o, s| {
         part(shape, params, input, r, o, s)
     })

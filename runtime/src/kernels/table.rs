@@ -112,6 +112,12 @@ pub struct PartKernels {
     pub conv2d: Conv2dPart,
     /// Winograd convolution.
     pub conv2d_winograd: Conv2dWinogradPart,
+    /// Whether `conv2d_winograd` computes whole Winograd output tiles (AVX2, NEON): the dispatch
+    /// then cuts a Winograd op into whole rows of tiles, so that no tile is computed by two
+    /// parts. Paths that run those ops by the direct method (the reference, AVX-512, the dot
+    /// product) are cut like a direct convolution, into micro-tiles of pixels. Any cut gives the
+    /// same bytes (the parts tests cut inside tiles); this only balances the work.
+    pub winograd_in_tiles: bool,
     /// CTA attention matrix.
     pub attention_matrix: AttentionMatrixPart,
     /// CTA attention application.
@@ -169,6 +175,7 @@ pub static REFERENCE: PartKernels = {
         name: "reference",
         conv2d: conv2d::conv2d_s8_packed_rows,
         conv2d_winograd: winograd::conv2d_s8_winograd_rows,
+        winograd_in_tiles: false,
         attention_matrix: attention::attention_matrix_s8_rows,
         attention_apply: attention::attention_apply_s8_rows,
         window_attention: attention::window_attention_s8_rows,
@@ -204,6 +211,7 @@ macro_rules! driven_table {
             conv2d_winograd: |s, p, i, r, o, x| {
                 $crate::kernels::conv2d::conv2d_s8_winograd_rows($cpu, s, p, i, r, o, x)
             },
+            winograd_in_tiles: true,
             attention_matrix: |s, p, q, k, r, o, x| {
                 $crate::kernels::attention::attention_matrix_s8_rows($cpu, s, p, q, k, r, o, x)
             },

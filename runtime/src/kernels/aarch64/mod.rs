@@ -149,6 +149,7 @@ mod table {
         // Direct `sdot` (4 products per lane and instruction) also for the Winograd ops: the NEON
         // Winograd loops (i16 `smlal`) execute more instructions here (docs/performance.md).
         conv2d_winograd: |s, p, i, r, o, x| conv2d::conv2d_s8_winograd_rows(DOT, s, p, i, r, o, x),
+        winograd_in_tiles: false,
         attention_matrix: |s, p, q, k, r, o, x| {
             attention_dotprod::attention_matrix_s8_rows_dotprod(DOT, s, p, q, k, r, o, x)
         },

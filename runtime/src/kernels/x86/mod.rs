@@ -159,6 +159,8 @@ mod table {
         name: "avx512",
         conv2d: |s, p, i, r, o, x| crate::kernels::conv2d::conv2d_s8_packed_rows(VNNI, s, p, i, r, o, x),
         conv2d_winograd: |s, p, i, r, o, x| crate::kernels::conv2d::conv2d_s8_winograd_rows(VNNI, s, p, i, r, o, x),
+        // The Winograd ops run direct `vpdpbusd` here (x86/vnni.rs): cut by pixels.
+        winograd_in_tiles: false,
         attention_matrix: |s, p, q, k, r, o, x| {
             crate::kernels::attention::attention_matrix_s8_rows(VNNI, s, p, q, k, r, o, x)
         },
