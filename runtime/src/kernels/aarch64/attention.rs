@@ -101,9 +101,52 @@ fn pack_rows8<'s>(dst: &mut [i16], kdim: usize, cols: usize, cols8: usize, z: i3
     }
 }
 
-/// Packs `Y[k][col] = col(col)[k] − z` (each `col(col)` holds at least `kdim` codes).
+/// Packs `Y[k][col] = col(col)[k] − z` (each `col(col)` holds at least `kdim` codes). Blocks of 8
+/// real columns go 8 `k` at a time through an 8 × 8 byte transpose (`trn1`/`trn2` at 8, 16 and
+/// 32 bits), then `sxtl` and the subtraction (exact in i16: codes − z in [-255, 255]); the rest
+/// (the last `kdim % 8` taps, a partial last block, the padding columns) one entry at a time.
+#[target_feature(enable = "neon")]
 fn pack_cols8<'s>(dst: &mut [i16], kdim: usize, cols: usize, cols8: usize, z: i32, col: impl Fn(usize) -> &'s [i8]) {
-    for j in 0..cols8 {
+    let vz = vdupq_n_s16(z as i16);
+    let k8 = kdim / 8 * 8;
+    for b in 0..cols / NR {
+        let block = &mut dst[b * NR * kdim..][..NR * kdim];
+        let src: [&[i8]; NR] = core::array::from_fn(|jj| &col(NR * b + jj)[..kdim]);
+        for k0 in (0..k8).step_by(8) {
+            // SAFETY: each column holds kdim ≥ k0 + 8 codes (the slice index).
+            let r: [int8x8_t; NR] = core::array::from_fn(|jj| unsafe { vld1_s8(src[jj][k0..k0 + 8].as_ptr()) });
+            // r[jj][kk] → t[kk][jj]: pairs of bytes, then of halves, then of words.
+            let t8 = [0, 2, 4, 6].map(|i| vtrn_s8(r[i], r[i + 1]));
+            let h = |v: int8x8_t| vreinterpret_s16_s8(v);
+            let t16 = [
+                vtrn_s16(h(t8[0].0), h(t8[1].0)),
+                vtrn_s16(h(t8[0].1), h(t8[1].1)),
+                vtrn_s16(h(t8[2].0), h(t8[3].0)),
+                vtrn_s16(h(t8[2].1), h(t8[3].1)),
+            ];
+            let w = |v: int16x4_t| vreinterpret_s32_s16(v);
+            let t32 = [
+                vtrn_s32(w(t16[0].0), w(t16[2].0)),
+                vtrn_s32(w(t16[1].0), w(t16[3].0)),
+                vtrn_s32(w(t16[0].1), w(t16[2].1)),
+                vtrn_s32(w(t16[1].1), w(t16[3].1)),
+            ];
+            let rows = [
+                t32[0].0, t32[1].0, t32[2].0, t32[3].0, t32[0].1, t32[1].1, t32[2].1, t32[3].1,
+            ];
+            for (kk, &v) in rows.iter().enumerate() {
+                let o = &mut block[NR * (k0 + kk)..][..NR];
+                // SAFETY: `o` holds 8 i16s.
+                unsafe { vst1q_s16(o.as_mut_ptr(), vsubq_s16(vmovl_s8(vreinterpret_s8_s32(v)), vz)) };
+            }
+        }
+        for k in k8..kdim {
+            for (jj, s) in src.iter().enumerate() {
+                block[NR * k + jj] = (s[k] as i32 - z) as i16;
+            }
+        }
+    }
+    for j in cols / NR * NR..cols8 {
         let block = &mut dst[(j / NR) * NR * kdim..][..NR * kdim];
         let lines = block[j % NR..].iter_mut().step_by(NR);
         if j < cols {
