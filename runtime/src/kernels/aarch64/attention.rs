@@ -272,6 +272,11 @@ pub(crate) struct Scale {
     m: Multiplier,
     mantissa: int32x4_t,
     neg_t: int64x2_t,
+    /// `−(t − 31)` for the i32 form of the logits (meaningful when `logits_i32`).
+    neg_t31: int32x4_t,
+    /// Whether [`logits_max`] may take the i32 form: `t ≥ 32`, and every bias and mask term the
+    /// logits add is below `2^30 − 1` in magnitude together (see there).
+    logits_i32: bool,
 }
 
 impl Scale {
@@ -283,7 +288,16 @@ impl Scale {
             m,
             mantissa: vdupq_n_s32(m.mantissa),
             neg_t: vdupq_n_s64(-(t as i64)),
+            neg_t31: vdupq_n_s32(31 - t),
+            logits_i32: t >= 32,
         }
+    }
+
+    /// This scale for logits that add terms of magnitude at most `extra` in total (a bias table
+    /// entry and a mask logit): the i32 form stays allowed only while `extra < 2^30 − 1`.
+    pub(super) fn with_extra(mut self, extra: u64) -> Self {
+        self.logits_i32 &= extra < (1 << 30) - 1;
+        self
     }
 
     /// `scale_rounded` of 4 i32 lanes, as two i64 pairs (lanes 0–1, 2–3).
@@ -368,18 +382,38 @@ pub(super) fn logits_max(
         unsafe { vld1q_s32(s[at..at + 4].as_ptr()) }
     };
     let mut vmax = vdupq_n_s32(i32::MIN);
-    for (i, c) in row[..full].chunks_exact_mut(4).enumerate() {
-        // SAFETY: `c` holds 4 i32s.
-        let (mut lo, mut hi) = scale.apply(unsafe { vld1q_s32(c.as_ptr()) });
-        for extra in [bias, mask].into_iter().flatten() {
-            let v = load(extra, 4 * i);
-            lo = vaddw_s32(lo, vget_low_s32(v));
-            hi = vaddw_high_s32(hi, v);
+    if scale.logits_i32 {
+        // `t ≥ 32`: `sqdmulh` (⌊x · M / 2^31⌋, never saturating: M ≥ 0) and the rounding shift
+        // `srshl` by −(t − 31) are `scale_rounded` exactly (nested floors compose, the epilogue
+        // proof of `conv2d`), and |y| ≤ 2^62 / 2^32 + 1 = 2^30 + 1; with the bias and mask terms
+        // below 2^30 − 1 together (`Scale::with_extra`) the i32 sum is the exact one, which is
+        // then its own saturation.
+        for (i, c) in row[..full].chunks_exact_mut(4).enumerate() {
+            // SAFETY: `c` holds 4 i32s.
+            let x = unsafe { vld1q_s32(c.as_ptr()) };
+            let mut v = vrshlq_s32(vqdmulhq_s32(x, scale.mantissa), scale.neg_t31);
+            for extra in [bias, mask].into_iter().flatten() {
+                v = vaddq_s32(v, load(extra, 4 * i));
+            }
+            vmax = vmaxq_s32(vmax, v);
+            // SAFETY: as above.
+            unsafe { vst1q_s32(c.as_mut_ptr(), v) };
         }
-        let v = vqmovn_high_s64(vqmovn_s64(lo), hi);
-        vmax = vmaxq_s32(vmax, v);
-        // SAFETY: as above.
-        unsafe { vst1q_s32(c.as_mut_ptr(), v) };
+    } else {
+        // The i64 form: `smull` and the rounding shift, the terms added in i64, `sqxtn`.
+        for (i, c) in row[..full].chunks_exact_mut(4).enumerate() {
+            // SAFETY: `c` holds 4 i32s.
+            let (mut lo, mut hi) = scale.apply(unsafe { vld1q_s32(c.as_ptr()) });
+            for extra in [bias, mask].into_iter().flatten() {
+                let v = load(extra, 4 * i);
+                lo = vaddw_s32(lo, vget_low_s32(v));
+                hi = vaddw_high_s32(hi, v);
+            }
+            let v = vqmovn_high_s64(vqmovn_s64(lo), hi);
+            vmax = vmaxq_s32(vmax, v);
+            // SAFETY: as above.
+            unsafe { vst1q_s32(c.as_mut_ptr(), v) };
+        }
     }
     let mut m = vmaxvq_s32(vmax);
     for (j, l) in row.iter_mut().enumerate().skip(full) {
@@ -814,7 +848,10 @@ impl AttentionLoops for Neon {
             params.range.lo,
             params.range.hi,
         );
-        (Scale::new(params.logit_multiplier), rq)
+        // The largest bias entry and the mask logit bound what the logits add (the i32 form).
+        let extra = params.bias.iter().map(|b| b.unsigned_abs() as u64).max().unwrap_or(0)
+            + params.mask_logit.unsigned_abs() as u64;
+        (Scale::new(params.logit_multiplier).with_extra(extra), rq)
     }
 
     #[inline(always)]
