@@ -35,7 +35,9 @@
 //! - `scale_rounded`: `smull`/`smull2` (`acc · M` in i64, `|·| < 2^62`) and `srshl` by `−t`, the
 //!   rounding arithmetic shift `(x + 2^(t−1)) >> t` computed without intermediate overflow: the
 //!   reference's formula. Logits add the bias and the mask sign-extended in i64 (`saddw`) and
-//!   saturate with `sqxtn` (`sat_i32`). Outputs saturate to i32 (`sqxtn`), add the zero point with
+//!   saturate with `sqxtn` (`sat_i32`), or, where `t ≥ 32` and the bias and mask terms are
+//!   small (`Scale::with_extra`), stay in i32: `sqdmulh` + `srshl` by `−(t − 31)` is
+//!   `scale_rounded` there and the sum cannot overflow (`logits_max`). Outputs saturate to i32 (`sqxtn`), add the zero point with
 //!   `sqadd` and clamp to `[lo, hi] ⊂ [-128, 127]`: a saturation only happens where the reference's
 //!   i64 value lies outside `[lo, hi]` too, so both clamp to the same end.
 //! - Softmax: `smaxv` for the maximum; `d = m − l` in wrapping i32 is the u32 difference; `exp_q31`
