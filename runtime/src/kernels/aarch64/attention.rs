@@ -665,13 +665,22 @@ unsafe fn matrix_neon(
                 )
             };
         }
-        for r in 0..mr {
-            let row = &mut logits[r * n8..][..n8];
-            let m = logits_max(row, n, &scale, None, None);
-            let at = (r0 - rows.start + r) * n;
-            softmax_neon(row, n, m, &mut a_rows[at..at + n], 0);
-        }
+        let at = (r0 - rows.start) * n;
+        matrix_softmax_rows(logits, n8, n, &scale, &mut a_rows[at..at + mr * n]);
         r0 += mr;
+    }
+}
+
+/// The CTA matrix's epilogue for one tile: logit row `r` of `logits` (stride `n8`, `n` logits)
+/// scaled ([`logits_max`]) and its softmax written to `a_tile[r · n..][..n]`, for the
+/// `a_tile.len() / n` rows of the tile (the NEON and the dot-product `Q Kᵀ` share it).
+#[target_feature(enable = "neon")]
+#[inline]
+pub(super) fn matrix_softmax_rows(logits: &mut [i32], n8: usize, n: usize, scale: &Scale, a_tile: &mut [u16]) {
+    for (r, a) in a_tile.chunks_exact_mut(n).enumerate() {
+        let row = &mut logits[r * n8..][..n8];
+        let m = logits_max(row, n, scale, None, None);
+        softmax_neon(row, n, m, a, 0);
     }
 }
 

@@ -52,7 +52,7 @@ use core::arch::aarch64::*;
 use core::arch::asm;
 use core::ops::Range;
 
-use super::attention::{logits_max, softmax_neon, Requant, Scale, NR};
+use super::attention::{matrix_softmax_rows, Requant, Scale, NR};
 use super::Dotprod;
 use crate::kernels::reference::attention::{
     check_attention_apply, check_attention_matrix, AttentionApplyParams, AttentionMatrixParams, AttentionShape,
@@ -299,12 +299,8 @@ unsafe fn matrix_dotprod(
             }
             by_rows!(mr, run);
         }
-        for r in 0..mr {
-            let row = &mut logits[r * n8..][..n8];
-            let m = logits_max(row, n, &scale, None, None);
-            let at = (r0 - rows.start + r) * n;
-            softmax_neon(row, n, m, &mut a_rows[at..at + n], 0);
-        }
+        let at = (r0 - rows.start) * n;
+        matrix_softmax_rows(logits, n8, n, &scale, &mut a_rows[at..at + mr * n]);
         r0 += mr;
     }
 }
