@@ -365,6 +365,33 @@ impl Requant {
     }
 }
 
+/// `row[at..at + 4] = f(row[at..at + 4], extras[..][at..at + 4])` for every whole chunk of 4 in
+/// `row`; returns the lane-wise maximum of the results. `N` (0 to 2 extra rows) is a constant, so
+/// the loop has no per-chunk branch and, with every length checked once here, no bounds check.
+#[target_feature(enable = "neon")]
+#[inline]
+fn map_chunks_max<const N: usize>(
+    row: &mut [i32],
+    extras: [&[i32]; N],
+    f: impl Fn(int32x4_t, [int32x4_t; N]) -> int32x4_t,
+) -> int32x4_t {
+    let full = row.len() / 4 * 4;
+    let extras = extras.map(|e| &e[..full]);
+    let mut vmax = vdupq_n_s32(i32::MIN);
+    for at in (0..full).step_by(4) {
+        // SAFETY: `at + 4 ≤ full`, and `row` and every extra hold `full` entries.
+        unsafe {
+            let v = f(
+                vld1q_s32(row.as_ptr().add(at)),
+                extras.map(|e| vld1q_s32(e.as_ptr().add(at))),
+            );
+            vmax = vmaxq_s32(vmax, v);
+            vst1q_s32(row.as_mut_ptr().add(at), v);
+        }
+    }
+    vmax
+}
+
 /// In place, for every `j < len`: `row[j] = sat_i32(scale_rounded(row[j], m) + bias[j] + mask[j])`
 /// with the sum in i64 (the reference's logit), `bias` and `mask` added only when given (at least
 /// `len` entries); returns the maximum of the `len` logits (`len ≥ 1`).
@@ -379,44 +406,39 @@ pub(super) fn logits_max(
 ) -> i32 {
     let row = &mut row[..len];
     let full = len / 4 * 4;
-    let load = |s: &[i32], at: usize| {
-        // SAFETY: the slice index checks that 4 entries are there.
-        unsafe { vld1q_s32(s[at..at + 4].as_ptr()) }
+    let (mantissa, neg_t31) = (scale.mantissa, scale.neg_t31);
+    // `t ≥ 32`: `sqdmulh` (⌊x · M / 2^31⌋, never saturating: M ≥ 0) and the rounding shift
+    // `srshl` by −(t − 31) are `scale_rounded` exactly (nested floors compose, the epilogue
+    // proof of `conv2d`), and |y| ≤ 2^62 / 2^32 + 1 = 2^30 + 1; with the bias and mask terms
+    // below 2^30 − 1 together (`Scale::with_extra`) the i32 sum is the exact one, which is
+    // then its own saturation.
+    let in_i32 = |x: int32x4_t, extras: &[int32x4_t]| {
+        let v = vrshlq_s32(vqdmulhq_s32(x, mantissa), neg_t31);
+        extras.iter().fold(v, |v, &e| vaddq_s32(v, e))
     };
-    let mut vmax = vdupq_n_s32(i32::MIN);
-    if scale.logits_i32 {
-        // `t ≥ 32`: `sqdmulh` (⌊x · M / 2^31⌋, never saturating: M ≥ 0) and the rounding shift
-        // `srshl` by −(t − 31) are `scale_rounded` exactly (nested floors compose, the epilogue
-        // proof of `conv2d`), and |y| ≤ 2^62 / 2^32 + 1 = 2^30 + 1; with the bias and mask terms
-        // below 2^30 − 1 together (`Scale::with_extra`) the i32 sum is the exact one, which is
-        // then its own saturation.
-        for (i, c) in row[..full].chunks_exact_mut(4).enumerate() {
-            // SAFETY: `c` holds 4 i32s.
-            let x = unsafe { vld1q_s32(c.as_ptr()) };
-            let mut v = vrshlq_s32(vqdmulhq_s32(x, scale.mantissa), scale.neg_t31);
-            for extra in [bias, mask].into_iter().flatten() {
-                v = vaddq_s32(v, load(extra, 4 * i));
+    // The i64 form: `smull` and the rounding shift, the terms added in i64, `sqxtn`.
+    let in_i64 = |x: int32x4_t, extras: &[int32x4_t]| {
+        let (lo, hi) = scale.apply(x);
+        let (lo, hi) = extras.iter().fold((lo, hi), |(lo, hi), &e| {
+            (vaddw_s32(lo, vget_low_s32(e)), vaddw_high_s32(hi, e))
+        });
+        vqmovn_high_s64(vqmovn_s64(lo), hi)
+    };
+    let body = &mut row[..full];
+    macro_rules! pass {
+        ($extras:expr) => {
+            if scale.logits_i32 {
+                map_chunks_max(body, $extras, |x, e| in_i32(x, &e))
+            } else {
+                map_chunks_max(body, $extras, |x, e| in_i64(x, &e))
             }
-            vmax = vmaxq_s32(vmax, v);
-            // SAFETY: as above.
-            unsafe { vst1q_s32(c.as_mut_ptr(), v) };
-        }
-    } else {
-        // The i64 form: `smull` and the rounding shift, the terms added in i64, `sqxtn`.
-        for (i, c) in row[..full].chunks_exact_mut(4).enumerate() {
-            // SAFETY: `c` holds 4 i32s.
-            let (mut lo, mut hi) = scale.apply(unsafe { vld1q_s32(c.as_ptr()) });
-            for extra in [bias, mask].into_iter().flatten() {
-                let v = load(extra, 4 * i);
-                lo = vaddw_s32(lo, vget_low_s32(v));
-                hi = vaddw_high_s32(hi, v);
-            }
-            let v = vqmovn_high_s64(vqmovn_s64(lo), hi);
-            vmax = vmaxq_s32(vmax, v);
-            // SAFETY: as above.
-            unsafe { vst1q_s32(c.as_mut_ptr(), v) };
-        }
+        };
     }
+    let vmax = match (bias, mask) {
+        (Some(b), Some(m)) => pass!([b, m]),
+        (Some(e), None) | (None, Some(e)) => pass!([e]),
+        (None, None) => pass!([]),
+    };
     let mut m = vmaxvq_s32(vmax);
     for (j, l) in row.iter_mut().enumerate().skip(full) {
         let mut y = scale_rounded(*l, scale.m);
@@ -429,30 +451,30 @@ pub(super) fn logits_max(
     m
 }
 
-/// The high exp table with one more entry, 0, for `h = EXP_RANGE >> 8` (`d ≥ EXP_RANGE`).
-static EXP_HI_EXT: [u32; EXP_HI_LEN + 1] = {
-    let mut t = [0u32; EXP_HI_LEN + 1];
+/// The high factor and its shift in one 64-bit entry per `h`: `M[h]` in the upper 32 bits and
+/// `−t = −(31 + S[h])` in the lower ones, so that one load per lane gives both, `uzp2` gathers the
+/// four `M`, and the entries themselves are `urshl`'s shift operands (it reads the signed low byte
+/// of each 64-bit lane: `−t ≥ −63`). One more entry, 0, for `h = EXP_RANGE >> 8` (every
+/// `d ≥ EXP_RANGE`): `M = 0`, so the product and the result are 0 (shifted by 0).
+static EXP_HI_PAIRS: [u64; EXP_HI_LEN + 1] = {
+    let mut t = [0u64; EXP_HI_LEN + 1];
     let mut h = 0;
     while h < EXP_HI_LEN {
-        t[h] = EXP_HI_MANTISSA[h];
+        let neg_t = -(31 + EXP_HI_SHIFT[h] as i32);
+        t[h] = ((EXP_HI_MANTISSA[h] as u64) << 32) | neg_t as u32 as u64;
         h += 1;
     }
     t
 };
 /// The low exp table.
 static EXP_LO_T: [u32; EXP_LO_LEN] = EXP_LO;
-/// `S[h] = (SHIFT_MUL · h + SHIFT_ADD) >> 10` for every `h < EXP_HI_LEN`, checked at compile
-/// time below (the AVX2 kernel's formula): the shift is computed in the lanes.
-const SHIFT_MUL: u32 = 370;
-/// See [`SHIFT_MUL`].
-const SHIFT_ADD: u32 = 990;
 const _: () = {
+    // The shifts fit `urshl`'s signed byte; h = 89 is the extra entry.
     let mut h = 0;
     while h < EXP_HI_LEN {
-        assert!((SHIFT_MUL * h as u32 + SHIFT_ADD) >> 10 == EXP_HI_SHIFT[h] as u32);
+        assert!(31 + EXP_HI_SHIFT[h] as u32 <= 63);
         h += 1;
     }
-    // The extra entry: h = 89 gives t = 31 + 33 = 64, a valid `urshl` count (−64) of a zero.
     assert!(EXP_RANGE >> 8 == EXP_HI_LEN as u32 && EXP_LO_LEN == 256);
     // p = (e · R + 2^45) >> 46 is taken as (⌊e · R / 2^32⌋ + 2^13) >> 14.
     assert!(RECIP_SHIFT == 46);
@@ -472,23 +494,26 @@ fn exp4(d: uint32x4_t) -> uint32x4_t {
         vst1q_u32(hs.as_mut_ptr(), h);
         vst1q_u32(ls.as_mut_ptr(), l);
     }
-    // SAFETY: every hs[i] ≤ 89 < EXP_HI_EXT.len() and every ls[i] ≤ 255 < EXP_LO_T.len() (above).
-    let (m, lo) = unsafe {
+    // SAFETY: every hs[i] ≤ 89 < EXP_HI_PAIRS.len() and every ls[i] ≤ 255 < EXP_LO_T.len() (above).
+    let (pairs, lo) = unsafe {
         (
-            [0, 1, 2, 3].map(|i| *EXP_HI_EXT.get_unchecked(hs[i] as usize)),
+            [0, 1, 2, 3].map(|i| *EXP_HI_PAIRS.get_unchecked(hs[i] as usize)),
             [0, 1, 2, 3].map(|i| *EXP_LO_T.get_unchecked(ls[i] as usize)),
         )
     };
-    // SAFETY: both arrays hold 4 u32s.
-    let (m, lo) = unsafe { (vld1q_u32(m.as_ptr()), vld1q_u32(lo.as_ptr())) };
-    // −t = −(31 + S[h]) per lane, in the low byte of each 64-bit lane (zip of the 32-bit lanes).
-    let s = vshrq_n_u32::<10>(vmlaq_u32(vdupq_n_u32(SHIFT_ADD), h, vdupq_n_u32(SHIFT_MUL)));
-    let neg_t = vsubq_s32(vdupq_n_s32(-31), vreinterpretq_s32_u32(s));
-    let sh_lo = vreinterpretq_s64_s32(vzip1q_s32(neg_t, neg_t));
-    let sh_hi = vreinterpretq_s64_s32(vzip2q_s32(neg_t, neg_t));
-    // (M · LO + 2^(t−1)) >> t: M · LO < 2^63, urshl rounds without overflow.
-    let e_lo = vrshlq_u64(vmull_u32(vget_low_u32(m), vget_low_u32(lo)), sh_lo);
-    let e_hi = vrshlq_u64(vmull_high_u32(m, lo), sh_hi);
+    // SAFETY: `pairs` holds 4 u64s, `lo` 4 u32s.
+    let (p01, p23, lo) = unsafe {
+        (
+            vld1q_u64(pairs.as_ptr()),
+            vld1q_u64(pairs.as_ptr().add(2)),
+            vld1q_u32(lo.as_ptr()),
+        )
+    };
+    let m = vuzp2q_u32(vreinterpretq_u32_u64(p01), vreinterpretq_u32_u64(p23));
+    // (M · LO + 2^(t−1)) >> t: M · LO < 2^63, urshl by the entries' low bytes (−t) rounds
+    // without overflow.
+    let e_lo = vrshlq_u64(vmull_u32(vget_low_u32(m), vget_low_u32(lo)), vreinterpretq_s64_u64(p01));
+    let e_hi = vrshlq_u64(vmull_high_u32(m, lo), vreinterpretq_s64_u64(p23));
     vuzp1q_u32(vreinterpretq_u32_u64(e_lo), vreinterpretq_u32_u64(e_hi))
 }
 

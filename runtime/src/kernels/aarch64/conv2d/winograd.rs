@@ -453,6 +453,7 @@ unsafe fn store8(v: int8x8_t, dst: *mut i8, width: usize) {
 /// `conv2d_winograd_bytes` (the shape has `t`'s variant).
 #[target_feature(enable = "neon")]
 #[inline]
+#[allow(clippy::too_many_arguments)]
 pub(super) unsafe fn conv_winograd_neon<T: Transforms>(
     t: T,
     shape: &Conv2dShape,
@@ -500,6 +501,8 @@ pub(super) unsafe fn conv_winograd_neon<T: Transforms>(
             // SAFETY: r < MR rows of the panel; the checked input.
             unsafe { transform_tile(t, shape, z, input, tile_of(r), panel, r, kp) };
         }
+        // `g` indexes the weights, the output channels and the cache alike.
+        #[allow(clippy::needless_range_loop)]
         for g in 0..blocks {
             let first = g * WINOGRAD_NR;
             let width = WINOGRAD_NR.min(out_c - first);
