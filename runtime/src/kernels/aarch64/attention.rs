@@ -720,7 +720,7 @@ pub(super) fn matrix_softmax_rows(logits: &mut [i32], n8: usize, n: usize, scale
 /// NEON is available; `s` holds the packed operands of this window and head and has the sizes
 /// of `ctx.lay`.
 #[target_feature(enable = "neon")]
-unsafe fn window_tile(
+pub(super) unsafe fn window_tile(
     ctx: &WindowCtx<'_, (Scale, Requant)>,
     s: &mut WindowScratch<'_>,
     h: usize,
@@ -730,9 +730,8 @@ unsafe fn window_tile(
 ) {
     let (e, hd, w) = (ctx.e, ctx.hd, ctx.w);
     let lay = ctx.lay;
-    let (n, n8, np, hp, hd8) = (lay.n, lay.n8, lay.np, lay.hp, lay.hd8);
+    let (n8, hp) = (lay.n8, lay.hp);
     let mr = queries.len();
-    let mut tmp = [0i32; NR * MR];
     // X rows: q_i − z.
     for (r, q) in queries.iter().enumerate() {
         let qi = &ctx.qk[s.pix[q.iy * w + q.ix] * 2 * e + h * hd..][..hd];
@@ -758,6 +757,32 @@ unsafe fn window_tile(
             )
         };
     }
+    // SAFETY: the caller's contract; the logits of the tile are in `s.logits`.
+    unsafe { window_tile_from_logits(ctx, s, h, queries, masked, out_rows) };
+}
+
+/// The rest of a window tile once its `queries.len() × n8` raw logits are in `s.logits` (the
+/// NEON and the dot-product tiles compute those differently): bias (and mask), scale and
+/// saturation, softmax, `P · V` from the column constants, requantization into `out_rows`.
+///
+/// # Safety
+///
+/// As [`window_tile`].
+#[target_feature(enable = "neon")]
+#[inline]
+pub(super) unsafe fn window_tile_from_logits(
+    ctx: &WindowCtx<'_, (Scale, Requant)>,
+    s: &mut WindowScratch<'_>,
+    h: usize,
+    queries: &[Query],
+    masked: bool,
+    out_rows: &mut [i8],
+) {
+    let hd = ctx.hd;
+    let lay = ctx.lay;
+    let (n, n8, np, hd8) = (lay.n, lay.n8, lay.np, lay.hd8);
+    let mr = queries.len();
+    let mut tmp = [0i32; NR * MR];
     // Per query: bias (+ mask), scale, saturate, softmax into P' = p ^ 0x8000.
     for (r, q) in queries.iter().enumerate() {
         query_bias_and_mask(ctx, s, h, q, masked);

@@ -1,21 +1,32 @@
-//! The dot-product path's CTA attention kernels: `Q Kᵀ` and `A · V` on `sdot`, bit-identical to
-//! [`attention_matrix_s8_rows`](crate::kernels::reference::attention::attention_matrix_s8_rows) and
+//! The dot-product path's attention kernels on `sdot`: `Q Kᵀ` of the CTA matrix and of the window
+//! tiles (the `AttentionLoops` of the [`Dotprod`] token, under the shared drivers of
+//! [`crate::kernels::attention`]), and the CTA `A · V` (its own driver), bit-identical to
+//! [`attention_matrix_s8_rows`](crate::kernels::reference::attention::attention_matrix_s8_rows),
+//! [`window_attention_s8_rows`](crate::kernels::reference::attention::window_attention_s8_rows) and
 //! [`attention_apply_s8_rows`](crate::kernels::reference::attention::attention_apply_s8_rows):
 //! the same checks in the same order, the scratch the plan reserves on every target (carved in
-//! this path's own regions inside the same bytes) and the same bytes. The softmax and the
-//! requantizing epilogues are the NEON ones ([`super::attention`]).
+//! this path's own regions inside the same bytes) and the same bytes. The softmax, the window
+//! tiles' bias, mask and `P · V`, and the requantizing epilogues are the NEON ones
+//! ([`super::attention`]).
 //!
-//! # `Q Kᵀ` ([`attention_matrix_s8_rows_dotprod`])
+//! # `Q Kᵀ` (`Dotprod::pack_cols`, `matrix_rows`, `window_tile`)
 //!
 //! The raw int8 codes are multiplied (`sdot`, 4 int8 products summed into each i32 lane):
 //! `Σ_c (q_c − z_q)(k_c − z_k) = Σ q_c k_c − z_k Σ q_c − z_q Σ k_c + d z_q z_k`, the three
 //! correction terms folded into the accumulators' initial values (per key column
-//! `d z_q z_k − z_q Σ_c k_c`, per query row `− z_k Σ_c q_c`). All in wrapping i32: the result is the
-//! exact sum mod 2^32, and the exact sum lies in the i32 range (`d · 255² ≤ i32::MAX`), so it is
-//! the exact sum. `K` is packed as `[col block of 8][k / 4][8 cols][4]` int8 words (zero-padded
-//! `k`, which adds 0 to the raw sums); a tile is 6 rows × 8 columns: 12 accumulators, 6 `X`
-//! registers (16 `k` each) and 2 `Y` registers; per 4 `k`, 2 `Y` loads and 12 `sdot` by element:
-//! 62 instructions per 768 MACs (12.4 MACs per instruction).
+//! `d z_q z_k − z_q Σ_c k_c`, per query row `− z_k Σ_c q_c`; the window's q and k share one zero
+//! point). All in wrapping i32: the result is the exact sum mod 2^32, and the exact sum lies in
+//! the i32 range (`d · 255² ≤ i32::MAX`), so it is the exact sum. `K` is packed by `pack_cols`
+//! into the shared drivers' i16 K region, read as words: the `N₈` key code sums, then the keys as
+//! `[col block of 8][k / 4][8 cols][4]` int8 words (zero-padded `k`, which adds 0 to the raw
+//! sums; 8 keys of a multiple of 8 codes by `trn1`/`trn2` of 32-bit lanes). It fits for `d ≥ 3`
+//! (`⌈d/2⌉ N₈` words hold `(1 + ⌈d/4⌉) N₈`); fewer channels, or a region not starting on a word,
+//! keep NEON's i16 layout and kernels, decided by `key_words_at` alike at packing and use. The
+//! query rows of a tile go to the X region as words. A tile is 6 rows × 8 columns: 12
+//! accumulators, 6 `X` registers (16 `k` each) and 2 `Y` registers; per 4 `k`, 2 `Y` loads and
+//! 12 `sdot` by element: 62 instructions per 768 MACs (12.4 MACs per instruction). The network's
+//! window heads have 8 channels, so there the tile's set-up and stores weigh as much as its
+//! products (docs/performance.md).
 //!
 //! # `A · V` ([`attention_apply_s8_rows_dotprod`])
 //!
@@ -40,8 +51,8 @@
 //!
 //! # Scratch
 //!
-//! The regions of the packed layouts ([`crate::kernels::scratch`]): `Q Kᵀ` uses the AVX2 regions
-//! as words; `A · V` carves `V` words (`⌈N/4⌉ · C₈`), the column constants (`C₈`) and the two planes of
+//! The regions of the packed layouts ([`crate::kernels::scratch`]): `Q Kᵀ` uses the shared
+//! drivers' regions as words (above); `A · V` carves `V` words (`⌈N/4⌉ · C₈`), the column constants (`C₈`) and the two planes of
 //! one tile (`2 · MR · ⌈N/4⌉` words) from the bytes of the three AVX2 regions. They fit from
 //! `N = 8` on: `4⌈N/4⌉ ≤ N + 3` and `2⌈N/2⌉ ≥ N`, so this layout needs at most
 //! `(N + 3)(C₈ + 2 MR)` bytes where the AVX2 one reserves `N (C₈ + 2 MR)`, and `3 C₈ + 6 MR ≤ N C₈`
@@ -52,14 +63,13 @@ use core::arch::aarch64::*;
 use core::arch::asm;
 use core::ops::Range;
 
-use super::attention::{matrix_softmax_rows, Requant, Scale, NR};
+use super::attention::{matrix_softmax_rows, window_tile, window_tile_from_logits, Requant, Scale, NR};
 use super::Dotprod;
+use crate::kernels::attention::{AttentionLoops, Query, WindowCtx, WindowScratch};
 use crate::kernels::reference::attention::{
-    check_attention_apply, check_attention_matrix, AttentionApplyParams, AttentionMatrixParams, AttentionShape,
+    check_attention_apply, AttentionApplyParams, AttentionMatrixParams, AttentionShape, WindowAttentionParams,
 };
-use crate::kernels::scratch::{
-    attention_apply_packed_bytes, attention_matrix_packed_bytes, ApplyLayout, Carver, MatrixLayout, MR,
-};
+use crate::kernels::scratch::{attention_apply_packed_bytes, ApplyLayout, Carver, MatrixLayout, MR};
 use crate::kernels::KernelError;
 
 // ---------------------------------------------------------------------------------------------
@@ -174,81 +184,198 @@ fn word(s: &[i8], g: usize) -> i32 {
     i32::from_le_bytes([b(0), b(1), b(2), b(3)])
 }
 
-/// [`attention_matrix_s8_rows_neon`] with `Q Kᵀ` on `sdot` (raw int8 products plus zero-point
-/// corrections, see the [module documentation](self)): the same checks, errors, scratch and bytes.
-/// Channel counts below 3 run the NEON kernel.
-#[allow(clippy::too_many_arguments)]
-pub fn attention_matrix_s8_rows_dotprod(
-    cpu: Dotprod,
-    shape: &AttentionShape,
-    params: &AttentionMatrixParams,
-    q: &[i8],
-    k: &[i8],
-    rows: Range<usize>,
-    a_rows: &mut [u16],
-    scratch: &mut [u8],
-) -> Result<(), KernelError> {
-    let d = shape.channels;
-    if d < 3 {
-        return crate::kernels::attention::attention_matrix_s8_rows(
-            cpu.neon(),
-            shape,
-            params,
-            q,
-            k,
-            rows,
-            a_rows,
-            scratch,
-        );
+// ---------------------------------------------------------------------------------------------
+// `Q Kᵀ` on `sdot`: the CTA matrix and the window tiles
+
+/// Where the int8-word layout of the `Q Kᵀ` right operand lies inside the shared drivers' i16 K
+/// region (`kpack`: `2 · ⌈kdim/2⌉ · cols8` i16): the word offset of its `cols8` key sums and of its
+/// `⌈kdim/4⌉ · cols8` packed words, or `None` where the region does not hold both (fewer than 3
+/// channels, or a region that does not start on a word). [`Dotprod::pack_cols`] and its
+/// consumers call this on the same slice, so they agree on the layout; `None` means the NEON i16
+/// layout and kernels.
+fn key_words_at(kpack_start: usize, kpack_len: usize, kdim: usize, cols8: usize) -> Option<(usize, usize)> {
+    if kdim < 3 || kpack_start & 3 != 0 {
+        return None;
     }
-    let need = attention_matrix_packed_bytes(shape);
-    let actual = scratch.len();
-    let n = check_attention_matrix(shape, params, q, k, &rows, a_rows.len(), (need, actual))?;
-    if rows.is_empty() {
-        return Ok(());
-    }
-    let lay = MatrixLayout::of(shape);
-    let n8 = lay.n8;
-    let mut carver = Carver::new(scratch);
-    let too_small = KernelError::ScratchTooSmall { required: need, actual };
-    // The AVX2 regions, in words: the K region (dp · n8 words) holds the column corrections (n8)
-    // and the packed K (dw · n8 ≤ (dp − 1) · n8 words for d ≥ 3); the X region (dp · MR words)
-    // MR rows of dw ≤ dp words.
-    let kregion = carver.take::<i32>(lay.dp * n8).ok_or(too_small)?;
-    let xw = carver.take::<i32>(lay.dp * MR).ok_or(too_small)?;
-    let logits = carver.take::<i32>(n8 * MR).ok_or(too_small)?;
-    let dw = d.div_ceil(4);
-    let (colc, kw) = kregion.split_at_mut(n8);
-    let kw = kw.get_mut(..dw * n8).ok_or(too_small)?;
-    let (zq, zk) = (params.q_zero_point, params.k_zero_point);
-    // colc[j] = d·zq·zk − zq·Σ_c K[j][c] (wrapping); K words `[j block][g][8]`.
-    let base = (d as i32).wrapping_mul(zq).wrapping_mul(zk);
-    for j in 0..n8 {
-        let block = &mut kw[(j / NR) * NR * dw..][..NR * dw];
-        let lines = block[j % NR..].iter_mut().step_by(NR);
-        if j < n {
-            let kj = &k[j * d..][..d];
-            let s: i32 = kj.iter().map(|&x| x as i32).sum();
-            colc[j] = base.wrapping_sub(zq.wrapping_mul(s));
-            for (g, o) in lines.enumerate() {
-                *o = word(kj, g);
-            }
-        } else {
-            colc[j] = 0;
-            lines.for_each(|o| *o = 0);
-        }
-    }
-    // SAFETY: `cpu` proves NEON and the dot product; the regions have the sizes the kernel
-    // indexes by; `check_attention_matrix` proved the lengths of `q` and `a_rows` and `N < 2^32`.
-    unsafe { matrix_dotprod(shape, params, q, n, rows, a_rows, kw, colc, xw, logits, dw, n8) };
-    Ok(())
+    let need = cols8.checked_mul(1 + kdim.div_ceil(4))?;
+    (need <= kpack_len / 2).then_some((0, cols8))
 }
 
+/// The key sums and packed words of a K region packed by [`Dotprod::pack_cols`] (see
+/// [`key_words_at`]).
+fn key_words(kpack: &[i16], kdim: usize, cols8: usize) -> Option<(&[i32], &[i32])> {
+    let (sums, words) = key_words_at(kpack.as_ptr().addr(), kpack.len(), kdim, cols8)?;
+    // SAFETY: the region starts on a word (checked), holds at least `cols8 · (1 + ⌈kdim/4⌉)`
+    // words (checked), and every bit pattern is a valid i32.
+    let all = unsafe { core::slice::from_raw_parts(kpack.as_ptr().cast::<i32>(), kpack.len() / 2) };
+    Some((&all[sums..words], &all[words..words + kdim.div_ceil(4) * cols8]))
+}
+
+/// The query rows of one tile as int8 words (`dw` per row, zero past the channels) at the start
+/// of `xrows` (`2 · ⌈d/2⌉ · MR` i16 ≥ `MR · dw` words plus one i16 of misalignment for `d ≥ 3`),
+/// returning the words and each row's code sum `Σ_c q_r[c]`.
+fn query_words<'x, 's>(
+    xrows: &'x mut [i16],
+    dw: usize,
+    rows: impl Iterator<Item = &'s [i8]>,
+) -> (&'x [i32], [i32; MR]) {
+    // SAFETY: every bit pattern is a valid i32 and an i16 pair.
+    let (_, xw, _) = unsafe { xrows.align_to_mut::<i32>() };
+    let xw = &mut xw[..MR * dw];
+    let mut sums = [0i32; MR];
+    for ((src, sum), dst) in rows.zip(&mut sums).zip(xw.chunks_exact_mut(dw)) {
+        *sum = code_sum(src);
+        words_into(src, dst, 1);
+    }
+    (xw, sums)
+}
+
+/// Eight keys of `8 m` codes each as the words of one column block (`block[8 g + jj]` = word `g`
+/// of key `jj`, [`key_words`]) and their code sums: per 8 codes (2 words) of the keys, four
+/// `trn1`/`trn2` pairs of 32-bit lanes give the two 8-word lines; one `saddlv` per key and 8 codes.
+///
+/// # Safety
+/// NEON is available; every key holds the same multiple of 8 codes, `block` `2 · len` words.
+#[target_feature(enable = "neon")]
+unsafe fn key_block_words(keys: [&[i8]; NR], sums: &mut [i32], block: &mut [i32]) {
+    let kdim = keys[0].len();
+    // SAFETY (loads): 8 codes at 8c of each key (kdim is a multiple of 8).
+    let load = |jj: usize, c: usize| unsafe { vld1_s8(keys[jj][8 * c..][..8].as_ptr()) };
+    for (jj, sum) in sums.iter_mut().enumerate().take(NR) {
+        *sum = (0..kdim / 8).map(|c| vaddlv_s8(load(jj, c)) as i32).sum();
+    }
+    for c in 0..kdim / 8 {
+        let v: [int32x2_t; NR] = core::array::from_fn(|jj| vreinterpret_s32_s8(load(jj, c)));
+        // [word 2c of keys 2p, 2p + 1] and [word 2c + 1 of them].
+        let lo: [int32x2_t; 4] = core::array::from_fn(|p| vtrn1_s32(v[2 * p], v[2 * p + 1]));
+        let hi: [int32x2_t; 4] = core::array::from_fn(|p| vtrn2_s32(v[2 * p], v[2 * p + 1]));
+        for (g, parts) in [(2 * c, lo), (2 * c + 1, hi)] {
+            let at = &mut block[NR * g..][..NR];
+            // SAFETY: `at` holds 8 i32s.
+            unsafe {
+                vst1q_s32(at.as_mut_ptr(), vcombine_s32(parts[0], parts[1]));
+                vst1q_s32(at.as_mut_ptr().add(4), vcombine_s32(parts[2], parts[3]));
+            }
+        }
+    }
+}
+
+/// `Σ_i src[i]`.
+#[inline]
+fn code_sum(src: &[i8]) -> i32 {
+    src.iter().map(|&x| x as i32).sum()
+}
+
+/// The codes of `src` as `⌈len/4⌉` int8 words (zero past the end) at `dst[0]`, `dst[stride]`, ...
+#[inline]
+fn words_into(src: &[i8], dst: &mut [i32], stride: usize) {
+    let mut slots = dst.iter_mut().step_by(stride);
+    let full = src.chunks_exact(4);
+    let tail = full.remainder();
+    // `full` first: a zip pulls from its first iterator before the second, so no slot is skipped
+    // when the chunks run out.
+    for (c, o) in full.zip(&mut slots) {
+        *o = i32::from_le_bytes([c[0] as u8, c[1] as u8, c[2] as u8, c[3] as u8]);
+    }
+    if !tail.is_empty() {
+        if let Some(o) = slots.next() {
+            *o = word(tail, 0);
+        }
+    }
+}
+
+/// The raw logits `Σ_c (q_c − z_q)(k_c − z_k)` of the first `mr` rows of `xw` (query words and
+/// their sums `qsum`) against the `n8` key columns (`ksum`, `kw`: [`key_words`]) into `logits`
+/// (row stride `n8`): `sdot` of the raw codes from the corrections `d z_q z_k − z_q Σ k_j −
+/// z_k Σ q_r` (module documentation).
+///
 /// # Safety
 ///
-/// NEON and the dot product are available; the arguments passed `check_attention_matrix`; `kw`
-/// holds `dw · n8` packed words, `colc` `n8` column corrections, `xw` `dw · MR` words, `logits`
-/// `n8 · MR` i32s.
+/// NEON and the dot product are available; `xw` holds `mr · dw` words, `kw` `dw · n8`, `ksum` and
+/// the rows of `logits` `n8` entries; `1 ≤ mr ≤ MR`.
+#[target_feature(enable = "neon,dotprod")]
+#[inline]
+unsafe fn logits_dotprod(
+    (xw, qsum, mr): (&[i32], &[i32; MR], usize),
+    (ksum, kw): (&[i32], &[i32]),
+    (d, dw, n8): (usize, usize, usize),
+    (zq, zk): (i32, i32),
+    logits: &mut [i32],
+) {
+    let base = vdupq_n_s32((d as i32).wrapping_mul(zq).wrapping_mul(zk));
+    let rowc = qsum.map(|s| zk.wrapping_mul(s));
+    let (xw, kw, ksum) = (&xw[..mr * dw], &kw[..dw * n8], &ksum[..n8]);
+    let logits = &mut logits[..mr * n8];
+    for b in 0..n8 / NR {
+        // SAFETY: columns 8b .. 8b + 8 of `ksum` (n8 entries).
+        let ks = unsafe {
+            [
+                vld1q_s32(ksum.as_ptr().add(NR * b)),
+                vld1q_s32(ksum.as_ptr().add(NR * b + 4)),
+            ]
+        };
+        // d·zq·zk − zq·Σ_c K[j][c], wrapping.
+        let cc = ks.map(|k| vsubq_s32(base, vmulq_n_s32(k, zq)));
+        // SAFETY: rows r < mr of `xw` have dw words at r · dw; block b of `kw` is dw × 8 words;
+        // rows r < mr of `logits` have n8 entries from column 8b + 8 ≤ n8.
+        unsafe {
+            logits_tile(
+                mr,
+                xw.as_ptr(),
+                dw,
+                kw.as_ptr().add(b * NR * dw),
+                (cc, &rowc),
+                logits.as_mut_ptr().add(NR * b),
+                n8,
+            )
+        };
+    }
+}
+
+/// One logits tile of `rows` query rows × 8 key columns: `out[r · out_stride..][..8] = cc −
+/// rowc[r] + Σ_g sdot(y[g], x_r[g])` over `dw` groups.
+///
+/// # Safety
+///
+/// NEON and the dot product are available; `1 ≤ rows ≤ MR`; `x + r · dw` holds `dw` words and
+/// `out + r · out_stride` 8 i32s for `r < rows`; `y` holds `dw · 8` words.
+#[target_feature(enable = "neon,dotprod")]
+unsafe fn logits_tile(
+    rows: usize,
+    x: *const i32,
+    dw: usize,
+    y: *const i32,
+    (cc, rowc): ([int32x4_t; 2], &[i32; MR]),
+    out: *mut i32,
+    out_stride: usize,
+) {
+    macro_rules! run {
+        ($r:literal) => {{
+            let init: [[int32x4_t; 2]; $r] = core::array::from_fn(|r| {
+                let rc = vdupq_n_s32(rowc[r]);
+                [vsubq_s32(cc[0], rc), vsubq_s32(cc[1], rc)]
+            });
+            // SAFETY: the contract.
+            let acc = unsafe { dot_tile::<$r>(x, dw, y, dw, init) };
+            for (r, a) in acc.iter().enumerate() {
+                // SAFETY: row r < rows of `out` holds 8 i32s.
+                unsafe {
+                    vst1q_s32(out.add(r * out_stride), a[0]);
+                    vst1q_s32(out.add(r * out_stride + 4), a[1]);
+                }
+            }
+        }};
+    }
+    by_rows!(rows, run);
+}
+
+/// [`AttentionLoops::matrix_rows`] with `Q Kᵀ` on `sdot` (`kpack` packed by [`Dotprod::pack_cols`]
+/// in words: [`key_words`]).
+///
+/// # Safety
+///
+/// NEON and the dot product are available; the arguments passed `check_attention_matrix`; the
+/// regions have the sizes of `lay`, `key_words` holds.
 #[target_feature(enable = "neon,dotprod")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn matrix_dotprod(
@@ -258,50 +385,204 @@ unsafe fn matrix_dotprod(
     n: usize,
     rows: Range<usize>,
     a_rows: &mut [u16],
-    kw: &[i32],
-    colc: &[i32],
-    xw: &mut [i32],
+    (ksum, kw): (&[i32], &[i32]),
+    xrows: &mut [i16],
     logits: &mut [i32],
-    dw: usize,
-    n8: usize,
+    lay: &MatrixLayout,
 ) {
-    let d = shape.channels;
-    let zk = params.k_zero_point;
+    let (d, n8) = (shape.channels, lay.n8);
+    let dw = d.div_ceil(4);
     let scale = Scale::new(params.logit_multiplier);
-    let kw = &kw[..dw * n8];
-    let mut rowc = [0i32; MR];
     let mut r0 = rows.start;
     while r0 < rows.end {
         let mr = MR.min(rows.end - r0);
-        for r in 0..mr {
-            let src = &q[(r0 + r) * d..][..d];
-            let s: i32 = src.iter().map(|&x| x as i32).sum();
-            rowc[r] = zk.wrapping_mul(s);
-            for (g, o) in xw[r * dw..][..dw].iter_mut().enumerate() {
-                *o = word(src, g);
-            }
-        }
-        for b in 0..n8 / NR {
-            let cc = &colc[NR * b..NR * b + NR];
-            // SAFETY: `cc` holds 8 i32s.
-            let cc = unsafe { [vld1q_s32(cc.as_ptr()), vld1q_s32(cc.as_ptr().add(4))] };
-            let y = &kw[b * NR * dw..][..NR * dw];
-            macro_rules! run {
-                ($r:literal) => {{
-                    let init: [[int32x4_t; 2]; $r] = core::array::from_fn(|r| {
-                        let rc = vdupq_n_s32(rowc[r]);
-                        [vsubq_s32(cc[0], rc), vsubq_s32(cc[1], rc)]
-                    });
-                    // SAFETY: rows r < mr of `xw` have dw words at r · dw; `y` the dw × 8 block.
-                    let acc = unsafe { dot_tile::<$r>(xw.as_ptr(), dw, y.as_ptr(), dw, init) };
-                    store_rows(&acc, &mut logits[NR * b..], n8);
-                }};
-            }
-            by_rows!(mr, run);
-        }
+        let (xw, qsum) = query_words(xrows, dw, (r0..r0 + mr).map(|r| &q[r * d..][..d]));
+        let zp = (params.q_zero_point, params.k_zero_point);
+        // SAFETY: the regions' sizes (the caller's contract and `query_words`).
+        unsafe { logits_dotprod((xw, &qsum, mr), (ksum, kw), (d, dw, n8), zp, logits) };
         let at = (r0 - rows.start) * n;
         matrix_softmax_rows(logits, n8, n, &scale, &mut a_rows[at..at + mr * n]);
         r0 += mr;
+    }
+}
+
+/// [`AttentionLoops::window_tile`] with the logits on `sdot` (`s.kpack` packed by
+/// [`Dotprod::pack_cols`] in words), the rest as NEON's.
+///
+/// # Safety
+///
+/// As NEON's window tile, and `key_words` holds for `s.kpack`.
+#[target_feature(enable = "neon,dotprod")]
+unsafe fn window_tile_dotprod(
+    ctx: &WindowCtx<'_, (Scale, Requant)>,
+    s: &mut WindowScratch<'_>,
+    h: usize,
+    queries: &[Query],
+    masked: bool,
+    out_rows: &mut [i8],
+) {
+    let (e, hd, w, n8) = (ctx.e, ctx.hd, ctx.w, ctx.lay.n8);
+    let dw = hd.div_ceil(4);
+    let Some(keys) = key_words(s.kpack, hd, n8) else {
+        // SAFETY: the caller's contract; `pack_cols` packed the NEON layout (the same test).
+        return unsafe { window_tile(ctx, s, h, queries, masked, out_rows) };
+    };
+    let (qk, pix) = (ctx.qk, &*s.pix);
+    let rows = queries
+        .iter()
+        .map(|q| &qk[pix[q.iy * w + q.ix] * 2 * e + h * hd..][..hd]);
+    let (xw, qsum) = query_words(s.xrows, dw, rows);
+    // SAFETY: the regions' sizes (the caller's contract and `query_words`); 1 ≤ mr ≤ MR.
+    unsafe {
+        logits_dotprod(
+            (xw, &qsum, queries.len()),
+            keys,
+            (hd, dw, n8),
+            (ctx.zq, ctx.zq),
+            s.logits,
+        )
+    };
+    // SAFETY: the caller's contract; the tile's logits are in `s.logits`.
+    unsafe { window_tile_from_logits(ctx, s, h, queries, masked, out_rows) };
+}
+
+/// Runs `f` with NEON and the dot product enabled (`f` is inlined into this function).
+///
+/// # Safety
+/// NEON and the dot product are available.
+#[target_feature(enable = "neon,dotprod")]
+unsafe fn dotprod_scope<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}
+
+// SAFETY (every method): the trait's contract; `self` proves NEON and the dot product for the
+// `#[target_feature]` functions called. `pack_cols` and its consumers (`matrix_rows`,
+// `window_tile`) choose the word layout by the same test (`key_words_at`), NEON's otherwise.
+impl AttentionLoops for Dotprod {
+    type WindowConsts = (Scale, Requant);
+
+    #[inline(always)]
+    unsafe fn enabled<R>(self, f: impl FnOnce() -> R) -> R {
+        unsafe { dotprod_scope(f) }
+    }
+
+    #[inline(always)]
+    unsafe fn pack_rows<'s>(
+        self,
+        dst: &mut [i16],
+        kdim: usize,
+        cols: usize,
+        cols8: usize,
+        z: i32,
+        row: impl Fn(usize) -> &'s [i8],
+    ) {
+        unsafe { self.neon().pack_rows(dst, kdim, cols, cols8, z, row) }
+    }
+
+    /// The keys' raw codes as int8 words `[col block of 8][kdim / 4][8 cols][4]` (zero past
+    /// `kdim` and `cols`) after their code sums (`z` enters at the consumer, which also knows the
+    /// query zero point); NEON's i16 layout where [`key_words_at`] says `None`.
+    #[inline(always)]
+    unsafe fn pack_cols<'s>(
+        self,
+        dst: &mut [i16],
+        kdim: usize,
+        cols: usize,
+        cols8: usize,
+        z: i32,
+        col: impl Fn(usize) -> &'s [i8],
+    ) {
+        let Some((sums_at, words_at)) = key_words_at(dst.as_ptr().addr(), dst.len(), kdim, cols8) else {
+            return unsafe { self.neon().pack_cols(dst, kdim, cols, cols8, z, col) };
+        };
+        let dw = kdim.div_ceil(4);
+        // SAFETY: as in `key_words` (the same test passed).
+        let all = unsafe { core::slice::from_raw_parts_mut(dst.as_mut_ptr().cast::<i32>(), dst.len() / 2) };
+        let (sums, words) = all[sums_at..words_at + dw * cols8].split_at_mut(words_at - sums_at);
+        // Word g of key j at words[(j / 8) · 8 dw + 8 g + j % 8]; padding columns are zero.
+        words[(cols / NR) * NR * dw..].fill(0);
+        sums[cols..].fill(0);
+        let mut start = 0;
+        if kdim & 7 == 0 {
+            for b in 0..cols / NR {
+                let keys: [&[i8]; NR] = core::array::from_fn(|jj| &col(NR * b + jj)[..kdim]);
+                // SAFETY: `self` proves NEON.
+                unsafe {
+                    key_block_words(
+                        keys,
+                        &mut sums[NR * b..NR * b + NR],
+                        &mut words[b * NR * dw..][..NR * dw],
+                    )
+                };
+            }
+            start = cols / NR * NR;
+        }
+        for (j, sum) in sums[..cols].iter_mut().enumerate().skip(start) {
+            let kj = &col(j)[..kdim];
+            *sum = code_sum(kj);
+            words_into(kj, &mut words[(j / NR) * NR * dw + j % NR..], NR);
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn apply_rows(
+        self,
+        shape: &AttentionShape,
+        params: &AttentionApplyParams,
+        a: &[u16],
+        n: usize,
+        rows: Range<usize>,
+        out_rows: &mut [i8],
+        vpack: &[i16],
+        corr: &[i32],
+        xrows: &mut [i16],
+        lay: &ApplyLayout,
+    ) {
+        unsafe {
+            self.neon()
+                .apply_rows(shape, params, a, n, rows, out_rows, vpack, corr, xrows, lay)
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn matrix_rows(
+        self,
+        shape: &AttentionShape,
+        params: &AttentionMatrixParams,
+        q: &[i8],
+        n: usize,
+        rows: Range<usize>,
+        a_rows: &mut [u16],
+        kpack: &[i16],
+        xrows: &mut [i16],
+        logits: &mut [i32],
+        lay: &MatrixLayout,
+    ) {
+        match key_words(kpack, shape.channels, lay.n8) {
+            Some(keys) => unsafe { matrix_dotprod(shape, params, q, n, rows, a_rows, keys, xrows, logits, lay) },
+            None => unsafe {
+                self.neon()
+                    .matrix_rows(shape, params, q, n, rows, a_rows, kpack, xrows, logits, lay)
+            },
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn window_consts(self, params: &WindowAttentionParams<'_>) -> (Scale, Requant) {
+        unsafe { self.neon().window_consts(params) }
+    }
+
+    #[inline(always)]
+    unsafe fn window_tile(
+        self,
+        ctx: &WindowCtx<'_, (Scale, Requant)>,
+        s: &mut WindowScratch<'_>,
+        h: usize,
+        queries: &[Query],
+        masked: bool,
+        out_rows: &mut [i8],
+    ) {
+        unsafe { window_tile_dotprod(ctx, s, h, queries, masked, out_rows) }
     }
 }
 

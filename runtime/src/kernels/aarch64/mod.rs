@@ -133,8 +133,8 @@ impl Dotprod {
 #[cfg(target_arch = "aarch64")]
 mod table {
     use super::{attention_dotprod, Dotprod, Neon};
-    use crate::kernels::conv2d;
     use crate::kernels::table::{driven_table, PartKernels};
+    use crate::kernels::{attention, conv2d};
 
     /// The tokens inside the tables: each table is only handed out by its token's
     /// `part_kernels`.
@@ -150,12 +150,12 @@ mod table {
         // Winograd loops (i16 `smlal`) execute more instructions here (docs/performance.md).
         conv2d_winograd: |s, p, i, r, o, x| conv2d::conv2d_s8_winograd_rows(DOT, s, p, i, r, o, x),
         winograd_in_tiles: false,
-        attention_matrix: |s, p, q, k, r, o, x| {
-            attention_dotprod::attention_matrix_s8_rows_dotprod(DOT, s, p, q, k, r, o, x)
-        },
+        // `Q Kᵀ` on `sdot` in the shared drivers (`Dotprod`'s `AttentionLoops`), `A · V` in its own.
+        attention_matrix: |s, p, q, k, r, o, x| attention::attention_matrix_s8_rows(DOT, s, p, q, k, r, o, x),
         attention_apply: |s, p, a, v, r, o, x| {
             attention_dotprod::attention_apply_s8_rows_dotprod(DOT, s, p, a, v, r, o, x)
         },
+        window_attention: |s, p, qk, v, r, o, x| attention::window_attention_s8_rows(DOT, s, p, qk, v, r, o, x),
         ..driven_table!("dotprod", CPU)
     };
 }
