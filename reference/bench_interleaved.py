@@ -1,4 +1,5 @@
-"""OpenVINO fp32 (the fastest peer on the tiny network) and ctadepth, interleaved round by round.
+"""A peer (OpenVINO, the fastest on the tiny network, or ONNX Runtime) and ctadepth, interleaved
+round by round.
 
 `bench_peers.py` times each runtime once after minutes of export and quantization; on a host
 whose speed moves by tens of percent from one minute to the next (this project's guest), its
@@ -24,44 +25,58 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_peers import ov_compile  # noqa: E402
+from bench_peers import ort_session, ov_compile  # noqa: E402
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--onnx", required=True, help="network.fp32.onnx from bench_peers.py --workdir")
+    ap.add_argument("--onnx", required=True,
+                    help="network.fp32.onnx, network.int8.ov.xml or network.int8.qdq.onnx from bench_peers.py --workdir")
     ap.add_argument("--blob", required=True, help="the ctadepth blob of the same checkpoint")
     ap.add_argument("--ctadepth", default="target/release/ctadepth", help="the ctadepth binary")
     ap.add_argument("--kernels", default="auto", help="ctadepth --kernels")
     ap.add_argument("--threads", type=int, default=2, help="threads of both")
     ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
+    ap.add_argument("--runs", type=int, default=20, help="inferences per round, of each")
+    ap.add_argument("--runtime", choices=["ov", "ort"], default="ov",
+                    help="the peer: OpenVINO (the model as given) or ONNX Runtime")
     args = ap.parse_args()
 
-    import openvino as ov
-    comp = ov_compile(ov.convert_model(args.onnx), args.threads)
-    req = comp.create_infer_request()
-    feed = [np.random.rand(*[d.get_length() for d in i.get_partial_shape()]).astype(np.float32)
-            for i in comp.inputs]
+    if args.runtime == "ov":
+        import openvino as ov
+        # An OpenVINO IR (bench_peers.py's int8 model) is read; an ONNX file converted as there.
+        model = ov.Core().read_model(args.onnx) if args.onnx.endswith(".xml") else ov.convert_model(args.onnx)
+        comp = ov_compile(model, args.threads)
+        req = comp.create_infer_request()
+        feed = [np.random.rand(*[d.get_length() for d in i.get_partial_shape()]).astype(np.float32)
+                for i in comp.inputs]
+        infer = lambda: req.infer(feed)  # noqa: E731
+        label = "OpenVINO"
+    else:
+        sess = ort_session(args.onnx, args.threads)
+        feed = {i.name: np.random.rand(*i.shape).astype(np.float32) for i in sess.get_inputs()}
+        infer = lambda: sess.run(None, feed)  # noqa: E731
+        label = "ONNX Runtime"
     for _ in range(3):
-        req.infer(feed)
+        infer()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
             t = []
-            for _ in range(20):
+            for _ in range(args.runs):
                 t0 = time.perf_counter()
-                req.infer(feed)
+                infer()
                 t.append((time.perf_counter() - t0) * 1e3)
             path = os.path.join(tmp, f"r{r}.json")
             subprocess.run([args.ctadepth, "bench", "--model", args.blob, "--kernels", args.kernels,
-                            "--threads", str(args.threads), "--runs", "20", "--json", path],
+                            "--threads", str(args.threads), "--runs", str(args.runs), "--json", path],
                            check=True, capture_output=True)
             ctd = json.load(open(path))["median_ms"]
             rows.append((st.median(t), ctd))
-            print(f"round {r + 1}: OpenVINO fp32 median {rows[-1][0]:.2f} ms, ctadepth median "
+            print(f"round {r + 1}: {label} median {rows[-1][0]:.2f} ms, ctadepth median "
                   f"{ctd:.2f} ms, ratio {rows[-1][0] / ctd:.2f}", flush=True)
-    ov_m, ctd_m = st.median(r[0] for r in rows), st.median(r[1] for r in rows)
-    print(f"median of rounds: OpenVINO {ov_m:.2f} ms, ctadepth {ctd_m:.2f} ms, ratio {ov_m / ctd_m:.2f}")
+    peer_m, ctd_m = st.median(r[0] for r in rows), st.median(r[1] for r in rows)
+    print(f"median of rounds: {label} {peer_m:.2f} ms, ctadepth {ctd_m:.2f} ms, ratio {peer_m / ctd_m:.2f}")
 
 
 if __name__ == "__main__":

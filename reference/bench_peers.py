@@ -564,6 +564,9 @@ def run_part(part, model, cfg, args, workdir, report):
                     ov_model, q = ov_quantize(path, calib, in_names, exclude)
                     q["seconds"] = time.perf_counter() - t0
                     extra["quantization"] = q
+                    if args.workdir:
+                        # Kept for bench_interleaved.py (OpenVINO IR, weights compressed as given).
+                        ov.save_model(ov_model, os.path.join(workdir, f"{part}.int8.ov.xml"))
                 compiled = ov_compile(ov_model, args.threads)
                 del ov_model
                 req = compiled.create_infer_request()
@@ -674,7 +677,8 @@ def main(argv=None):
     ap.add_argument("--torch", action="store_true", help="also time the PyTorch eager forward")
     ap.add_argument("--ctadepth-json", default=None, help="JSON of `ctadepth bench --json F`")
     ap.add_argument("--json", default=None, help="write every number to this file")
-    ap.add_argument("--workdir", default=None, help="keep the ONNX files here (default: temp)")
+    ap.add_argument("--workdir", default=None,
+                    help="keep the ONNX files (and OpenVINO's int8 model, network.int8.ov.xml) here (default: temp)")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args(argv)
     args.parts = [p for p in args.parts.split(",") if p]

@@ -67,7 +67,7 @@ pub struct ConvertArgs {
     clip: String,
     /// Convolution method: `auto` computes every convolution whose shape has an exact integer
     /// Winograd variant and whose weights meet its exactness bound with it on the paths that have
-    /// it (AVX2): F(2x2, 3x3) for 3x3 stride 1, F(4, 5) for the GRU's 1x5 and 5x1, carrying the
+    /// it (AVX2, NEON): F(2x2, 3x3) for 3x3 stride 1, F(4, 5) for the GRU's 1x5 and 5x1, carrying the
     /// transformed weights beside the direct ones (a larger blob: 2.9 MB -> 8.5 MB for tiny-sim);
     /// `direct` keeps every convolution direct (the smaller blob). Both give the same output bytes
     /// on every path.

@@ -300,7 +300,7 @@ fn inspect_blob(path: &Path, bytes: &[u8], c_out: Option<(&Path, &str)>) -> Resu
     let kind = |k: &str| kinds.get(k).copied().unwrap_or(0);
     let convs = kind("conv") + kind("conv_winograd") + kind("conv_winograd_1d");
     println!(
-        "winograd     {} of {convs} convs exact Winograd on avx2 (the other paths: direct): {} F(2x2, 3x3) (3x3), {} F(4, 5) (1x5, 5x1); transformed weights {:.2} MiB (`convert --conv direct` leaves them out)",
+        "winograd     {} of {convs} convs exact Winograd on avx2 and neon (avx512, dotprod, reference: direct): {} F(2x2, 3x3) (3x3), {} F(4, 5) (1x5, 5x1); transformed weights {:.2} MiB (`convert --conv direct` leaves them out)",
         kind("conv_winograd") + kind("conv_winograd_1d"),
         kind("conv_winograd"),
         kind("conv_winograd_1d"),
