@@ -31,6 +31,8 @@ mod movement;
 #[cfg(target_arch = "aarch64")]
 mod norm;
 #[cfg(target_arch = "aarch64")]
+mod softmax;
+#[cfg(target_arch = "aarch64")]
 mod upsample;
 #[cfg(target_arch = "aarch64")]
 mod warp;
