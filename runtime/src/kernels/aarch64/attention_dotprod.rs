@@ -21,7 +21,7 @@
 //! `[col block of 8][k / 4][8 cols][4]` int8 words (zero-padded `k`, which adds 0 to the raw
 //! sums; 8 keys of a multiple of 8 codes by `trn1`/`trn2` of 32-bit lanes). It fits for `d ≥ 3`
 //! (`⌈d/2⌉ N₈` words hold `(1 + ⌈d/4⌉) N₈`); fewer channels, or a region not starting on a word,
-//! keep NEON's i16 layout and kernels, decided by `key_words_at` alike at packing and use. The
+//! keep NEON's i16 layout and kernels, decided by `holds_key_words` alike at packing and use. The
 //! query rows of a tile go to the X region as words. A tile is 6 rows × 8 columns: 12
 //! accumulators, 6 `X` registers (16 `k` each) and 2 `Y` registers; per 4 `k`, 2 `Y` loads and
 //! 12 `sdot` by element: 62 instructions per 768 MACs (12.4 MACs per instruction). The network's
@@ -187,28 +187,41 @@ fn word(s: &[i8], g: usize) -> i32 {
 // ---------------------------------------------------------------------------------------------
 // `Q Kᵀ` on `sdot`: the CTA matrix and the window tiles
 
-/// Where the int8-word layout of the `Q Kᵀ` right operand lies inside the shared drivers' i16 K
-/// region (`kpack`: `2 · ⌈kdim/2⌉ · cols8` i16): the word offset of its `cols8` key sums and of its
-/// `⌈kdim/4⌉ · cols8` packed words, or `None` where the region does not hold both (fewer than 3
-/// channels, or a region that does not start on a word). [`Dotprod::pack_cols`] and its
-/// consumers call this on the same slice, so they agree on the layout; `None` means the NEON i16
-/// layout and kernels.
-fn key_words_at(kpack_start: usize, kpack_len: usize, kdim: usize, cols8: usize) -> Option<(usize, usize)> {
-    if kdim < 3 || kpack_start & 3 != 0 {
-        return None;
-    }
-    let need = cols8.checked_mul(1 + kdim.div_ceil(4))?;
-    (need <= kpack_len / 2).then_some((0, cols8))
+/// Whether the shared drivers' i16 K region (`kpack`: `2 · ⌈kdim/2⌉ · cols8` i16, starting at
+/// `start`, `len` i16) holds the int8-word layout of the `Q Kᵀ` right operand: `cols8` key sums,
+/// then `⌈kdim/4⌉ · cols8` packed words. Not for fewer than 3 channels (they do not fit) or a
+/// region that does not start on a word. [`Dotprod::pack_cols`] and its consumers ask this of the
+/// same slice, so they agree on the layout; `false` means the NEON i16 layout and kernels.
+fn holds_key_words(start: usize, len: usize, kdim: usize, cols8: usize) -> bool {
+    kdim >= 3
+        && start & 3 == 0
+        && cols8
+            .checked_mul(1 + kdim.div_ceil(4))
+            .is_some_and(|need| need <= len / 2)
 }
 
-/// The key sums and packed words of a K region packed by [`Dotprod::pack_cols`] (see
-/// [`key_words_at`]).
+/// The key sums and packed words of a K region packed by [`Dotprod::pack_cols`], where
+/// [`holds_key_words`].
 fn key_words(kpack: &[i16], kdim: usize, cols8: usize) -> Option<(&[i32], &[i32])> {
-    let (sums, words) = key_words_at(kpack.as_ptr().addr(), kpack.len(), kdim, cols8)?;
-    // SAFETY: the region starts on a word (checked), holds at least `cols8 · (1 + ⌈kdim/4⌉)`
-    // words (checked), and every bit pattern is a valid i32.
+    if !holds_key_words(kpack.as_ptr().addr(), kpack.len(), kdim, cols8) {
+        return None;
+    }
+    // SAFETY: the region starts on a word and holds `cols8 · (1 + ⌈kdim/4⌉)` words (checked);
+    // every bit pattern is a valid i32.
     let all = unsafe { core::slice::from_raw_parts(kpack.as_ptr().cast::<i32>(), kpack.len() / 2) };
-    Some((&all[sums..words], &all[words..words + kdim.div_ceil(4) * cols8]))
+    let (sums, words) = all.split_at(cols8);
+    Some((sums, &words[..kdim.div_ceil(4) * cols8]))
+}
+
+/// [`key_words`] for packing.
+fn key_words_mut(kpack: &mut [i16], kdim: usize, cols8: usize) -> Option<(&mut [i32], &mut [i32])> {
+    if !holds_key_words(kpack.as_ptr().addr(), kpack.len(), kdim, cols8) {
+        return None;
+    }
+    // SAFETY: as in `key_words`; `kpack` is borrowed mutably for the result.
+    let all = unsafe { core::slice::from_raw_parts_mut(kpack.as_mut_ptr().cast::<i32>(), kpack.len() / 2) };
+    let (sums, words) = all.split_at_mut(cols8);
+    Some((sums, &mut words[..kdim.div_ceil(4) * cols8]))
 }
 
 /// The query rows of one tile as int8 words (`dw` per row, zero past the channels) at the start
@@ -241,11 +254,14 @@ unsafe fn key_block_words(keys: [&[i8]; NR], sums: &mut [i32], block: &mut [i32]
     let kdim = keys[0].len();
     // SAFETY (loads): 8 codes at 8c of each key (kdim is a multiple of 8).
     let load = |jj: usize, c: usize| unsafe { vld1_s8(keys[jj][8 * c..][..8].as_ptr()) };
-    for (jj, sum) in sums.iter_mut().enumerate().take(NR) {
-        *sum = (0..kdim / 8).map(|c| vaddlv_s8(load(jj, c)) as i32).sum();
-    }
+    let sums = &mut sums[..NR];
+    sums.fill(0);
     for c in 0..kdim / 8 {
-        let v: [int32x2_t; NR] = core::array::from_fn(|jj| vreinterpret_s32_s8(load(jj, c)));
+        let codes: [int8x8_t; NR] = core::array::from_fn(|jj| load(jj, c));
+        for (sum, &x) in sums.iter_mut().zip(&codes) {
+            *sum += vaddlv_s8(x) as i32;
+        }
+        let v = codes.map(|x| vreinterpret_s32_s8(x));
         // [word 2c of keys 2p, 2p + 1] and [word 2c + 1 of them].
         let lo: [int32x2_t; 4] = core::array::from_fn(|p| vtrn1_s32(v[2 * p], v[2 * p + 1]));
         let hi: [int32x2_t; 4] = core::array::from_fn(|p| vtrn2_s32(v[2 * p], v[2 * p + 1]));
@@ -457,7 +473,7 @@ unsafe fn dotprod_scope<R>(f: impl FnOnce() -> R) -> R {
 
 // SAFETY (every method): the trait's contract; `self` proves NEON and the dot product for the
 // `#[target_feature]` functions called. `pack_cols` and its consumers (`matrix_rows`,
-// `window_tile`) choose the word layout by the same test (`key_words_at`), NEON's otherwise.
+// `window_tile`) choose the word layout by the same test (`holds_key_words`), NEON's otherwise.
 impl AttentionLoops for Dotprod {
     type WindowConsts = (Scale, Requant);
 
@@ -481,7 +497,7 @@ impl AttentionLoops for Dotprod {
 
     /// The keys' raw codes as int8 words `[col block of 8][kdim / 4][8 cols][4]` (zero past
     /// `kdim` and `cols`) after their code sums (`z` enters at the consumer, which also knows the
-    /// query zero point); NEON's i16 layout where [`key_words_at`] says `None`.
+    /// query zero point); NEON's i16 layout where [`holds_key_words`] says no.
     #[inline(always)]
     unsafe fn pack_cols<'s>(
         self,
@@ -492,13 +508,10 @@ impl AttentionLoops for Dotprod {
         z: i32,
         col: impl Fn(usize) -> &'s [i8],
     ) {
-        let Some((sums_at, words_at)) = key_words_at(dst.as_ptr().addr(), dst.len(), kdim, cols8) else {
+        let Some((sums, words)) = key_words_mut(dst, kdim, cols8) else {
             return unsafe { self.neon().pack_cols(dst, kdim, cols, cols8, z, col) };
         };
         let dw = kdim.div_ceil(4);
-        // SAFETY: as in `key_words` (the same test passed).
-        let all = unsafe { core::slice::from_raw_parts_mut(dst.as_mut_ptr().cast::<i32>(), dst.len() / 2) };
-        let (sums, words) = all[sums_at..words_at + dw * cols8].split_at_mut(words_at - sums_at);
         // Word g of key j at words[(j / 8) · 8 dw + 8 g + j % 8]; padding columns are zero.
         words[(cols / NR) * NR * dw..].fill(0);
         sums[cols..].fill(0);
